@@ -1,0 +1,205 @@
+"""The frame record every data source produces, and its files on disk.
+
+A frame is stored as one `.npz` file (read with `allow_pickle=False`); a dataset is a folder of frames
+plus `index.json`, which lists the frame ids in order and describes where the data came from. Files are
+written to a temporary name and renamed, so a crash never leaves a half-written frame or index.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import zipfile
+from collections.abc import Iterable, Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from voxelkp_jax.atomic import atomic_path, write_text_atomic
+from voxelkp_jax.keypoints import NUM_KEYPOINTS
+
+CLASS_NAMES = ("human", "vehicle", "sign", "other")
+HUMAN, VEHICLE, SIGN, OTHER = range(len(CLASS_NAMES))
+
+INDEX_FILE = "index.json"
+INDEX_VERSION = 1
+
+
+class FrameFileError(ValueError):
+    """A frame or dataset file is missing, truncated, corrupt or of the wrong layout."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameRecord:
+    """One LiDAR frame with its labels, in the vehicle frame (metres, radians).
+
+    Attributes:
+      frame_id: unique name of the frame, e.g. `"{segment}_{timestamp_micros}"`.
+      points: [N, 5] float32, (x, y, z, intensity, elongation); intensity is raw (tanh comes later).
+      boxes: [M, 7] float32, (cx, cy, cz, l, w, h, heading).
+      box_class: [M] int32, index into `CLASS_NAMES` (Waymo pedestrians and cyclists are `HUMAN`).
+      keypoints: [M, 14, 3] float32, Waymo laser order; a missing keypoint sits at its box centre.
+      visibility: [M, 14] int8, 0 missing, 1 occluded, 2 visible.
+      has_keypoints: [M] bool, whether the box carries keypoint labels at all.
+    """
+
+    frame_id: str
+    points: np.ndarray
+    boxes: np.ndarray
+    box_class: np.ndarray
+    keypoints: np.ndarray
+    visibility: np.ndarray
+    has_keypoints: np.ndarray
+
+    ARRAY_FIELDS = ("points", "boxes", "box_class", "keypoints", "visibility", "has_keypoints")
+    DTYPES = {
+        "points": np.float32, "boxes": np.float32, "box_class": np.int32,
+        "keypoints": np.float32, "visibility": np.int8, "has_keypoints": np.bool_,
+    }
+
+    @classmethod
+    def create(cls, frame_id: str, points, boxes=None, box_class=None, keypoints=None,
+               visibility=None, has_keypoints=None) -> "FrameRecord":
+        """Builds a validated record, casting to the stored dtypes; missing labels mean no boxes."""
+        boxes = np.zeros((0, 7)) if boxes is None else boxes
+        m = np.shape(boxes)[0]
+        if box_class is None:
+            box_class = np.full((m,), HUMAN)
+        if keypoints is None:
+            keypoints = np.repeat(np.asarray(boxes, np.float32)[:, None, :3], NUM_KEYPOINTS, axis=1)
+        if visibility is None:
+            visibility = np.zeros((m, NUM_KEYPOINTS))
+        if has_keypoints is None:
+            has_keypoints = np.asarray(visibility).max(axis=-1, initial=0) > 0
+        arrays = dict(points=points, boxes=boxes, box_class=box_class, keypoints=keypoints,
+                      visibility=visibility, has_keypoints=has_keypoints)
+        record = cls(frame_id=str(frame_id),
+                     **{k: np.asarray(v).astype(cls.DTYPES[k], copy=False) for k, v in arrays.items()})
+        record.validate()
+        return record
+
+    @property
+    def num_points(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def num_boxes(self) -> int:
+        return int(self.boxes.shape[0])
+
+    def replace(self, **changes) -> "FrameRecord":
+        """A copy with some fields changed, validated."""
+        record = dataclasses.replace(self, **changes)
+        record.validate()
+        return record
+
+    def select_boxes(self, keep: np.ndarray) -> "FrameRecord":
+        """Keeps the boxes (and their keypoint rows) where `keep` [M] bool is true."""
+        keep = np.asarray(keep, bool)
+        return self.replace(**{k: getattr(self, k)[keep] for k in self.ARRAY_FIELDS if k != "points"})
+
+    def validate(self) -> None:
+        """Raises ValueError naming the field when a shape, dtype or value is wrong."""
+        where = f"frame {self.frame_id!r}"
+        m = self.boxes.shape[0] if self.boxes.ndim == 2 else -1
+        expected = {
+            "points": (None, 5), "boxes": (None, 7), "box_class": (m,),
+            "keypoints": (m, NUM_KEYPOINTS, 3), "visibility": (m, NUM_KEYPOINTS), "has_keypoints": (m,),
+        }
+        for name, shape in expected.items():
+            value = getattr(self, name)
+            if not isinstance(value, np.ndarray) or value.dtype != self.DTYPES[name]:
+                raise ValueError(f"{where}: {name} must be a {np.dtype(self.DTYPES[name])} array, got "
+                                 f"{type(value).__name__} {getattr(value, 'dtype', '')}")
+            if value.ndim != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape)):
+                want = "[" + ", ".join("N" if s is None else str(s) for s in shape) + "]"
+                raise ValueError(f"{where}: {name} has shape {list(value.shape)}, expected {want}")
+        for name in ("points", "boxes", "keypoints"):
+            if not np.isfinite(getattr(self, name)).all():
+                raise ValueError(f"{where}: {name} holds NaN or infinite values; drop or fix those rows")
+        if np.any((self.visibility < 0) | (self.visibility > 2)):
+            raise ValueError(f"{where}: visibility values must be 0 (missing), 1 (occluded) or 2 (visible)")
+        if np.any((self.box_class < 0) | (self.box_class >= len(CLASS_NAMES))):
+            raise ValueError(f"{where}: box_class must index CLASS_NAMES {CLASS_NAMES}")
+        if np.any(self.boxes[:, 3:6] <= 0):
+            raise ValueError(f"{where}: box sizes (l, w, h) must be positive")
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Writes the record to `path` (.npz) atomically."""
+        arrays = {k: getattr(self, k) for k in self.ARRAY_FIELDS}
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, frame_id=np.array(self.frame_id), **arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "FrameRecord":
+        """Reads a record written by `save`; raises FrameFileError naming the file on any problem."""
+        path = Path(path)
+        if not path.is_file():
+            raise FrameFileError(f"{path}: no such frame file")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                missing = [k for k in ("frame_id", *cls.ARRAY_FIELDS) if k not in data.files]
+                if missing:
+                    raise FrameFileError(f"{path}: not a frame file, missing arrays {missing}")
+                fields = {k: data[k] for k in cls.ARRAY_FIELDS}
+                frame_id = str(data["frame_id"])
+        except FrameFileError:
+            raise
+        except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
+            raise FrameFileError(f"{path}: corrupt or truncated frame file ({e}); rewrite it") from e
+        try:
+            return cls.create(frame_id, **fields)
+        except ValueError as e:
+            raise FrameFileError(f"{path}: {e}") from e
+
+
+class Dataset:
+    """A folder of frame files with an `index.json`; indexable by position, in index order."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        index_path = self.root / INDEX_FILE
+        if not index_path.is_file():
+            raise FrameFileError(f"{index_path}: no dataset index; is {self.root} a dataset folder "
+                                 "(written by experiments.make_synthetic or the Waymo converter)?")
+        try:
+            index = json.loads(index_path.read_text())
+            self.frame_ids: list[str] = list(index["frame_ids"])
+            self.files: list[str] = list(index["files"])
+            self.info: dict[str, Any] = dict(index.get("info", {}))
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise FrameFileError(f"{index_path}: corrupt dataset index ({e})") from e
+        if len(self.frame_ids) != len(self.files):
+            raise FrameFileError(f"{index_path}: {len(self.frame_ids)} frame ids but {len(self.files)} files")
+
+    def __len__(self) -> int:
+        return len(self.frame_ids)
+
+    def __getitem__(self, i: int) -> FrameRecord:
+        return FrameRecord.load(self.root / self.files[i])
+
+    def __iter__(self) -> Iterator[FrameRecord]:
+        return (self[i] for i in range(len(self)))
+
+    def path_of(self, frame_id: str) -> Path:
+        return self.root / self.files[self.frame_ids.index(frame_id)]
+
+
+def write_dataset(root: str | os.PathLike, frames: Iterable[FrameRecord],
+                  info: Mapping[str, Any] | None = None) -> Dataset:
+    """Writes frames as `root/frames/{i:06d}.npz` and then the index; returns the opened dataset."""
+    root = Path(root)
+    (root / "frames").mkdir(parents=True, exist_ok=True)
+    frame_ids, files = [], []
+    for i, frame in enumerate(frames):
+        if frame.frame_id in frame_ids:
+            raise ValueError(f"duplicate frame id {frame.frame_id!r}; frame ids must be unique")
+        name = f"frames/{i:06d}.npz"
+        frame.save(root / name)
+        frame_ids.append(frame.frame_id)
+        files.append(name)
+    index = {"version": INDEX_VERSION, "frame_ids": frame_ids, "files": files, "info": dict(info or {})}
+    write_text_atomic(root / INDEX_FILE, json.dumps(index, indent=1))
+    return Dataset(root)
