@@ -1,0 +1,204 @@
+import dataclasses
+
+import numpy as np
+import pytest
+from tiny_scenes import make_scene
+
+from voxelkp_jax.data import global_augment, object_augment
+from voxelkp_jax.data.augment import AugmentConfig, train_augmentation
+from voxelkp_jax.data.box_geometry import first_box_of_point, points_in_boxes, world_to_box
+from voxelkp_jax.data.global_augment import MIRROR_SLOTS
+from voxelkp_jax.keypoints import LEFT_RIGHT_PAIRS, NAMES
+
+ATOL = 2e-5
+
+
+def _keypoints_local(frame):
+    return world_to_box(frame.keypoints.astype(np.float64), frame.boxes[:, None].astype(np.float64))
+
+
+def _points_local(frame):
+    """Box-frame coordinates of each object's points, box by box (points in box order)."""
+    owner = first_box_of_point(frame.points[:, :3], frame.boxes)
+    return [world_to_box(frame.points[owner == j, :3].astype(np.float64), frame.boxes[j].astype(np.float64))
+            for j in range(frame.num_boxes)]
+
+
+def _assert_keypoints_inside(frame):
+    local = _keypoints_local(frame)
+    assert np.all(np.abs(local) <= frame.boxes[:, None, 3:6] / 2 + 1e-5)
+
+
+def test_mirror_slots_swap_left_and_right_names():
+    for slot, partner in enumerate(MIRROR_SLOTS):
+        assert NAMES[partner] == NAMES[slot].replace("left", "@").replace("right", "left").replace("@", "right")
+    assert sorted(MIRROR_SLOTS) == list(range(14)) and len(LEFT_RIGHT_PAIRS) == 6
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_mirror_mirrors_box_frame_and_swaps_sides(axis):
+    frame = make_scene(0)
+    out = global_augment.mirror(frame, axis)
+    sign = np.ones(3)
+    sign[axis] = -1
+    # The new heading points along the mirrored forward direction.
+    forward = np.stack([np.cos(frame.boxes[:, 6]), np.sin(frame.boxes[:, 6])], -1) * sign[:2]
+    np.testing.assert_allclose(np.stack([np.cos(out.boxes[:, 6]), np.sin(out.boxes[:, 6])], -1), forward,
+                               atol=1e-6)
+    # In the box frame a mirror negates the lateral axis; the person's left slot is the old right one.
+    expected = _keypoints_local(frame)[:, MIRROR_SLOTS] * [1, -1, 1]
+    np.testing.assert_allclose(_keypoints_local(out), expected, atol=ATOL)
+    np.testing.assert_array_equal(out.visibility, frame.visibility[:, MIRROR_SLOTS])
+    for before, after in zip(_points_local(frame), _points_local(out)):
+        np.testing.assert_allclose(after, before * [1, -1, 1], atol=ATOL)
+    assert out.num_points == frame.num_points
+    twice = global_augment.mirror(out, axis)
+    np.testing.assert_allclose(twice.keypoints, frame.keypoints, atol=1e-6)
+    np.testing.assert_array_equal(twice.visibility, frame.visibility)
+
+
+def test_rotation_keeps_box_frame_coordinates():
+    frame = make_scene(1)
+    out = global_augment.rotate(frame, 2.5)
+    np.testing.assert_allclose(_keypoints_local(out), _keypoints_local(frame), atol=ATOL)
+    for before, after in zip(_points_local(frame), _points_local(out)):
+        np.testing.assert_allclose(after, before, atol=ATOL)
+    np.testing.assert_allclose(np.linalg.norm(out.points[:, :2], axis=1),
+                               np.linalg.norm(frame.points[:, :2], axis=1), atol=ATOL)
+    assert np.all(np.abs(out.boxes[:, 6]) <= np.pi)
+
+
+def test_scaling_scales_box_frame_coordinates():
+    frame = make_scene(2)
+    out = global_augment.scale(frame, 1.04)
+    np.testing.assert_allclose(_keypoints_local(out), _keypoints_local(frame) * 1.04, atol=ATOL)
+    for before, after in zip(_points_local(frame), _points_local(out)):
+        np.testing.assert_allclose(after, before * 1.04, atol=ATOL)
+    np.testing.assert_allclose(out.boxes[:, 3:6], frame.boxes[:, 3:6] * 1.04, rtol=1e-6)
+    with pytest.raises(ValueError, match="positive"):
+        global_augment.scale(frame, 0.0)
+
+
+def test_object_transform_moves_every_object_about_its_own_centre():
+    frame = make_scene(3, num_humans=4)
+    angles = np.array([0.1, -0.2, 0.15, 0.05, -0.1])
+    factors = np.array([0.95, 1.05, 1.0, 0.97, 1.02])
+    out = object_augment.transform_objects(frame, angles, factors)
+    np.testing.assert_allclose(out.boxes[:, :3], frame.boxes[:, :3], atol=1e-6)
+    np.testing.assert_allclose(out.boxes[:, 3:6], frame.boxes[:, 3:6] * factors[:, None], rtol=1e-6)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (out.boxes[:, 6] - frame.boxes[:, 6]))), angles,
+                               atol=1e-6)
+    np.testing.assert_allclose(_keypoints_local(out), _keypoints_local(frame) * factors[:, None, None],
+                               atol=ATOL)
+    for j, (before, after) in enumerate(zip(_points_local(frame), _points_local(out))):
+        assert len(before) == len(after) == 40
+        np.testing.assert_allclose(after, before * factors[j], atol=ATOL)
+    _assert_keypoints_inside(out)
+    background = first_box_of_point(frame.points[:, :3], frame.boxes) < 0
+    np.testing.assert_array_equal(out.points[background], frame.points[background])
+    np.testing.assert_array_equal(out.points[:, 3:], frame.points[:, 3:])
+
+
+def test_object_transform_of_one_object_leaves_the_others():
+    frame = make_scene(4)
+    angles = np.zeros(frame.num_boxes)
+    angles[1] = 0.3
+    out = object_augment.transform_objects(frame, angles, 1.0)
+    owner = first_box_of_point(frame.points[:, :3], frame.boxes)
+    np.testing.assert_allclose(out.points[owner != 1], frame.points[owner != 1], atol=1e-5)
+    assert np.abs(out.points[owner == 1] - frame.points[owner == 1]).max() > 0.01
+    np.testing.assert_allclose(np.delete(out.keypoints, 1, 0), np.delete(frame.keypoints, 1, 0), atol=1e-5)
+
+
+@pytest.mark.parametrize("transform", [object_augment.random_object_rotation,
+                                       object_augment.random_object_scaling])
+def test_random_object_transforms_touch_every_object(transform):
+    frame = make_scene(5, num_humans=5)
+    out = transform(frame, np.random.default_rng(0))
+    changed = np.any(np.abs(out.boxes - frame.boxes) > 1e-6, axis=1)
+    assert changed.all()
+    for before, after in zip(_points_local(frame), _points_local(out)):
+        assert len(after) == len(before)
+
+
+def test_frustum_dropout_cuts_only_slices_near_faces():
+    frame = make_scene(6, num_humans=5, points_per_human=400)
+    out = object_augment.frustum_dropout(frame, np.random.default_rng(1), prob=1.0, max_fraction=0.2)
+    assert out.num_points < frame.num_points
+    owner = first_box_of_point(frame.points[:, :3], frame.boxes)
+    kept = np.isin(frame.points[:, 3], out.points[:, 3])  # intensities are distinct: they name points
+    assert kept[owner < 0].all()
+    axis, side = np.array([2, 2, 1, 1]), np.array([1, -1, 1, -1])
+    for j in range(frame.num_boxes):
+        local = world_to_box(frame.points[owner == j, :3].astype(np.float64), frame.boxes[j].astype(np.float64))
+        depth = side * local[:, axis] / frame.boxes[j, 3:6][axis]  # 0.5 at the face, 0 at the centre
+        k = kept[owner == j]
+        assert np.all(k[np.all(depth < 0.5 - 0.2, axis=1)]), "a point deeper than any cut was dropped"
+        # Every dropped point is beyond, in some direction, all the kept points.
+        deepest_kept = depth[k].max(axis=0)
+        assert np.all(np.any(depth[~k] > deepest_kept, axis=1))
+    same = object_augment.frustum_dropout(frame, np.random.default_rng(1), prob=0.0)
+    assert same is frame
+
+
+def test_inter_object_noise_adds_copies_inside_other_boxes():
+    frame = make_scene(7, num_humans=3)
+    out = object_augment.inter_object_noise(frame, np.random.default_rng(2), prob=1.0, fraction=0.1)
+    np.testing.assert_array_equal(out.points[:frame.num_points], frame.points)
+    added = out.points[frame.num_points:]
+    assert len(added) == 4 * frame.num_boxes  # every object receives 10 % of another's 40 points
+    assert points_in_boxes(added[:, :3], frame.boxes).sum(axis=1).min() == 1
+    np.testing.assert_array_equal(out.keypoints, frame.keypoints)
+    alone = make_scene(7, num_humans=1, with_vehicle=False)
+    assert object_augment.inter_object_noise(alone, np.random.default_rng(2), prob=1.0) is alone
+
+
+def test_point_jitter_adds_noisy_copies():
+    frame = make_scene(8)
+    out = object_augment.point_jitter(frame, np.random.default_rng(3), prob=1.0, fraction=0.2, sigma=0.2)
+    np.testing.assert_array_equal(out.points[:frame.num_points], frame.points)
+    added = out.points[frame.num_points:]
+    assert len(added) == 8 * frame.num_boxes
+    assert np.all(np.isin(added[:, 3], frame.points[:, 3]))
+    exact = object_augment.point_jitter(frame, np.random.default_rng(3), prob=1.0, sigma=0.0)
+    copies = exact.points[frame.num_points:]
+    order = np.argsort(frame.points[:, 3])
+    originals = frame.points[order[np.searchsorted(frame.points[order, 3], copies[:, 3])]]
+    np.testing.assert_allclose(copies, originals, atol=1e-5)
+
+
+def test_train_augmentation_is_deterministic_and_keeps_keypoints_in_their_boxes():
+    frame = make_scene(9, num_humans=4)
+    augment = train_augmentation()
+    a = augment(frame, np.random.default_rng(11))
+    b = augment(frame, np.random.default_rng(11))
+    c = augment(frame, np.random.default_rng(12))
+    for field in ("points", "boxes", "keypoints", "visibility"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert not np.array_equal(a.boxes, c.boxes)
+    for out in (a, c):
+        assert out.num_boxes == frame.num_boxes
+        _assert_keypoints_inside(out)
+        # The combined factor of each box is its size ratio; up to it (and a mirror), keypoints keep
+        # their box-frame position.
+        ratio = (out.boxes[:, 3] / frame.boxes[:, 3])[:, None, None]
+        np.testing.assert_allclose(out.boxes[:, 3:6] / frame.boxes[:, 3:6], ratio[:, :, 0].repeat(3, 1),
+                                   rtol=1e-5)
+        local = _keypoints_local(frame) * ratio
+        mirrored = local[:, MIRROR_SLOTS] * [1, -1, 1]
+        got = _keypoints_local(out)
+        assert np.allclose(got, local, atol=1e-4) or np.allclose(got, mirrored, atol=1e-4)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="mirror_x_prob"):
+        AugmentConfig(mirror_x_prob=1.5)
+    with pytest.raises(ValueError, match="scale_range"):
+        AugmentConfig(scale_range=(1.1, 1.0))
+    off = dataclasses.replace(AugmentConfig(), mirror_x_prob=0, mirror_y_prob=0, max_rotation=0,
+                              scale_range=(1, 1), max_object_rotation=0, object_scale_range=(1, 1),
+                              frustum_dropout_prob=0, inter_object_noise_prob=0, jitter_prob=0)
+    frame = make_scene(10)
+    out = train_augmentation(off)(frame, np.random.default_rng(0))
+    np.testing.assert_allclose(out.points, frame.points, atol=1e-5)
+    np.testing.assert_allclose(out.keypoints, frame.keypoints, atol=1e-5)

@@ -1,0 +1,90 @@
+"""Box-frame geometry on the host (NumPy): box-local coordinates, points in boxes, BEV overlap.
+
+A box is `(cx, cy, cz, l, w, h, heading)`; its frame has the origin at the box centre, +u along the
+heading (length), +v to the box's left (width), +w up (height). Every function broadcasts, so the same
+code maps a frame's points into all its boxes (`xyz[:, None]` against `boxes[None]`) and each box's
+keypoints into their own box (`keypoints` against `boxes[:, None]`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped into [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def rotate_z(xyz: np.ndarray, angle) -> np.ndarray:
+    """Rotates `xyz` [..., 3] counter-clockwise about the z axis by `angle` (broadcast to [...])."""
+    cos, sin = np.cos(angle), np.sin(angle)
+    x, y = xyz[..., 0], xyz[..., 1]
+    return np.stack([cos * x - sin * y, sin * x + cos * y, xyz[..., 2]], axis=-1)
+
+
+def world_to_box(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Coordinates of `xyz` [..., 3] in the frames of `boxes` [..., 7] (broadcast) -> [..., 3]."""
+    return rotate_z(xyz - boxes[..., :3], -boxes[..., 6])
+
+
+def box_to_world(local: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Inverse of `world_to_box`: box-frame `local` [..., 3] back to the vehicle frame -> [..., 3]."""
+    return rotate_z(local, boxes[..., 6]) + boxes[..., :3]
+
+
+def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Which points lie inside which boxes (faces included).
+
+    Args:
+      xyz: [N, 3] point coordinates.
+      boxes: [M, 7] boxes.
+    Returns:
+      [N, M] bool.
+    """
+    # One box at a time: a [N, M, 3] intermediate for a full frame would take hundreds of megabytes.
+    inside = np.zeros((len(xyz), len(boxes)), bool)
+    for j, box in enumerate(boxes):
+        inside[:, j] = np.all(np.abs(world_to_box(xyz, box)) <= box[3:6] / 2, axis=-1)
+    return inside
+
+
+def first_box_of_point(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """[N] int: the lowest-index box containing each point of `xyz` [N, 3], or -1 when none does.
+
+    Per-object transforms move each point with exactly one box, so a point in two overlapping boxes
+    belongs to the first.
+    """
+    inside = points_in_boxes(xyz, boxes)
+    return np.where(inside.any(axis=1), inside.argmax(axis=1), -1)
+
+
+def bev_corners(boxes: np.ndarray) -> np.ndarray:
+    """[M, 4, 2] bird's-eye-view corners of `boxes` [M, 7], counter-clockwise."""
+    half = boxes[:, None, 3:5] / 2 * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]])
+    local = np.concatenate([half, np.zeros(half.shape[:-1] + (1,))], axis=-1)
+    return box_to_world(local, boxes[:, None, :])[..., :2]
+
+
+def bev_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether the rotated BEV rectangles of `a` [M, 7] and `b` [K, 7] overlap with positive area.
+
+    Separating-axis test: two convex polygons are disjoint exactly when their projections onto one of
+    the polygons' edge normals do not overlap. Rectangles that only touch count as not overlapping.
+
+    Returns:
+      [M, K] bool.
+    """
+    corners_a, corners_b = bev_corners(a), bev_corners(b)
+    axes = np.concatenate([np.broadcast_to(_edge_normals(a)[:, None], (len(a), len(b), 2, 2)),
+                           np.broadcast_to(_edge_normals(b)[None, :], (len(a), len(b), 2, 2))], axis=2)
+    proj_a = np.einsum("mcd,mkad->mkac", corners_a, axes)
+    proj_b = np.einsum("kcd,mkad->mkac", corners_b, axes)
+    separated = (proj_a.max(-1) <= proj_b.min(-1)) | (proj_b.max(-1) <= proj_a.min(-1))
+    return ~separated.any(axis=-1)
+
+
+def _edge_normals(boxes: np.ndarray) -> np.ndarray:
+    """[M, 2, 2] unit normals of a BEV rectangle's two edge directions (heading and across it)."""
+    cos, sin = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    return np.stack([np.stack([cos, sin], -1), np.stack([-sin, cos], -1)], axis=1)
