@@ -1,0 +1,96 @@
+"""Converts Waymo Open Dataset v2 Parquet segments into a project dataset.
+
+    python -m experiments.convert_waymo --root DIR --split validation --out DIR [--segments N]
+        [--no-keypoint-frames-only] [--lasers 1 2 3 4 5] [--returns 1 2] [--json PATH]
+
+Reads `{root}/{split}/{lidar,lidar_calibration,lidar_box,lidar_hkp}/{segment}.parquet`. By default only
+frames with keypoint labels are kept, as the paper trains and evaluates on them. Prints one row per
+segment with what was kept and dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from collections.abc import Iterator
+
+from tqdm import tqdm
+
+from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.data.frame import FrameRecord, write_dataset
+from voxelkp_jax.data.waymo_v2 import (
+    ALL_LASERS, SegmentCounts, WaymoFileError, WaymoSegment, list_segments, missing_files)
+
+COLUMNS = (  # (SegmentCounts field, table heading)
+    ("frames", "frames"),
+    ("frames_without_keypoints_skipped", "skipped (no kp)"),
+    ("points", "points"),
+    ("boxes", "boxes"),
+    ("keypoint_boxes", "kp boxes"),
+    ("keypoint_objects_without_box", "kp w/o box (dropped)"),
+    ("keypoint_labels_of_other_types", "kp other types (ignored)"),
+)
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--root", required=True, help="folder holding {split}/{component}/*.parquet")
+    parser.add_argument("--split", default="validation", help="training, validation or testing")
+    parser.add_argument("--out", required=True, help="dataset folder to write")
+    parser.add_argument("--segments", type=int, default=None, help="convert only the first N segments")
+    parser.add_argument("--keypoint-frames-only", action=argparse.BooleanOptionalAction, default=True,
+                        help="keep only frames with keypoint labels (default: yes)")
+    parser.add_argument("--lasers", type=int, nargs="+", default=list(ALL_LASERS),
+                        help="Waymo laser names: 1 TOP, 2 FRONT, 3 SIDE_LEFT, 4 SIDE_RIGHT, 5 REAR")
+    parser.add_argument("--returns", type=int, nargs="+", default=[1], help="range image returns")
+    parser.add_argument("--json", default=None, help="also write the summary table as JSON here")
+    return parser.parse_args(argv)
+
+
+def format_table(rows: dict[str, SegmentCounts]) -> str:
+    headings = ["segment"] + [heading for _, heading in COLUMNS]
+    cells = [[name] + [str(getattr(counts, field)) for field, _ in COLUMNS] for name, counts in rows.items()]
+    widths = [max(len(row[i]) for row in [headings, *cells]) for i in range(len(headings))]
+    lines = [" | ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths)))
+             for row in [headings, *cells]]
+    lines.insert(1, "-+-".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    names = list_segments(args.root, args.split)[:args.segments]
+    absent = [str(p) for name in names for p in missing_files(args.root, args.split, name)]
+    if absent:
+        raise WaymoFileError(f"{len(absent)} component files are missing: {absent}; download them or "
+                             "convert fewer segments (--segments)")
+    segments = [WaymoSegment(args.root, args.split, name, lasers=args.lasers, returns=args.returns)
+                for name in names]
+    total_frames = sum(s.num_frames(args.keypoint_frames_only) for s in segments)
+
+    def frames() -> Iterator[FrameRecord]:
+        with tqdm(total=total_frames, unit="frame", desc=f"converting {args.split}") as bar:
+            for segment in segments:
+                for frame in segment.frames(args.keypoint_frames_only):
+                    yield frame
+                    bar.update()
+
+    info = {"source": "waymo_v2", "split": args.split, "segments": names, "lasers": args.lasers,
+            "returns": args.returns, "keypoint_frames_only": args.keypoint_frames_only}
+    write_dataset(args.out, frames(), info=info)
+
+    rows = {s.segment: s.counts for s in segments}
+    total = SegmentCounts()
+    for counts in rows.values():
+        total += counts
+    print(format_table({**rows, "total": total}))
+    summary = {"args": vars(args), "segments": {k: dataclasses.asdict(v) for k, v in rows.items()},
+               "total": dataclasses.asdict(total)}
+    if args.json:
+        write_text_atomic(args.json, json.dumps(summary, indent=1))
+    return summary
+
+
+if __name__ == "__main__":
+    main()

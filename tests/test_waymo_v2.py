@@ -1,0 +1,368 @@
+"""Waymo v2 Parquet reader and converter, on small files with the official column names and types.
+
+Range images are made the other way round: known vehicle-frame points (placed on pixel centres) are
+projected back through a known extrinsic and known inclinations into a range image, and the decoded points
+must equal the originals.
+"""
+
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from scipy.spatial.transform import Rotation
+
+from experiments import convert_waymo
+from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
+from voxelkp_jax.data.waymo_range_image import beam_inclinations, range_image_to_points
+from voxelkp_jax.data.waymo_v2 import WaymoFileError, WaymoSegment, list_segments
+
+SEG = "segment-123_with_camera_labels"
+STRING, INT64, INT8, INT32 = pa.string(), pa.int64(), pa.int8(), pa.int32()
+F64, F32 = pa.float64(), pa.float32()
+
+# Keypoint type id of each of the 14 slots, copied from the SPEC section 1 table.
+SPEC_TYPE_IDS = [1, 5, 13, 6, 14, 7, 15, 8, 16, 9, 17, 10, 18, 20]
+
+
+def _extrinsic(yaw, pitch, roll, translation):
+    e = np.eye(4)
+    e[:3, :3] = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    e[:3, 3] = translation
+    return e
+
+
+def _column_azimuth(width):
+    """Vehicle-frame azimuth each column looks along (SPEC section 8, before subtracting the yaw)."""
+    return (2 * (width - np.arange(width) - 0.5) / width - 1) * np.pi
+
+
+def _points_on_pixels(rng, extrinsic, inclinations, width, n):
+    """n vehicle-frame points on distinct pixel centres: [n, 5] float64 and their (row, col)."""
+    height = len(inclinations)
+    pixels = rng.choice(height * width, size=n, replace=False)
+    rows, cols = pixels // width, pixels % width
+    yaw = np.arctan2(extrinsic[1, 0], extrinsic[0, 0])
+    distance = rng.uniform(2, 60, n).astype(np.float32).astype(np.float64)
+    az = _column_azimuth(width)[cols] - yaw
+    inc = inclinations[rows]
+    sensor = distance[:, None] * np.stack([np.cos(az) * np.cos(inc), np.sin(az) * np.cos(inc),
+                                           np.sin(inc)], -1)
+    vehicle = sensor @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+    features = rng.uniform(0, 1, (n, 2)).astype(np.float32).astype(np.float64)
+    return np.concatenate([vehicle, features], -1), rows, cols
+
+
+def _project(points, extrinsic, inclinations, width):
+    """The inverse of decoding: vehicle-frame points [n, 5] -> range image [H, W, 4] and their pixels."""
+    sensor = (points[:, :3] - extrinsic[:3, 3]) @ extrinsic[:3, :3]
+    distance = np.linalg.norm(sensor, axis=-1)
+    inc = np.arcsin(sensor[:, 2] / distance)
+    rows = np.argmin(np.abs(inclinations[None, :] - inc[:, None]), axis=1)
+    yaw = np.arctan2(extrinsic[1, 0], extrinsic[0, 0])
+    az = np.mod(np.arctan2(sensor[:, 1], sensor[:, 0]) + yaw + np.pi, 2 * np.pi) - np.pi
+    cols = np.rint(width - 0.5 - width * (az / np.pi + 1) / 2).astype(int) % width
+    image = np.zeros((len(inclinations), width, 4), np.float32)
+    image[rows, cols, 0] = distance
+    image[rows, cols, 1:3] = points[:, 3:5]
+    image[rows, cols, 3] = 1.0
+    return image, rows, cols
+
+
+def _row_major(points, rows, cols, width):
+    return points[np.argsort(rows * width + cols)]
+
+
+def test_decode_hand_computed_pixel():
+    # W = 4: columns look along 0.75 pi, 0.25 pi, -0.25 pi, -0.75 pi; given values are stored ascending.
+    incl = beam_inclinations(2, -1.0, 1.0, values=[-0.1, 0.2])
+    np.testing.assert_allclose(incl, [0.2, -0.1])
+    image = np.zeros((2, 4, 4), np.float32)
+    image[0, 1] = (2.0, 0.5, 0.25, 0.0)
+    image[1, 3] = (-1.0, 9.0, 9.0, 0.0)  # no return
+    points = range_image_to_points(image, np.eye(4), incl)
+    c = np.cos(0.2) * 2
+    np.testing.assert_allclose(points, [[c * np.cos(np.pi / 4), c * np.sin(np.pi / 4), 2 * np.sin(0.2),
+                                         0.5, 0.25]], rtol=1e-6)
+
+
+def test_uniform_inclinations_highest_first():
+    np.testing.assert_allclose(beam_inclinations(4, -0.4, 0.4), [0.3, 0.1, -0.1, -0.3])
+    with pytest.raises(ValueError, match="min < max"):
+        beam_inclinations(4, 0.4, -0.4)
+    with pytest.raises(ValueError, match="5 rows"):
+        beam_inclinations(5, -0.4, 0.4, values=[0.0, 0.1])
+
+
+def test_column_azimuth_is_fixed_in_vehicle_frame():
+    # With a pure yaw extrinsic, a column's points lie along the same vehicle azimuth for every yaw.
+    width = 12
+    image = np.zeros((1, width, 3), np.float32)
+    image[0, :, 0] = 5.0
+    for yaw in (0.0, 0.7, -2.0):
+        points = range_image_to_points(image, _extrinsic(yaw, 0, 0, [1.0, 0, 2.0]), np.zeros(1))
+        az = np.arctan2(points[:, 1], points[:, 0] - 1.0)
+        np.testing.assert_allclose(np.exp(1j * az), np.exp(1j * _column_azimuth(width)), atol=1e-6)
+
+
+@pytest.mark.parametrize("given_values", [True, False])
+def test_decode_equals_points_the_image_was_made_from(given_values):
+    rng = np.random.default_rng(1)
+    height, width = 32, 200
+    low, high = -0.31, 0.04
+    ascending = np.sort(rng.uniform(low, high, height)) if given_values else None
+    incl = beam_inclinations(height, low, high, ascending)
+    extrinsic = _extrinsic(2.5, 0.03, -0.02, [1.4, -0.1, 2.2])
+    points, rows, cols = _points_on_pixels(rng, extrinsic, incl, width, 500)
+    image, got_rows, got_cols = _project(points, extrinsic, incl, width)
+    np.testing.assert_array_equal(got_rows, rows)
+    np.testing.assert_array_equal(got_cols, cols)
+    decoded = range_image_to_points(image, extrinsic, incl)
+    np.testing.assert_allclose(decoded, _row_major(points, rows, cols, width), rtol=1e-6, atol=2e-5)
+
+
+# ---- A small segment on disk ------------------------------------------------------------------------
+
+LASERS = {  # laser name -> (extrinsic, height, width, ascending inclination values or None, min, max)
+    1: (_extrinsic(0.02, 0.01, 0.0, [1.43, 0.0, 2.18]), 8, 40,
+        -0.3 + 0.34 * np.linspace(0, 1, 8) ** 1.5, -0.3, 0.04),
+    2: (_extrinsic(0.0, 0.2, 0.0, [4.07, 0.0, 0.69]), 4, 16, None, -1.57, 0.3),
+    3: (_extrinsic(1.57, 0.2, 0.0, [3.25, 1.03, 0.98]), 4, 16, None, -1.57, 0.3),
+    4: (_extrinsic(-1.57, 0.2, 0.0, [3.25, -1.03, 0.98]), 4, 16, None, -1.57, 0.3),
+    5: (_extrinsic(3.14, 0.2, 0.0, [-1.16, 0.0, 0.91]), 4, 16, None, -1.57, 0.3),
+}
+TIMESTAMPS = (3000, 1000, 2000)  # file order, deliberately not sorted
+
+BOXES = [  # (timestamp, object id, center, size, heading, Waymo box type)
+    (1000, "ped", (5.0, 1.0, 0.9), (0.8, 0.7, 1.8), 0.3, 2),
+    (1000, "car", (12.0, -3.0, 0.8), (4.5, 1.9, 1.6), -0.2, 1),
+    (2000, "cyc", (8.0, 2.0, 0.9), (1.8, 0.6, 1.7), 1.0, 4),
+    (2000, "sign", (20.0, 6.0, 2.0), (0.2, 0.8, 0.8), 0.0, 3),
+    (2000, "ped", (5.1, 1.0, 0.9), (0.8, 0.7, 1.8), 0.3, 2),
+    (3000, "thing", (9.0, 9.0, 0.5), (1.0, 1.0, 1.0), 0.0, 0),
+]
+HKP = [  # (timestamp, object id, types, is_occluded); locations are generated
+    (1000, "ped", [1, 5, 3, 20], [False, True, False, True]),  # 3 (left eye) has no slot
+    (2000, "cyc", SPEC_TYPE_IDS[::-1], [i % 3 == 0 for i in range(14)]),
+    (3000, "ghost", [1, 13], [False, False]),  # no box: dropped and counted
+]
+
+
+def _hkp_locations(timestamp, object_id, types):
+    seed = timestamp + sum(map(ord, object_id))
+    return np.random.default_rng(seed).uniform(-10, 10, (len(types), 3))
+
+
+def _write(path, columns):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {name: pa.array(values, type) for name, (values, type) in columns.items()}
+    pq.write_table(pa.table(arrays), path, row_group_size=3)
+
+
+def _keys(n, **more):
+    return {"key.segment_context_name": ([SEG] * n, STRING), **more}
+
+
+def _range_images(seed):
+    """(timestamp, laser, return) -> (range image, expected points in decode order)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for ts in TIMESTAMPS:
+        for laser, (extrinsic, height, width, values, low, high) in LASERS.items():
+            incl = beam_inclinations(height, low, high, values)
+            for ret in (1, 2):
+                points, rows, cols = _points_on_pixels(rng, extrinsic, incl, width, 10 + ret)
+                image, _, _ = _project(points, extrinsic, incl, width)
+                out[ts, laser, ret] = image, _row_major(points, rows, cols, width)
+    return out
+
+
+def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxes=BOXES, hkp=HKP):
+    images = _range_images(0)
+    lidar_keys = [(ts, laser) for ts in TIMESTAMPS for laser in LASERS]
+    lidar = _keys(len(lidar_keys), **{
+        "key.frame_timestamp_micros": ([ts for ts, _ in lidar_keys], INT64),
+        "key.laser_name": ([laser for _, laser in lidar_keys], INT8)})
+    for ret in (1, 2):
+        prefix = f"[LiDARComponent].range_image_return{ret}"
+        lidar[f"{prefix}.values"] = ([images[k + (ret,)][0].ravel() for k in lidar_keys], pa.list_(F32))
+        lidar[f"{prefix}.shape"] = ([images[k + (ret,)][0].shape for k in lidar_keys], pa.list_(INT32))
+
+    calib = "[LiDARCalibrationComponent]"
+    calibration = _keys(len(LASERS), **{
+        "key.laser_name": (list(LASERS), INT8),
+        f"{calib}.extrinsic.transform": ([e.ravel() for e, *_ in LASERS.values()], pa.list_(F64)),
+        f"{calib}.beam_inclination.min": ([v[4] for v in LASERS.values()], F64),
+        f"{calib}.beam_inclination.max": ([v[5] for v in LASERS.values()], F64),
+        f"{calib}.beam_inclination.values": ([v[3] for v in LASERS.values()], pa.list_(F64))})
+
+    box = "[LiDARBoxComponent]"
+    box_columns = _keys(len(boxes), **{
+        "key.frame_timestamp_micros": ([b[0] for b in boxes], INT64),
+        "key.laser_object_id": ([b[1] for b in boxes], STRING),
+        **{f"{box}.box.center.{a}": ([b[2][i] for b in boxes], F64) for i, a in enumerate("xyz")},
+        **{f"{box}.box.size.{a}": ([b[3][i] for b in boxes], F64) for i, a in enumerate("xyz")},
+        f"{box}.box.heading": ([b[4] for b in boxes], F64),
+        f"{box}.type": ([b[5] for b in boxes], INT8),
+        f"{box}.num_lidar_points_in_box": ([7] * len(boxes), INT64)})
+
+    kp = "[LiDARHumanKeypointsComponent].lidar_keypoints[*]"
+    locations = [_hkp_locations(ts, oid, types) for ts, oid, types, _ in hkp]
+    hkp_columns = _keys(len(hkp), **{
+        "key.frame_timestamp_micros": ([h[0] for h in hkp], INT64),
+        "key.laser_object_id": ([h[1] for h in hkp], STRING),
+        f"{kp}.type": ([h[2] for h in hkp], pa.list_(hkp_type)),
+        **{f"{kp}.keypoint_3d.location_m.{a}": ([loc[:, i] for loc in locations], pa.list_(F64))
+           for i, a in enumerate("xyz")},
+        f"{kp}.keypoint_3d.visibility.is_occluded": ([h[3] for h in hkp], pa.list_(pa.bool_()))})
+
+    for component, columns in (("lidar", lidar), ("lidar_calibration", calibration),
+                               ("lidar_box", box_columns), ("lidar_hkp", hkp_columns)):
+        columns = {k: v for k, v in columns.items() if k not in drop_columns}
+        _write(root / split / component / f"{SEG}.parquet", columns)
+    return images
+
+
+def test_frames_points_and_ids_in_timestamp_order(tmp_path):
+    images = write_segment(tmp_path)
+    assert list_segments(tmp_path, "validation") == [SEG]
+    segment = WaymoSegment(tmp_path, "validation", SEG, returns=(1, 2))
+    frames = list(segment.frames())
+    assert [f.frame_id for f in frames] == [f"{SEG}_1000", f"{SEG}_2000", f"{SEG}_3000"]
+    for frame, ts in zip(frames, (1000, 2000, 3000)):
+        expected = np.concatenate([images[ts, laser, ret][1] for laser in LASERS for ret in (1, 2)])
+        np.testing.assert_allclose(frame.points, expected, rtol=1e-6, atol=5e-5)
+    assert segment.counts.frames == 3
+    assert segment.counts.points == sum(len(images[k][1]) for k in images)
+
+
+def test_laser_and_return_subsets(tmp_path):
+    images = write_segment(tmp_path)
+    frame = next(WaymoSegment(tmp_path, "validation", SEG, lasers=(2,)).frames())
+    np.testing.assert_allclose(frame.points, images[1000, 2, 1][1], rtol=1e-6, atol=5e-5)
+    with pytest.raises(ValueError, match="subset"):
+        WaymoSegment(tmp_path, "validation", SEG, lasers=(6,))
+
+
+@pytest.mark.parametrize("hkp_type", [INT8, INT32])
+def test_boxes_keypoints_join_types_and_visibility(tmp_path, hkp_type):
+    write_segment(tmp_path, hkp_type=hkp_type)
+    segment = WaymoSegment(tmp_path, "validation", SEG)
+    f1000, f2000, f3000 = segment.frames()
+
+    # Frame 1000: pedestrian with 3 of the 14 keypoints (type 3 ignored), car without keypoints.
+    np.testing.assert_array_equal(f1000.box_class, [HUMAN, VEHICLE])
+    np.testing.assert_array_equal(f1000.has_keypoints, [True, False])
+    np.testing.assert_allclose(f1000.boxes[0], [5.0, 1.0, 0.9, 0.8, 0.7, 1.8, 0.3], rtol=1e-6)
+    loc = _hkp_locations(1000, "ped", HKP[0][2])
+    expected_vis = np.zeros(14, np.int8)
+    expected_vis[[0, 1, 13]] = [2, 1, 1]  # nose visible, left shoulder and head centre occluded
+    np.testing.assert_array_equal(f1000.visibility[0], expected_vis)
+    np.testing.assert_allclose(f1000.keypoints[0, [0, 1, 13]], loc[[0, 1, 3]], rtol=1e-6)
+    missing = expected_vis == 0
+    np.testing.assert_allclose(f1000.keypoints[0, missing], np.tile([5.0, 1.0, 0.9], (11, 1)), rtol=1e-6)
+    assert not f1000.visibility[1].any()
+    np.testing.assert_allclose(f1000.keypoints[1], np.tile([12.0, -3.0, 0.8], (14, 1)), rtol=1e-6)
+
+    # Frame 2000: the cyclist lists all 14 types in reverse; each lands in its SPEC slot.
+    np.testing.assert_array_equal(f2000.box_class, [HUMAN, SIGN, HUMAN])
+    np.testing.assert_array_equal(f2000.has_keypoints, [True, False, False])
+    loc = _hkp_locations(2000, "cyc", HKP[1][2])[::-1]
+    occluded = np.array(HKP[1][3])[::-1]
+    np.testing.assert_allclose(f2000.keypoints[0], loc, rtol=1e-6)
+    np.testing.assert_array_equal(f2000.visibility[0], np.where(occluded, 1, 2))
+
+    np.testing.assert_array_equal(f3000.box_class, [OTHER])
+    assert not f3000.has_keypoints.any()
+    assert segment.counts.keypoint_objects_without_box == 1
+    assert segment.counts.keypoint_labels_of_other_types == 1
+    assert segment.counts.keypoint_boxes == 2
+
+
+def test_keypoint_frames_only(tmp_path):
+    write_segment(tmp_path)
+    segment = WaymoSegment(tmp_path, "validation", SEG)
+    assert segment.num_frames(keypoint_frames_only=True) == 2
+    ids = [f.frame_id for f in segment.frames(keypoint_frames_only=True)]
+    assert ids == [f"{SEG}_1000", f"{SEG}_2000"]
+    assert segment.counts.frames_without_keypoints_skipped == 1
+
+
+def test_segment_without_labels(tmp_path):
+    write_segment(tmp_path, boxes=[], hkp=[])
+    segment = WaymoSegment(tmp_path, "validation", SEG)
+    assert [f.num_boxes for f in segment.frames()] == [0, 0, 0]
+    assert segment.num_frames(keypoint_frames_only=True) == 0
+
+
+@pytest.mark.parametrize("boxes,hkp,message", [
+    (BOXES, HKP + [(1000, "ped", [9], [False])], "two keypoint rows"),
+    (BOXES, [(1000, "ped", [1, 9, 1], [False] * 3)], "appears twice"),
+    (BOXES + [BOXES[0]], HKP, "two boxes at timestamp 1000"),
+    (BOXES + [(4000, "late", (1, 1, 1), (1, 1, 1), 0.0, 1)], HKP, "boxes at 1 timestamps that"),
+])
+def test_inconsistent_labels_are_errors(tmp_path, boxes, hkp, message):
+    write_segment(tmp_path, boxes=boxes, hkp=hkp)
+    with pytest.raises(WaymoFileError, match=message):
+        WaymoSegment(tmp_path, "validation", SEG)
+
+
+def test_missing_column_is_named(tmp_path):
+    heading = "[LiDARBoxComponent].box.heading"
+    write_segment(tmp_path, drop_columns=(heading,))
+    with pytest.raises(WaymoFileError, match=r"lidar_box/.*missing columns \['\[LiDARBoxComponent\]"
+                                             r"\.box\.heading'\]"):
+        WaymoSegment(tmp_path, "validation", SEG)
+
+
+def test_missing_return2_column_is_named_only_when_asked(tmp_path):
+    write_segment(tmp_path, drop_columns=("[LiDARComponent].range_image_return2.values",
+                                          "[LiDARComponent].range_image_return2.shape"))
+    assert WaymoSegment(tmp_path, "validation", SEG).num_frames() == 3
+    with pytest.raises(WaymoFileError, match=r"range_image_return2\.values"):
+        WaymoSegment(tmp_path, "validation", SEG, returns=(1, 2))
+
+
+def test_missing_files_and_folders_are_named(tmp_path):
+    write_segment(tmp_path)
+    (tmp_path / "validation" / "lidar_hkp" / f"{SEG}.parquet").unlink()
+    with pytest.raises(WaymoFileError, match=r"lidar_hkp/segment-123_with_camera_labels\.parquet"):
+        WaymoSegment(tmp_path, "validation", SEG)
+    with pytest.raises(WaymoFileError, match=r"training/lidar: no such folder"):
+        list_segments(tmp_path, "training")
+
+
+def test_corrupt_file_is_named(tmp_path):
+    write_segment(tmp_path)
+    path = tmp_path / "validation" / "lidar_box" / f"{SEG}.parquet"
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(WaymoFileError, match="lidar_box/.*not a readable Parquet file"):
+        WaymoSegment(tmp_path, "validation", SEG)
+
+
+def test_converter_end_to_end(tmp_path, capsys):
+    images = write_segment(tmp_path / "waymo")
+    out, report = tmp_path / "dataset", tmp_path / "report.json"
+    convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation", "--out", str(out),
+                        "--json", str(report)])
+    dataset = Dataset(out)
+    assert dataset.frame_ids == [f"{SEG}_1000", f"{SEG}_2000"]
+    frame = dataset[1]
+    expected = np.concatenate([images[2000, laser, 1][1] for laser in LASERS])
+    np.testing.assert_allclose(frame.points, expected, rtol=1e-6, atol=5e-5)
+    assert dataset.info["source"] == "waymo_v2" and dataset.info["segments"] == [SEG]
+    summary = json.loads(report.read_text())
+    assert summary["total"]["frames"] == 2
+    assert summary["total"]["frames_without_keypoints_skipped"] == 1
+    assert summary["total"]["keypoint_objects_without_box"] == 1
+    assert SEG in capsys.readouterr().out
+
+    convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation", "--out",
+                        str(tmp_path / "all"), "--no-keypoint-frames-only", "--segments", "1"])
+    assert len(Dataset(tmp_path / "all")) == 3
+
+    (tmp_path / "waymo" / "validation" / "lidar_calibration" / f"{SEG}.parquet").unlink()
+    with pytest.raises(WaymoFileError, match="1 component files are missing.*lidar_calibration/"):
+        convert_waymo.main(["--root", str(tmp_path / "waymo"), "--out", str(tmp_path / "none")])
+    assert not (tmp_path / "none").exists()
