@@ -3,9 +3,9 @@
     python -m experiments.convert_waymo --root DIR --split validation --out DIR [--segments N]
         [--no-keypoint-frames-only] [--lasers 1 2 3 4 5] [--returns 1 2] [--json PATH]
 
-Reads `{root}/{split}/{lidar,lidar_calibration,lidar_box,lidar_hkp}/{segment}.parquet`. By default only
-frames with keypoint labels are kept, as the paper trains and evaluates on them. Prints one row per
-segment with what was kept and dropped.
+Reads `{root}/{split}/{lidar,lidar_calibration,lidar_box,lidar_hkp}/{segment}.parquet`. By default
+only frames with keypoint labels are kept, as the paper trains and evaluates on them. Prints one row
+per segment with what was kept and dropped.
 """
 
 from __future__ import annotations
@@ -34,13 +34,16 @@ COLUMNS = (  # (SegmentCounts field, table heading)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    parser.add_argument("--root", required=True, help="folder holding {split}/{component}/*.parquet")
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--root", required=True,
+                        help="folder holding {split}/{component}/{segment}.parquet")
     parser.add_argument("--split", default="validation", help="training, validation or testing")
     parser.add_argument("--out", required=True, help="dataset folder to write")
-    parser.add_argument("--segments", type=int, default=None, help="convert only the first N segments")
-    parser.add_argument("--keypoint-frames-only", action=argparse.BooleanOptionalAction, default=True,
-                        help="keep only frames with keypoint labels (default: yes)")
+    parser.add_argument("--segments", type=int, default=None,
+                        help="convert only the first N segments (sorted by name)")
+    parser.add_argument("--keypoint-frames-only", action=argparse.BooleanOptionalAction,
+                        default=True, help="keep only frames with keypoint labels (default: yes)")
     parser.add_argument("--lasers", type=int, nargs="+", default=list(ALL_LASERS),
                         help="Waymo laser names: 1 TOP, 2 FRONT, 3 SIDE_LEFT, 4 SIDE_RIGHT, 5 REAR")
     parser.add_argument("--returns", type=int, nargs="+", default=[1], help="range image returns")
@@ -50,10 +53,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def format_table(rows: dict[str, SegmentCounts]) -> str:
     headings = ["segment"] + [heading for _, heading in COLUMNS]
-    cells = [[name] + [str(getattr(counts, field)) for field, _ in COLUMNS] for name, counts in rows.items()]
-    widths = [max(len(row[i]) for row in [headings, *cells]) for i in range(len(headings))]
-    lines = [" | ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths)))
-             for row in [headings, *cells]]
+    table = [headings] + [[name] + [str(getattr(counts, field)) for field, _ in COLUMNS]
+                          for name, counts in rows.items()]
+    widths = [max(len(row[i]) for row in table) for i in range(len(headings))]
+    # Segment names left-aligned, numbers right-aligned.
+    lines = [" | ".join([row[0].ljust(widths[0])]
+                        + [cell.rjust(w) for cell, w in zip(row[1:], widths[1:])])
+             for row in table]
     lines.insert(1, "-+-".join("-" * w for w in widths))
     return "\n".join(lines)
 
@@ -63,8 +69,8 @@ def main(argv=None) -> dict:
     names = list_segments(args.root, args.split)[:args.segments]
     absent = [str(p) for name in names for p in missing_files(args.root, args.split, name)]
     if absent:
-        raise WaymoFileError(f"{len(absent)} component files are missing: {absent}; download them or "
-                             "convert fewer segments (--segments)")
+        raise WaymoFileError(f"{len(absent)} component files are missing: {absent}; download "
+                             "them or convert fewer segments (--segments)")
     segments = [WaymoSegment(args.root, args.split, name, lasers=args.lasers, returns=args.returns)
                 for name in names]
     total_frames = sum(s.num_frames(args.keypoint_frames_only) for s in segments)

@@ -1,8 +1,8 @@
 """Waymo v2 Parquet reader and converter, on small files with the official column names and types.
 
 Range images are made the other way round: known vehicle-frame points (placed on pixel centres) are
-projected back through a known extrinsic and known inclinations into a range image, and the decoded points
-must equal the originals.
+projected back through a known extrinsic and known inclinations into a range image, and the decoded
+points must equal the originals.
 """
 
 import json
@@ -34,7 +34,7 @@ def _extrinsic(yaw, pitch, roll, translation):
 
 
 def _column_azimuth(width):
-    """Vehicle-frame azimuth each column looks along (SPEC section 8, before subtracting the yaw)."""
+    """Vehicle-frame azimuth of each column (SPEC section 8, before subtracting the yaw)."""
     return (2 * (width - np.arange(width) - 0.5) / width - 1) * np.pi
 
 
@@ -55,7 +55,7 @@ def _points_on_pixels(rng, extrinsic, inclinations, width, n):
 
 
 def _project(points, extrinsic, inclinations, width):
-    """The inverse of decoding: vehicle-frame points [n, 5] -> range image [H, W, 4] and their pixels."""
+    """The inverse of decoding: vehicle-frame points [n, 5] -> range image [H, W, 4], pixels."""
     sensor = (points[:, :3] - extrinsic[:3, 3]) @ extrinsic[:3, :3]
     distance = np.linalg.norm(sensor, axis=-1)
     inc = np.arcsin(sensor[:, 2] / distance)
@@ -75,7 +75,7 @@ def _row_major(points, rows, cols, width):
 
 
 def test_decode_hand_computed_pixel():
-    # W = 4: columns look along 0.75 pi, 0.25 pi, -0.25 pi, -0.75 pi; given values are stored ascending.
+    # W = 4: columns look along 0.75 pi, 0.25 pi, -0.25 pi, -0.75 pi; given values come ascending.
     incl = beam_inclinations(2, -1.0, 1.0, values=[-0.1, 0.2])
     np.testing.assert_allclose(incl, [0.2, -0.1])
     image = np.zeros((2, 4, 4), np.float32)
@@ -83,8 +83,8 @@ def test_decode_hand_computed_pixel():
     image[1, 3] = (-1.0, 9.0, 9.0, 0.0)  # no return
     points = range_image_to_points(image, np.eye(4), incl)
     c = np.cos(0.2) * 2
-    np.testing.assert_allclose(points, [[c * np.cos(np.pi / 4), c * np.sin(np.pi / 4), 2 * np.sin(0.2),
-                                         0.5, 0.25]], rtol=1e-6)
+    expected = [c * np.cos(np.pi / 4), c * np.sin(np.pi / 4), 2 * np.sin(0.2), 0.5, 0.25]
+    np.testing.assert_allclose(points, [expected], rtol=1e-6)
 
 
 def test_uniform_inclinations_highest_first():
@@ -122,9 +122,10 @@ def test_decode_equals_points_the_image_was_made_from(given_values):
     np.testing.assert_allclose(decoded, _row_major(points, rows, cols, width), rtol=1e-6, atol=2e-5)
 
 
-# ---- A small segment on disk ------------------------------------------------------------------------
+# ---- A small segment on disk -------------------------------------------------------------------
 
-LASERS = {  # laser name -> (extrinsic, height, width, ascending inclination values or None, min, max)
+# laser name -> (extrinsic, height, width, ascending inclination values or None, min, max)
+LASERS = {
     1: (_extrinsic(0.02, 0.01, 0.0, [1.43, 0.0, 2.18]), 8, 40,
         -0.3 + 0.34 * np.linspace(0, 1, 8) ** 1.5, -0.3, 0.04),
     2: (_extrinsic(0.0, 0.2, 0.0, [4.07, 0.0, 0.69]), 4, 16, None, -1.57, 0.3),
@@ -186,8 +187,9 @@ def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxe
         "key.laser_name": ([laser for _, laser in lidar_keys], INT8)})
     for ret in (1, 2):
         prefix = f"[LiDARComponent].range_image_return{ret}"
-        lidar[f"{prefix}.values"] = ([images[k + (ret,)][0].ravel() for k in lidar_keys], pa.list_(F32))
-        lidar[f"{prefix}.shape"] = ([images[k + (ret,)][0].shape for k in lidar_keys], pa.list_(INT32))
+        ret_images = [images[k + (ret,)][0] for k in lidar_keys]
+        lidar[f"{prefix}.values"] = ([image.ravel() for image in ret_images], pa.list_(F32))
+        lidar[f"{prefix}.shape"] = ([image.shape for image in ret_images], pa.list_(INT32))
 
     calib = "[LiDARCalibrationComponent]"
     calibration = _keys(len(LASERS), **{
@@ -224,11 +226,17 @@ def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxe
     return images
 
 
-def test_frames_points_and_ids_in_timestamp_order(tmp_path):
+def test_frames_points_and_ids_in_timestamp_order(tmp_path, monkeypatch):
     images = write_segment(tmp_path)
     assert list_segments(tmp_path, "validation") == [SEG]
     segment = WaymoSegment(tmp_path, "validation", SEG, returns=(1, 2))
+    groups_read = []
+    read_row_group = pq.ParquetFile.read_row_group
+    monkeypatch.setattr(pq.ParquetFile, "read_row_group",
+                        lambda self, i, **kw: groups_read.append(i) or read_row_group(self, i, **kw))
     frames = list(segment.frames())
+    # 15 lidar rows in row groups of 3, frames spread over them: each group is read exactly once.
+    assert sorted(groups_read) == [0, 1, 2, 3, 4]
     assert [f.frame_id for f in frames] == [f"{SEG}_1000", f"{SEG}_2000", f"{SEG}_3000"]
     for frame, ts in zip(frames, (1000, 2000, 3000)):
         expected = np.concatenate([images[ts, laser, ret][1] for laser in LASERS for ret in (1, 2)])
@@ -241,7 +249,7 @@ def test_laser_and_return_subsets(tmp_path):
     images = write_segment(tmp_path)
     frame = next(WaymoSegment(tmp_path, "validation", SEG, lasers=(2,)).frames())
     np.testing.assert_allclose(frame.points, images[1000, 2, 1][1], rtol=1e-6, atol=5e-5)
-    with pytest.raises(ValueError, match="subset"):
+    with pytest.raises(ValueError, match="distinct values"):
         WaymoSegment(tmp_path, "validation", SEG, lasers=(6,))
 
 
@@ -261,7 +269,8 @@ def test_boxes_keypoints_join_types_and_visibility(tmp_path, hkp_type):
     np.testing.assert_array_equal(f1000.visibility[0], expected_vis)
     np.testing.assert_allclose(f1000.keypoints[0, [0, 1, 13]], loc[[0, 1, 3]], rtol=1e-6)
     missing = expected_vis == 0
-    np.testing.assert_allclose(f1000.keypoints[0, missing], np.tile([5.0, 1.0, 0.9], (11, 1)), rtol=1e-6)
+    np.testing.assert_allclose(f1000.keypoints[0, missing], np.tile([5.0, 1.0, 0.9], (11, 1)),
+                               rtol=1e-6)
     assert not f1000.visibility[1].any()
     np.testing.assert_allclose(f1000.keypoints[1], np.tile([12.0, -3.0, 0.8], (14, 1)), rtol=1e-6)
 
@@ -344,8 +353,8 @@ def test_corrupt_file_is_named(tmp_path):
 def test_converter_end_to_end(tmp_path, capsys):
     images = write_segment(tmp_path / "waymo")
     out, report = tmp_path / "dataset", tmp_path / "report.json"
-    convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation", "--out", str(out),
-                        "--json", str(report)])
+    convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation",
+                        "--out", str(out), "--json", str(report)])
     dataset = Dataset(out)
     assert dataset.frame_ids == [f"{SEG}_1000", f"{SEG}_2000"]
     frame = dataset[1]
