@@ -1,0 +1,109 @@
+import jax
+import numpy as np
+import pytest
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from tiny_scenes import make_scene
+
+from voxelkp_jax import sparse
+from voxelkp_jax.data.batch import BatchConfig, Batcher
+
+CONFIG = BatchConfig(point_range=(-10.0, -10.0, -1.0, 10.0, 10.0, 3.0), voxel_size=(0.5, 0.5, 0.5),
+                     max_points_per_voxel=1000, voxel_capacity=256, point_capacity=400, max_objects=3)
+
+
+def _frames(n):
+    return [make_scene(seed, num_humans=2 + seed % 3, points_per_human=60) for seed in range(n)]
+
+
+def _dense_reference(frame_points, config):
+    """Mean of each in-range voxel's points (intensity through tanh) on the zero-filled (z, y, x) grid."""
+    lo, size = np.array(config.point_range[:3]), np.array(config.voxel_size)
+    shape = sparse.sparse_shape(config.point_range, config.voxel_size)
+    total = np.zeros((*shape, 5))
+    count = np.zeros(shape)
+    for p in frame_points:
+        ix, iy, iz = np.floor((p[:3] - lo) / size).astype(int)
+        if 0 <= ix < shape[2] and 0 <= iy < shape[1] and 0 <= iz < shape[0] - 1:
+            total[iz, iy, ix] += [p[0], p[1], p[2], np.tanh(p[3]), p[4]]
+            count[iz, iy, ix] += 1
+    return total / np.maximum(count, 1)[..., None]
+
+
+@pytest.fixture(scope="module")
+def batcher():
+    return Batcher(CONFIG)
+
+
+def test_batch_matches_numpy_voxelization_and_pads_labels(batcher):
+    frames = _frames(2)
+    batch = batcher(frames, np.random.default_rng(0), frame_index=[7, 3])
+    assert batch.voxel_features.shape == (2, 256, 5) and batch.voxel_coords.shape == (2, 256, 3)
+    assert batch.keypoints.shape == (2, 3, 14, 3) and batch.visibility.dtype == np.int8
+    dense = np.asarray(jax.jit(lambda b: sparse.to_dense(b.sparse_voxels()))(batch))
+    for i, frame in enumerate(frames):
+        np.testing.assert_allclose(dense[i], _dense_reference(frame.points, CONFIG), atol=1e-5)
+        out_of_range = np.any((frame.points[:, :3] < CONFIG.point_range[:3])
+                              | (frame.points[:, :3] >= CONFIG.point_range[3:]), axis=1).sum()
+        assert batch.voxelize_stats.points_out_of_range[i] == out_of_range > 0
+        m = min(frame.num_boxes, 3)
+        np.testing.assert_array_equal(batch.boxes[i, :m], frame.boxes[:m])
+        np.testing.assert_array_equal(batch.keypoints[i, :m], frame.keypoints[:m])
+        np.testing.assert_array_equal(batch.box_mask[i], np.arange(3) < m)
+        assert batch.objects_over_capacity[i] == frame.num_boxes - m
+    assert list(batch.objects_over_capacity) == [0, 1]
+    np.testing.assert_array_equal(batch.frame_index, [7, 3])
+    np.testing.assert_array_equal(batch.points_over_capacity, 0)
+
+
+def test_points_over_capacity_are_counted_and_batcher_compiles_once(batcher):
+    big = make_scene(5, num_humans=4, points_per_human=100)  # 560 points > 400
+    small = make_scene(6)
+    traces = batcher.traces
+    a = batcher([big, small], np.random.default_rng(1))
+    b = batcher([small, big], np.random.default_rng(1))
+    assert batcher.traces - traces <= 1
+    assert list(a.points_over_capacity) == [big.num_points - 400, 0]
+    stats = a.voxelize_stats
+    accounted = (stats.points_kept + stats.points_out_of_range + stats.points_over_voxel_limit
+                 + stats.points_in_dropped_voxels + stats.points_nonfinite)
+    np.testing.assert_array_equal(accounted, [400, small.num_points])
+    np.testing.assert_allclose(a.voxel_features[0], b.voxel_features[1], atol=1e-5)
+    again = batcher([big, small], np.random.default_rng(1))
+    np.testing.assert_array_equal(again.voxel_features, a.voxel_features)
+
+
+def test_sparse_voxels_layout_is_frame_major(batcher):
+    batch = batcher(_frames(3), np.random.default_rng(2))
+    voxels = batch.sparse_voxels()
+    assert voxels.batch_size == 3 and voxels.capacity == 3 * 256
+    rows = np.asarray(voxels.coords)[np.asarray(voxels.mask)]
+    frames_of_rows = np.repeat(np.arange(3), 256)[np.asarray(voxels.mask)]
+    np.testing.assert_array_equal(rows[:, 0], frames_of_rows)
+    np.testing.assert_array_equal(rows[:, 1:], batch.voxel_coords[batch.voxel_mask])
+
+
+def test_device_slices_build_valid_batches(batcher):
+    devices = jax.devices()[:2]
+    assert len(devices) == 2
+    batch = batcher(_frames(4), np.random.default_rng(3))
+    whole = np.asarray(sparse.to_dense(batch.sparse_voxels()))
+    split = batch.split_for_devices(2)
+    assert split.voxel_features.shape == (2, 2, 256, 5)
+    for d in range(2):
+        part = jax.tree.map(lambda x: x[d], split)
+        np.testing.assert_array_equal(np.asarray(sparse.to_dense(part.sparse_voxels())),
+                                      whole[2 * d:2 * d + 2])
+    mesh = Mesh(np.array(devices), ("data",))
+    sharded = jax.device_put(batch, NamedSharding(mesh, P("data")))
+    per_device = jax.jit(jax.shard_map(lambda b: sparse.to_dense(b.sparse_voxels()), mesh=mesh,
+                                       in_specs=P("data"), out_specs=P("data")))
+    np.testing.assert_array_equal(np.asarray(per_device(sharded)), whole)
+    with pytest.raises(ValueError, match="multiple of the device count"):
+        batcher(_frames(3), np.random.default_rng(3)).split_for_devices(2)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="max_objects"):
+        BatchConfig(max_objects=0)
+    with pytest.raises(ValueError, match="at least one frame"):
+        Batcher(CONFIG)([], np.random.default_rng(0))
