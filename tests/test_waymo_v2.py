@@ -144,7 +144,8 @@ BOXES = [  # (timestamp, object id, center, size, heading, Waymo box type)
     (3000, "thing", (9.0, 9.0, 0.5), (1.0, 1.0, 1.0), 0.0, 0),
 ]
 HKP = [  # (timestamp, object id, types, is_occluded); locations are generated
-    (1000, "ped", [1, 5, 3, 20], [False, True, False, True]),  # 3 (left eye) has no slot
+    # Type 3 (left eye) has no slot; a null occlusion flag reads as false (an unset proto bool).
+    (1000, "ped", [1, 5, 3, 20], [None, True, False, True]),
     (2000, "cyc", SPEC_TYPE_IDS[::-1], [i % 3 == 0 for i in range(14)]),
     (3000, "ghost", [1, 13], [False, False]),  # no box: dropped and counted
 ]
