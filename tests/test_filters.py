@@ -3,7 +3,8 @@ import pytest
 from tiny_scenes import make_scene
 
 from voxelkp_jax.data.box_geometry import first_box_of_point
-from voxelkp_jax.data.filters import (drop_boxes_outside_range, drop_empty_boxes, keep_training_objects,
+from voxelkp_jax.data.filters import (drop_boxes_outside_range, drop_empty_boxes, frames_with_keypoints,
+                                      keep_training_objects,
                                       remove_points_in_unlabelled_boxes)
 from voxelkp_jax.data.frame import HUMAN
 
@@ -44,3 +45,9 @@ def test_empty_and_out_of_range_boxes_are_dropped_with_their_keypoints():
     np.testing.assert_array_equal(out.keypoints, frame.keypoints[:2])
     with pytest.raises(ValueError, match="point_range"):
         drop_boxes_outside_range(frame, (0, 1))
+
+
+def test_frames_with_keypoints_skips_unlabelled_frames():
+    labelled = make_scene(3)
+    unlabelled = labelled.replace(has_keypoints=np.zeros(labelled.num_boxes, bool))
+    np.testing.assert_array_equal(frames_with_keypoints([unlabelled, labelled, unlabelled, labelled]), [1, 3])

@@ -47,3 +47,11 @@ def drop_boxes_outside_range(frame: FrameRecord, point_range: Sequence[float]) -
     low, high = np.asarray(point_range[:3]), np.asarray(point_range[3:])
     centres = frame.boxes[:, :3]
     return frame.select_boxes(np.all((centres >= low) & (centres < high), axis=1))
+
+
+def frames_with_keypoints(source) -> np.ndarray:
+    """[F] int positions of the frames of `source` (indexable, with len) holding any keypoint labels.
+
+    Training keeps only these; pass them as the input iterator's `indices`. Reads every frame once.
+    """
+    return np.array([i for i in range(len(source)) if source[i].has_keypoints.any()], dtype=np.int64)

@@ -1,0 +1,158 @@
+import threading
+import time
+
+import jax
+import numpy as np
+import pytest
+from tiny_scenes import make_scene
+
+from voxelkp_jax.data.batch import BatchConfig, Batcher
+from voxelkp_jax.data.box_geometry import points_in_boxes
+from voxelkp_jax.data.frame import HUMAN
+from voxelkp_jax.data.gt_database import build_gt_database
+from voxelkp_jax.data.pipeline import InputIterator
+from voxelkp_jax.data.training_transform import training_transform
+
+POINT_RANGE = (-10.0, -10.0, -1.0, 10.0, 10.0, 3.0)
+FRAMES = [make_scene(seed, num_humans=1 + seed % 3) for seed in range(10)]
+
+
+def _positions(frames, rng, positions):
+    """A collate that keeps what identifies a batch: the positions, a draw, the augmented points."""
+    return positions.copy(), int(rng.integers(1 << 30)), [f.points.copy() for f in frames]
+
+
+def _take(iterator, n):
+    return [next(iterator) for _ in range(n)]
+
+
+def test_epochs_are_seeded_permutations():
+    it = InputIterator(FRAMES, _positions, batch_size=2, seed=3, num_epochs=3)
+    epochs = [np.concatenate([b[0] for b in _take(it, 5)]) for _ in range(3)]
+    assert list(it) == []
+    for order in epochs:
+        assert sorted(order) == list(range(10))
+    assert not np.array_equal(epochs[0], epochs[1])
+    np.testing.assert_array_equal(epochs[1], InputIterator(FRAMES, _positions, batch_size=2, seed=3)
+                                  .epoch_order(1))
+    assert not np.array_equal(InputIterator(FRAMES, _positions, batch_size=2, seed=4).epoch_order(0),
+                              epochs[0])
+    in_order = InputIterator(FRAMES, _positions, batch_size=2, seed=3, shuffle=False)
+    np.testing.assert_array_equal(in_order.epoch_order(5), np.arange(10))
+
+
+def test_processes_get_disjoint_equal_slices():
+    iterators = [InputIterator(FRAMES, _positions, batch_size=1, seed=0, process_index=p, process_count=3,
+                               indices=np.arange(1, 10)) for p in range(3)]
+    for epoch in range(2):
+        orders = [it.epoch_order(epoch) for it in iterators]
+        assert all(len(o) == 3 for o in orders)
+        assert sorted(np.concatenate(orders)) == list(range(1, 10))
+    assert {it.batches_per_epoch for it in iterators} == {3}
+    with pytest.raises(ValueError, match="process_index"):
+        InputIterator(FRAMES, _positions, batch_size=1, seed=0, process_index=3, process_count=3)
+    with pytest.raises(ValueError, match="do not fill one batch"):
+        InputIterator(FRAMES, _positions, batch_size=4, seed=0, process_count=3)
+
+
+def _same(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def test_restore_resumes_on_the_exact_next_batch():
+    database = build_gt_database(make_scene(100 + s, num_humans=4) for s in range(3))
+    transform = training_transform(POINT_RANGE, database=database)
+    batcher = Batcher(BatchConfig(point_range=POINT_RANGE, voxel_size=(0.5, 0.5, 0.5), voxel_capacity=256,
+                                  point_capacity=2000, max_objects=16))
+
+    def make():
+        return InputIterator(FRAMES, batcher, batch_size=3, seed=7, transform=transform, prefetch=2)
+
+    with make() as it:
+        uninterrupted = _take(it, 7)  # 3 batches per epoch: crosses two epoch boundaries
+    with make() as it:
+        _take(it, 4)
+        state = it.state()
+    assert state == {"epoch": 1, "index": 1}
+    with make() as it:
+        it.restore(state)
+        resumed = _take(it, 3)
+    for a, b in zip(uninterrupted[4:], resumed):
+        assert _same(a, b)
+    assert not _same(uninterrupted[0], uninterrupted[3])
+    assert uninterrupted[0].box_mask.any()
+
+
+def test_restore_rejects_bad_state_and_drops_prefetched_batches():
+    with InputIterator(FRAMES, _positions, batch_size=2, seed=0) as it:
+        first = _take(it, 3)
+        it.restore({"epoch": 0, "index": 1})
+        np.testing.assert_array_equal(next(it)[0], first[1][0])
+        with pytest.raises(ValueError, match="out of range"):
+            it.restore({"epoch": 0, "index": 5})
+        with pytest.raises(ValueError, match="'epoch': int"):
+            it.restore({"step": 3})
+
+
+class _BrokenSource:
+    def __len__(self):
+        return 6
+
+    def __getitem__(self, i):
+        if i == 4:
+            raise OSError(f"frame {i} is unreadable")
+        return FRAMES[i]
+
+
+def test_worker_errors_reach_the_consumer():
+    with InputIterator(_BrokenSource(), _positions, batch_size=1, seed=0, shuffle=False) as it:
+        _take(it, 4)
+        with pytest.raises(OSError, match="frame 4 is unreadable"):
+            next(it)
+        assert it.state() == {"epoch": 0, "index": 4}
+        with pytest.raises(OSError, match="frame 4"):
+            next(it)
+
+
+class _CountingSource:
+    def __init__(self):
+        self.reads = 0
+
+    def __len__(self):
+        return len(FRAMES)
+
+    def __getitem__(self, i):
+        self.reads += 1
+        return FRAMES[i]
+
+
+def test_prefetch_runs_ahead_and_close_stops_the_thread():
+    source = _CountingSource()
+    it = InputIterator(source, _positions, batch_size=1, seed=0, prefetch=3)
+    next(it)
+    deadline = time.monotonic() + 10
+    while source.reads < 4 and time.monotonic() < deadline:  # one consumed, three waiting in the queue
+        time.sleep(0.01)
+    assert source.reads >= 4
+    assert "voxelkp-input" in [t.name for t in threading.enumerate()]
+    it.close()
+    assert "voxelkp-input" not in [t.name for t in threading.enumerate()]
+    assert it.state() == {"epoch": 0, "index": 1}
+    it.close()
+
+
+def test_training_transform_keeps_labelled_humans_and_is_seeded():
+    frame = make_scene(3, num_humans=3)
+    vehicle = frame.boxes[~frame.has_keypoints]
+    database = build_gt_database(make_scene(200 + s, num_humans=4) for s in range(4))
+    pasted = training_transform(POINT_RANGE, augment=None, database=database)(frame, np.random.default_rng(5))
+    assert pasted.num_boxes > 3  # pasted humans joined the three
+    assert not points_in_boxes(pasted.points[:, :3], vehicle).any()
+    bare = training_transform(POINT_RANGE, augment=None)(frame, np.random.default_rng(5))
+    assert bare.num_boxes == 3 and bare.num_points == frame.num_points - 40  # the vehicle's points went
+    transform = training_transform(POINT_RANGE, database=database)
+    for out in (pasted, transform(frame, np.random.default_rng(5))):
+        assert np.all(out.box_class == HUMAN) and out.has_keypoints.all()
+        assert points_in_boxes(out.points[:, :3], out.boxes).any(axis=0).all()
+    np.testing.assert_array_equal(transform(frame, np.random.default_rng(6)).points,
+                                  transform(frame, np.random.default_rng(6)).points)

@@ -1,0 +1,200 @@
+"""The training input iterator: seeded per-epoch shuffling, process sharding, background prefetch, and a
+position that can be saved and restored.
+
+Everything random is a pure function of the position, never of timing: epoch e's order is a
+permutation drawn from `(seed, e)`, frame i's augmentation from `(seed, e, i)`, and batch k's point
+sampling from `(seed, e, process, k)`. So a restored iterator yields exactly the batches the
+uninterrupted one would have, whatever the prefetch thread had already computed.
+
+Process p of P takes the p-th of P equal slices of each epoch's order (the few frames left over are
+skipped that epoch, different ones each epoch), so every process runs the same number of steps.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+
+from voxelkp_jax.data.augment import Transform
+from voxelkp_jax.data.frame import FrameRecord
+
+_FRAME_STREAM, _BATCH_STREAM = 0, 1
+_POLL_SECONDS = 0.05
+
+
+class FrameSource(Protocol):
+    """Anything indexable by position with a length: a `Dataset`, a list, an on-the-fly generator."""
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, i: int) -> FrameRecord: ...
+
+
+Collate = Callable[[Sequence[FrameRecord], np.random.Generator, np.ndarray], Any]
+
+
+class _End:
+    """Put by the worker after the last epoch."""
+
+
+class _Failure:
+    def __init__(self, error: BaseException):
+        self.error = error
+
+
+class InputIterator:
+    """Yields batches built from `source` by `transform` (per frame) and `collate` (per batch).
+
+    Args:
+      source: the frames.
+      collate: `(frames, rng, frame_index [B]) -> batch`, e.g. a `batch.Batcher`.
+      batch_size: frames per batch on this process.
+      seed: fixes the order and all augmentation.
+      transform: `(frame, rng) -> frame`, e.g. `training_transform(...)`; None for none.
+      indices: the source positions to use (e.g. `filters.frames_with_keypoints(source)`); default all.
+      shuffle: shuffle each epoch (False: source order).
+      process_index, process_count: this process's slice (for multi-host, `jax.process_index()` and
+        `jax.process_count()`).
+      num_epochs: stop after this many epochs; None runs forever.
+      prefetch: batches computed ahead by the background thread (at least 1).
+    Use as a context manager, or call `close()`, to stop the thread.
+    """
+
+    def __init__(self, source: FrameSource, collate: Collate, *, batch_size: int, seed: int,
+                 transform: Transform | None = None, indices: Sequence[int] | None = None,
+                 shuffle: bool = True, process_index: int = 0, process_count: int = 1,
+                 num_epochs: int | None = None, prefetch: int = 2):
+        if not 0 <= process_index < process_count:
+            raise ValueError(f"process_index {process_index} must lie in [0, process_count "
+                             f"{process_count})")
+        if batch_size < 1 or prefetch < 1:
+            raise ValueError(f"batch_size ({batch_size}) and prefetch ({prefetch}) must be at least 1")
+        self.source, self.collate, self.transform = source, collate, transform
+        self.batch_size, self.seed, self.shuffle = batch_size, seed, shuffle
+        self.process_index, self.process_count = process_index, process_count
+        self.num_epochs, self.prefetch = num_epochs, prefetch
+        self.indices = np.arange(len(source)) if indices is None else np.asarray(indices, np.int64)
+        self.frames_per_process = len(self.indices) // process_count
+        self.batches_per_epoch = self.frames_per_process // batch_size
+        if self.batches_per_epoch == 0:
+            raise ValueError(f"{len(self.indices)} frames over {process_count} processes do not fill "
+                             f"one batch of {batch_size}; use more frames or a smaller batch")
+        self._epoch, self._index = 0, 0
+        self._queue: queue.Queue | None = None
+        self._stop: threading.Event | None = None
+        self._thread: threading.Thread | None = None
+        self._finished = False
+
+
+    def state(self) -> dict[str, int]:
+        """The position of the next batch `next()` returns: {"epoch": e, "index": k}."""
+        return {"epoch": self._epoch, "index": self._index}
+
+    def restore(self, state: dict[str, int]) -> None:
+        """Moves to a position from `state()`; the next batch is the one that came after it."""
+        try:
+            epoch, index = int(state["epoch"]), int(state["index"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"input iterator state must be {{'epoch': int, 'index': int}}, got "
+                             f"{state!r}") from e
+        if epoch < 0 or not 0 <= index < self.batches_per_epoch:
+            raise ValueError(f"input iterator state {state!r} is out of range: this iterator has "
+                             f"{self.batches_per_epoch} batches per epoch")
+        self._stop_worker()
+        self._epoch, self._index, self._finished = epoch, index, False
+
+    def epoch_order(self, epoch: int) -> np.ndarray:
+        """[frames_per_process] source positions this process reads in `epoch`, in order."""
+        order = self.indices
+        if self.shuffle:
+            order = np.random.default_rng([self.seed, epoch]).permutation(order)
+        start = self.process_index * self.frames_per_process
+        return order[start:start + self.frames_per_process]
+
+    def make_batch(self, epoch: int, index: int):
+        """Builds batch `index` of `epoch` (what the worker thread runs)."""
+        positions = self.epoch_order(epoch)[index * self.batch_size:(index + 1) * self.batch_size]
+        frames = []
+        for i in positions:
+            frame = self.source[int(i)]
+            if self.transform is not None:
+                frame = self.transform(frame, np.random.default_rng([self.seed, epoch, _FRAME_STREAM, i]))
+            frames.append(frame)
+        rng = np.random.default_rng([self.seed, epoch, _BATCH_STREAM, self.process_index, index])
+        return self.collate(frames, rng, positions)
+
+    def _following(self, epoch: int, index: int) -> tuple[int, int]:
+        return (epoch, index + 1) if index + 1 < self.batches_per_epoch else (epoch + 1, 0)
+
+
+    def __iter__(self) -> "InputIterator":
+        return self
+
+    def __next__(self):
+        if self._finished or (self.num_epochs is not None and self._epoch >= self.num_epochs):
+            raise StopIteration
+        if self._thread is None:
+            self._start_worker()
+        item = self._queue.get()
+        if isinstance(item, _End):
+            self._finished = True
+            raise StopIteration
+        if isinstance(item, _Failure):
+            self._stop_worker()  # the position stays at the failed batch: a retry rebuilds it
+            raise item.error
+        batch, (self._epoch, self._index) = item
+        return batch
+
+    def close(self) -> None:
+        """Stops the background thread and drops prefetched batches; the position stays."""
+        self._stop_worker()
+
+    def __enter__(self) -> "InputIterator":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+    def _start_worker(self) -> None:
+        self._queue = queue.Queue(maxsize=self.prefetch)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._work, args=(self._epoch, self._index, self._queue,
+                                                                 self._stop),
+                                        name="voxelkp-input", daemon=True)
+        self._thread.start()
+
+    def _stop_worker(self) -> None:
+        if self._thread is None:
+            return
+        self._stop.set()
+        while self._thread.is_alive():
+            try:  # unblock a worker waiting for room in the queue
+                self._queue.get(timeout=_POLL_SECONDS)
+            except queue.Empty:
+                pass
+        self._thread.join()
+        self._thread = self._queue = self._stop = None
+
+    def _work(self, epoch: int, index: int, out: queue.Queue, stop: threading.Event) -> None:
+        while not stop.is_set():
+            if self.num_epochs is not None and epoch >= self.num_epochs:
+                item = _End()
+            else:
+                try:
+                    item = (self.make_batch(epoch, index), self._following(epoch, index))
+                except BaseException as e:  # noqa: BLE001 - handed to the consumer, which re-raises it
+                    item = _Failure(e)
+            while not stop.is_set():
+                try:
+                    out.put(item, timeout=_POLL_SECONDS)
+                    break
+                except queue.Full:
+                    continue
+            if not isinstance(item, tuple):
+                return
+            epoch, index = item[1]
