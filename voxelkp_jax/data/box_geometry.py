@@ -42,10 +42,18 @@ def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     Returns:
       [N, M] bool.
     """
-    # One box at a time: a [N, M, 3] intermediate for a full frame would take hundreds of megabytes.
+    # Boxes are small against a frame: sort the points by x once, and test each box only against the
+    # points within its BEV circumradius in x (plus a margin for rounding).
     inside = np.zeros((len(xyz), len(boxes)), bool)
+    order = np.argsort(xyz[:, 0])
+    sorted_x = xyz[order, 0]
+    reach = np.hypot(boxes[:, 3], boxes[:, 4]) / 2 + 1e-3
+    starts = np.searchsorted(sorted_x, boxes[:, 0] - reach, side="left")
+    stops = np.searchsorted(sorted_x, boxes[:, 0] + reach, side="right")
     for j, box in enumerate(boxes):
-        inside[:, j] = np.all(np.abs(world_to_box(xyz, box)) <= box[3:6] / 2, axis=-1)
+        candidates = order[starts[j]:stops[j]]
+        local = world_to_box(xyz[candidates], box)
+        inside[candidates, j] = np.all(np.abs(local) <= box[3:6] / 2, axis=-1)
     return inside
 
 
