@@ -1,0 +1,122 @@
+"""People: who they are (shape), what they do (pose), where they stand (placement, groups)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from voxelkp_jax.data.synthetic.body import BodyShape, body_primitives, keypoint_array, skeleton
+from voxelkp_jax.data.synthetic.config import SyntheticConfig
+from voxelkp_jax.data.synthetic.labels import tight_box
+from voxelkp_jax.data.synthetic.poses import POSE_KINDS, sample_pose
+from voxelkp_jax.data.synthetic.primitives import Primitives, rot_z
+from voxelkp_jax.data.synthetic.scene import Street
+
+_BAGS = ("none", "backpack", "shoulder_bag", "hand_bag")
+_MOVING = ("walking", "running", "cycling")
+
+
+@dataclasses.dataclass(frozen=True)
+class Person:
+    """A placed person in the vehicle frame.
+
+    Attributes:
+      kind: pose kind; shape: the body.
+      prims: the person's geometry, with anything carried (a bicycle); inside `box`.
+      scene_props: geometry the pose needs that is not the person's (a bench).
+      keypoints: [14, 3] true joint positions.
+      box: [7] tight box around `prims`.
+    """
+
+    kind: str
+    shape: BodyShape
+    prims: Primitives
+    scene_props: Primitives
+    keypoints: np.ndarray
+    box: np.ndarray
+
+
+def sample_shape(config: SyntheticConfig, rng: np.random.Generator) -> BodyShape:
+    child = rng.random() < config.child_fraction
+    stature = rng.uniform(1.0, 1.45) if child else float(np.clip(rng.normal(1.71, 0.09), 1.5, 2.0))
+    return BodyShape(stature=stature, bulk=float(np.clip(rng.normal(1.0, 0.1), 0.8, 1.35)),
+                     looseness=rng.uniform(0.0, 0.3) if rng.random() < 0.4 else 0.0,
+                     coat=bool(rng.random() < 0.15), bag=str(rng.choice(_BAGS, p=(0.55, 0.2, 0.15, 0.1))),
+                     skin=rng.uniform(0.2, 0.5), top=rng.uniform(0.05, 0.7), bottom=rng.uniform(0.05, 0.5))
+
+
+def make_person(kind: str, shape: BodyShape, xy, heading: float, surface_z: float,
+                rng: np.random.Generator) -> Person:
+    """Poses `shape`, turns it to `heading` and stands it with its lowest point on `surface_z` at `xy`."""
+    posed = sample_pose(kind, shape, rng)
+    joints = skeleton(shape, posed.pose)
+    body = Primitives.concat([body_primitives(shape, posed.pose, joints), posed.carried])
+    everything = Primitives.concat([body, posed.scene])
+    lowest = np.min(everything.centres()[:, 2] - everything.half_extents_along(np.eye(3))[:, 2])
+    lift = rng.uniform(0.0, 0.06) if kind == "running" else 0.0
+    shift = np.array([xy[0], xy[1], surface_z - lowest + lift])
+    rot = rot_z(heading)
+    body = body.transformed(rot, shift)
+    return Person(kind=kind, shape=shape, prims=body, scene_props=posed.scene.transformed(rot, shift),
+                  keypoints=keypoint_array(joints) @ rot.T + shift, box=tight_box(body, heading))
+
+
+def _footprint(person: Person) -> tuple:
+    prims = Primitives.concat([person.prims, person.scene_props])
+    box = tight_box(prims, person.box[6])
+    return (box[0], box[1], box[3], box[4], box[6])
+
+
+def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.random.Generator,
+                 tries: int = 200) -> list[Person]:
+    """Places between `num_humans` people at log-uniform distances; some join the previous person's group.
+
+    A person that finds no free walkable spot in `tries` attempts is left out.
+    """
+    kinds, weights = zip(*config.pose_weights)
+    unknown = set(kinds) - set(POSE_KINDS)
+    if unknown:
+        raise ValueError(f"unknown pose kinds {sorted(unknown)} in pose_weights; choose from {POSE_KINDS}")
+    p = np.asarray(weights, float) / np.sum(weights)
+    lo, hi = config.num_humans
+    d_lo, d_hi = config.human_distance
+    people: list[Person] = []
+    for _ in range(rng.integers(lo, hi + 1)):
+        kind = str(rng.choice(kinds, p=p))
+        shape = sample_shape(config, rng)
+        grouped = bool(people) and rng.random() < config.group_probability
+        for _ in range(tries):
+            if grouped:
+                leader = people[-1]
+                xy = leader.box[:2] + rng.uniform(0.7, 1.6) * _unit(rng.uniform(0, 2 * np.pi))
+                heading = leader.box[6] + rng.normal(0, 0.3)
+            else:
+                xy = _spot_at_distance(street, sensor_xy, np.exp(rng.uniform(np.log(d_lo), np.log(d_hi))), rng)
+                along_street = kind in _MOVING and rng.random() < 0.75
+                heading = (rng.choice([0.0, np.pi]) + rng.normal(0, 0.25)) if along_street \
+                    else rng.uniform(-np.pi, np.pi)
+            distance = np.linalg.norm(xy - np.asarray(sensor_xy))
+            if not d_lo <= distance <= d_hi or not street.is_walkable(*xy):
+                continue
+            person = make_person(kind, shape, xy, heading, street.surface_z(*xy), rng)
+            footprint = _footprint(person)
+            if street.footprints.overlaps(footprint, margin=0.05):
+                continue
+            street.footprints.add(footprint)
+            people.append(person)
+            break
+    return people
+
+
+def _spot_at_distance(street: Street, sensor_xy, distance: float, rng) -> np.ndarray:
+    """A point `distance` from the sensor on the walkable strip (so far people are not rejected more)."""
+    lo, hi = street.walkable_y
+    lo, hi = max(lo - sensor_xy[1], -distance), min(hi - sensor_xy[1], distance)
+    dy = rng.uniform(lo, hi) if lo < hi else rng.uniform(-distance, distance)
+    dx = np.sqrt(max(distance ** 2 - dy ** 2, 0.0)) * rng.choice([-1.0, 1.0])
+    return np.asarray(sensor_xy, float) + (dx, dy)
+
+
+def _unit(angle: float) -> np.ndarray:
+    return np.array([np.cos(angle), np.sin(angle)])

@@ -1,0 +1,102 @@
+"""One procedural frame: street, people, scan, labels -> a `FrameRecord`."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from voxelkp_jax.data.frame import HUMAN, VEHICLE, FrameRecord
+from voxelkp_jax.data.synthetic.config import SyntheticConfig
+from voxelkp_jax.data.synthetic.crowd import place_people
+from voxelkp_jax.data.synthetic.labels import count_points_in_boxes, keypoint_visibility
+from voxelkp_jax.data.synthetic.lidar import Scan, scan
+from voxelkp_jax.data.synthetic.primitives import Primitives
+from voxelkp_jax.data.synthetic.scene import build_street
+from voxelkp_jax.keypoints import NUM_KEYPOINTS, VIS_MISSING
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticFrame:
+    """A generated frame with what the generator knows beyond the record.
+
+    Attributes:
+      record: the frame record.
+      pose_kind: [M] str, pose of each labelled human ("" for other classes).
+      stature: [M] float, standing height of each labelled human (0 for other classes).
+      true_keypoints: [M, 14, 3] the true joints, also where the label says missing.
+      points_in_box: [M] returns inside each box.
+      lowest_return: [M] height above the surface of the lowest own return of each object.
+      scan: the raw scan (per-return owner, primitive and beam, solved pair count).
+      num_placed_humans: people placed before dropping those without returns.
+    """
+
+    record: FrameRecord
+    pose_kind: np.ndarray
+    stature: np.ndarray
+    true_keypoints: np.ndarray
+    points_in_box: np.ndarray
+    lowest_return: np.ndarray
+    scan: Scan
+    num_placed_humans: int
+
+
+def frame_id_of(seed: int) -> str:
+    return f"synthetic-{seed}"
+
+
+def generate_frame(seed: int, config: SyntheticConfig | None = None) -> FrameRecord:
+    """A Waymo-like LiDAR frame with labelled humans and vehicles, the same for the same seed and config."""
+    return generate_synthetic_frame(seed, config).record
+
+
+def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None) -> SyntheticFrame:
+    """`generate_frame` with the generator's extra knowledge (see `SyntheticFrame`)."""
+    config = SyntheticConfig() if config is None else config
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    layout_rng, people_rng, sensor_rng, label_rng = (np.random.default_rng(s) for s in
+                                                     np.random.SeedSequence(int(seed)).spawn(4))
+    sensor = np.asarray(config.lidar.position, float)
+    street = build_street(config, layout_rng)
+    people = place_people(street, config, sensor[:2], people_rng)
+
+    objects = [(HUMAN, p.prims, p.box) for p in people] + [(VEHICLE, v.prims, v.box) for v in street.vehicles]
+    prims = Primitives.concat(street.background + [p.scene_props for p in people]
+                              + [obj.with_owner(i) for i, (_, obj, _) in enumerate(objects)])
+    result = scan(config.lidar, prims, street.ground, sensor_rng)
+    xyz = result.points[:, :3].astype(np.float64)
+
+    m = len(objects)
+    boxes = np.array([box for _, _, box in objects]).reshape(m, 7)
+    box_class = np.array([cls for cls, _, _ in objects], np.int32)
+    counts = count_points_in_boxes(xyz, boxes)
+    keep = counts >= config.min_points_for_box
+    n_people = len(people)
+
+    true_kp = np.repeat(boxes[:, None, :3], NUM_KEYPOINTS, axis=1)
+    true_kp[:n_people] = np.array([p.keypoints for p in people]).reshape(n_people, NUM_KEYPOINTS, 3)
+    visibility = np.full((m, NUM_KEYPOINTS), VIS_MISSING, np.int8)
+    visibility[:n_people] = keypoint_visibility(sensor, true_kp[:n_people], np.arange(n_people), prims,
+                                                street.ground, xyz, result.owner, config.depth_tolerance,
+                                                config.near_radius)
+    labelled = (box_class == HUMAN) & (counts >= config.min_points_for_keypoints)
+    missing = ~labelled[:, None] | (label_rng.random((m, NUM_KEYPOINTS)) < config.missing_keypoint_rate)
+    visibility[missing] = VIS_MISSING
+    keypoints = np.where(missing[..., None], boxes[:, None, :3], true_kp)
+
+    lowest = np.full(m, np.inf)
+    for i in range(m):
+        own = xyz[result.owner == i]
+        if own.size:
+            surface = street.surface_z(*boxes[i, :2])
+            lowest[i] = own[:, 2].min() - surface
+    record = FrameRecord.create(frame_id_of(seed), result.points, boxes[keep], box_class[keep],
+                                keypoints[keep], visibility[keep], labelled[keep])
+    return SyntheticFrame(
+        record=record,
+        pose_kind=np.array([p.kind for p in people] + [""] * (m - n_people))[keep],
+        stature=np.array([p.shape.stature for p in people] + [0.0] * (m - n_people))[keep],
+        true_keypoints=true_kp[keep], points_in_box=counts[keep], lowest_return=lowest[keep], scan=result,
+        num_placed_humans=n_people)
+
