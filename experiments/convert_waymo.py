@@ -1,11 +1,14 @@
 """Converts Waymo Open Dataset v2 Parquet segments into a project dataset.
 
     python -m experiments.convert_waymo --root DIR --split validation --out DIR [--segments N]
-        [--no-keypoint-frames-only] [--lasers 1 2 3 4 5] [--returns 1 2] [--json PATH]
+        [--no-keypoint-frames-only] [--lasers 1 2 3 4 5] [--returns 1 2] [--ego-motion-correction]
+        [--json PATH]
 
 Reads `{root}/{split}/{lidar,lidar_calibration,lidar_box,lidar_hkp}/{segment}.parquet`. By default
-only frames with keypoint labels are kept, as the paper trains and evaluates on them. Prints one row
-per segment with what was kept and dropped.
+only frames with keypoint labels are kept, as the paper trains and evaluates on them.
+`--ego-motion-correction` also reads `lidar_pose` and `vehicle_pose` to correct the TOP lidar's
+points for the vehicle's motion during the sweep. Prints one row per segment with what was kept and
+dropped.
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ from tqdm import tqdm
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, write_dataset
 from voxelkp_jax.data.waymo_v2 import (
-    ALL_LASERS, SegmentCounts, WaymoFileError, WaymoSegment, list_segments, missing_files)
+    ALL_LASERS, TOP, SegmentCounts, WaymoFileError, WaymoSegment, list_segments, missing_files)
+from voxelkp_jax.data.waymo_v2_files import COMPONENTS, EGO_MOTION_COMPONENTS
 
 COLUMNS = (  # (SegmentCounts field, table heading)
     ("frames", "frames"),
@@ -47,6 +51,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--lasers", type=int, nargs="+", default=list(ALL_LASERS),
                         help="Waymo laser names: 1 TOP, 2 FRONT, 3 SIDE_LEFT, 4 SIDE_RIGHT, 5 REAR")
     parser.add_argument("--returns", type=int, nargs="+", default=[1], help="range image returns")
+    parser.add_argument("--ego-motion-correction", action="store_true",
+                        help="correct the TOP lidar with its per-pixel poses (needs lidar_pose and "
+                             "vehicle_pose)")
     parser.add_argument("--json", default=None, help="also write the summary table as JSON here")
     return parser.parse_args(argv)
 
@@ -67,12 +74,15 @@ def format_table(rows: dict[str, SegmentCounts]) -> str:
 def main(argv=None) -> dict:
     args = parse_args(argv)
     names = list_segments(args.root, args.split)[:args.segments]
-    absent = [str(p) for name in names for p in missing_files(args.root, args.split, name)]
+    components = COMPONENTS + (EGO_MOTION_COMPONENTS if args.ego_motion_correction
+                               and TOP in args.lasers else ())
+    absent = [str(p) for name in names
+              for p in missing_files(args.root, args.split, name, components)]
     if absent:
         raise WaymoFileError(f"{len(absent)} component files are missing: {absent}; download "
                              "them or convert fewer segments (--segments)")
-    segments = [WaymoSegment(args.root, args.split, name, lasers=args.lasers, returns=args.returns)
-                for name in names]
+    segments = [WaymoSegment(args.root, args.split, name, lasers=args.lasers, returns=args.returns,
+                             ego_motion_correction=args.ego_motion_correction) for name in names]
     total_frames = sum(s.num_frames(args.keypoint_frames_only) for s in segments)
 
     def frames() -> Iterator[FrameRecord]:
@@ -83,7 +93,8 @@ def main(argv=None) -> dict:
                     bar.update()
 
     info = {"source": "waymo_v2", "split": args.split, "segments": names, "lasers": args.lasers,
-            "returns": args.returns, "keypoint_frames_only": args.keypoint_frames_only}
+            "returns": args.returns, "keypoint_frames_only": args.keypoint_frames_only,
+            "ego_motion_correction": args.ego_motion_correction}
     write_dataset(args.out, frames(), info=info)
 
     rows = {s.segment: s.counts for s in segments}

@@ -15,7 +15,8 @@ from scipy.spatial.transform import Rotation
 
 from experiments import convert_waymo
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
-from voxelkp_jax.data.waymo_range_image import beam_inclinations, range_image_to_points
+from voxelkp_jax.data.waymo_range_image import (
+    beam_inclinations, range_image_to_points, rotation_from_euler)
 from voxelkp_jax.data.waymo_v2 import WaymoFileError, WaymoSegment, list_segments
 
 SEG = "segment-123_with_camera_labels"
@@ -122,6 +123,57 @@ def test_decode_equals_points_the_image_was_made_from(given_values):
     np.testing.assert_allclose(decoded, _row_major(points, rows, cols, width), rtol=1e-6, atol=2e-5)
 
 
+def _pose_matrix(roll, pitch, yaw, translation):
+    return _extrinsic(yaw, pitch, roll, translation)
+
+
+def test_rotation_from_euler_is_z_then_y_then_x():
+    angles = np.random.default_rng(2).uniform(-np.pi, np.pi, (10, 3))
+    expected = Rotation.from_euler("ZYX", angles[:, ::-1]).as_matrix()
+    np.testing.assert_allclose(rotation_from_euler(*angles.T), expected, atol=1e-12)
+
+
+def test_ego_motion_correction():
+    rng = np.random.default_rng(3)
+    height, width = 6, 30
+    incl = beam_inclinations(height, -0.3, 0.05)
+    extrinsic = _extrinsic(0.1, 0.0, 0.0, [1.4, 0.0, 2.2])
+    points, rows, cols = _points_on_pixels(rng, extrinsic, incl, width, 80)
+    image, _, _ = _project(points, extrinsic, incl, width)
+    plain = range_image_to_points(image, extrinsic, incl)
+
+    # The vehicle stood still: every pixel pose is the frame pose, nothing moves.
+    frame = (0.01, -0.02, 0.7, [100.0, -50.0, 3.0])
+    still = np.broadcast_to(np.array([*frame[:3], *frame[3]]), (height, width, 6))
+    corrected = range_image_to_points(image, extrinsic, incl, still, _pose_matrix(*frame))
+    np.testing.assert_allclose(corrected, plain, atol=2e-4)
+
+    # Pure forward motion with an identity frame pose: each point moves by its column's offset.
+    offset = np.linspace(-0.5, 0.5, width)
+    moving = np.zeros((height, width, 6))
+    moving[..., 3] = offset[None, :]
+    corrected = range_image_to_points(image, extrinsic, incl, moving, np.eye(4))
+    shift = offset[np.sort(rows * width + cols) % width]
+    np.testing.assert_allclose(corrected[:, 0] - plain[:, 0], shift, atol=2e-5)
+    np.testing.assert_allclose(corrected[:, 1:], plain[:, 1:], atol=2e-5)
+
+    # General poses: vehicle frame at frame time = inverse(frame pose) @ pixel pose @ point.
+    poses = np.concatenate([rng.uniform(-0.05, 0.05, (height, width, 3)),
+                            rng.uniform(-2, 2, (height, width, 3))], -1)
+    frame_pose = _pose_matrix(0.02, 0.01, -0.4, [1.0, 2.0, 0.1])
+    corrected = range_image_to_points(image, extrinsic, incl, poses, frame_pose)
+    ordered = _row_major(points, rows, cols, width)
+    pixel = np.sort(rows * width + cols)
+    expected = []
+    for point, p in zip(ordered, pixel):
+        pose = _pose_matrix(*poses[p // width, p % width, :3], poses[p // width, p % width, 3:])
+        expected.append((np.linalg.inv(frame_pose) @ pose @ np.append(point[:3], 1.0))[:3])
+    np.testing.assert_allclose(corrected[:, :3], expected, atol=2e-4)
+    np.testing.assert_allclose(corrected[:, 3:], ordered[:, 3:], atol=1e-6)
+    with pytest.raises(ValueError, match="needs both"):
+        range_image_to_points(image, extrinsic, incl, poses, None)
+
+
 # ---- A small segment on disk -------------------------------------------------------------------
 
 # laser name -> (extrinsic, height, width, ascending inclination values or None, min, max)
@@ -167,7 +219,7 @@ def _keys(n, **more):
 
 
 def _range_images(seed):
-    """(timestamp, laser, return) -> (range image, expected points in decode order)."""
+    """(timestamp, laser, return) -> (range image, points in decode order, their pixels)."""
     rng = np.random.default_rng(seed)
     out = {}
     for ts in TIMESTAMPS:
@@ -176,8 +228,25 @@ def _range_images(seed):
             for ret in (1, 2):
                 points, rows, cols = _points_on_pixels(rng, extrinsic, incl, width, 10 + ret)
                 image, _, _ = _project(points, extrinsic, incl, width)
-                out[ts, laser, ret] = image, _row_major(points, rows, cols, width)
+                out[ts, laser, ret] = (image, _row_major(points, rows, cols, width),
+                                       np.sort(rows * width + cols))
     return out
+
+
+def _frame_pose(ts):
+    """The vehicle drives along x at 10 m/s, turning at 1 rad/s (timestamps in microseconds)."""
+    return _pose_matrix(0.0, 0.0, 1e-6 * ts, [1e-5 * ts, 3.0, 0.0])
+
+
+def _top_pixel_poses(ts):
+    """[H, W, 6] poses of the TOP lidar's pixels: up to 0.1 s before and after the frame time."""
+    height, width = LASERS[1][1:3]
+    dt = np.linspace(-0.1e6, 0.1e6, width)[None, :].repeat(height, 0)
+    poses = np.zeros((height, width, 6))
+    poses[..., 2] = 1e-6 * (ts + dt)
+    poses[..., 3] = 1e-5 * (ts + dt)
+    poses[..., 4] = 3.0
+    return poses
 
 
 def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxes=BOXES, hkp=HKP):
@@ -220,8 +289,22 @@ def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxe
            for i, a in enumerate("xyz")},
         f"{kp}.keypoint_3d.visibility.is_occluded": ([h[3] for h in hkp], pa.list_(pa.bool_()))})
 
+    top_height, top_width = LASERS[1][1:3]
+    pose = "[LiDARPoseComponent].range_image_return1"
+    lidar_pose = _keys(len(TIMESTAMPS), **{
+        "key.frame_timestamp_micros": (list(TIMESTAMPS), INT64),
+        "key.laser_name": ([1] * len(TIMESTAMPS), INT8),
+        f"{pose}.values": ([_top_pixel_poses(ts).astype(np.float32).ravel() for ts in TIMESTAMPS],
+                           pa.list_(F32)),
+        f"{pose}.shape": ([(top_height, top_width, 6)] * len(TIMESTAMPS), pa.list_(INT32))})
+    vehicle_pose = _keys(len(TIMESTAMPS), **{
+        "key.frame_timestamp_micros": (list(TIMESTAMPS), INT64),
+        "[VehiclePoseComponent].world_from_vehicle.transform": (
+            [_frame_pose(ts).ravel() for ts in TIMESTAMPS], pa.list_(F64))})
+
     for component, columns in (("lidar", lidar), ("lidar_calibration", calibration),
-                               ("lidar_box", box_columns), ("lidar_hkp", hkp_columns)):
+                               ("lidar_box", box_columns), ("lidar_hkp", hkp_columns),
+                               ("lidar_pose", lidar_pose), ("vehicle_pose", vehicle_pose)):
         columns = {k: v for k, v in columns.items() if k not in drop_columns}
         _write(root / split / component / f"{SEG}.parquet", columns)
     return images
@@ -233,8 +316,12 @@ def test_frames_points_and_ids_in_timestamp_order(tmp_path, monkeypatch):
     segment = WaymoSegment(tmp_path, "validation", SEG, returns=(1, 2))
     groups_read = []
     read_row_group = pq.ParquetFile.read_row_group
-    monkeypatch.setattr(pq.ParquetFile, "read_row_group",
-                        lambda self, i, **kw: groups_read.append(i) or read_row_group(self, i, **kw))
+
+    def counting_read_row_group(self, i, **kwargs):
+        groups_read.append(i)
+        return read_row_group(self, i, **kwargs)
+
+    monkeypatch.setattr(pq.ParquetFile, "read_row_group", counting_read_row_group)
     frames = list(segment.frames())
     # 15 lidar rows in row groups of 3, frames spread over them: each group is read exactly once.
     assert sorted(groups_read) == [0, 1, 2, 3, 4]
@@ -244,6 +331,32 @@ def test_frames_points_and_ids_in_timestamp_order(tmp_path, monkeypatch):
         np.testing.assert_allclose(frame.points, expected, rtol=1e-6, atol=5e-5)
     assert segment.counts.frames == 3
     assert segment.counts.points == sum(len(images[k][1]) for k in images)
+
+
+def test_segment_ego_motion_correction_of_top_lidar(tmp_path):
+    images = write_segment(tmp_path)
+    segment = WaymoSegment(tmp_path, "validation", SEG, returns=(1, 2), ego_motion_correction=True)
+    frame = next(segment.frames())
+    width = LASERS[1][2]
+    poses = _top_pixel_poses(1000).astype(np.float32)
+    expected = []
+    for ret in (1, 2):
+        _, points, pixels = images[1000, 1, ret]
+        for point, pixel in zip(points, pixels):
+            p = poses[pixel // width, pixel % width]
+            world = _pose_matrix(*p[:3], p[3:]) @ np.append(point[:3], 1.0)
+            expected.append([*(np.linalg.inv(_frame_pose(1000)) @ world)[:3], *point[3:]])
+    others = np.concatenate([images[1000, laser, ret][1] for laser in (2, 3, 4, 5)
+                             for ret in (1, 2)])
+    np.testing.assert_allclose(frame.points, np.concatenate([expected, others]), atol=2e-4)
+    uncorrected = next(WaymoSegment(tmp_path, "validation", SEG, returns=(1, 2)).frames())
+    assert np.abs(uncorrected.points[:len(expected)] - frame.points[:len(expected)]).max() > 0.5
+    # Without the TOP lidar there is nothing to correct, and the pose files are not needed.
+    (tmp_path / "validation" / "lidar_pose" / f"{SEG}.parquet").unlink()
+    assert WaymoSegment(tmp_path, "validation", SEG, lasers=(2,),
+                        ego_motion_correction=True).num_frames() == 3
+    with pytest.raises(WaymoFileError, match=r"lidar_pose/segment-123_with_camera_labels\.parquet"):
+        WaymoSegment(tmp_path, "validation", SEG, ego_motion_correction=True)
 
 
 def test_laser_and_return_subsets(tmp_path):
@@ -369,8 +482,12 @@ def test_converter_end_to_end(tmp_path, capsys):
     assert SEG in capsys.readouterr().out
 
     convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation", "--out",
-                        str(tmp_path / "all"), "--no-keypoint-frames-only", "--segments", "1"])
-    assert len(Dataset(tmp_path / "all")) == 3
+                        str(tmp_path / "all"), "--no-keypoint-frames-only", "--segments", "1",
+                        "--ego-motion-correction"])
+    corrected = Dataset(tmp_path / "all")
+    assert len(corrected) == 3 and corrected.info["ego_motion_correction"]
+    top_points = len(images[2000, 1, 1][1])
+    assert np.abs(corrected[1].points[:top_points] - frame.points[:top_points]).max() > 0.5
 
     (tmp_path / "waymo" / "validation" / "lidar_calibration" / f"{SEG}.parquet").unlink()
     with pytest.raises(WaymoFileError, match="1 component files are missing.*lidar_calibration/"):

@@ -40,14 +40,30 @@ def beam_inclinations(height: int, inclination_min: float, inclination_max: floa
     return ascending[::-1].copy()
 
 
+def rotation_from_euler(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """[..., 3, 3] rotations `Rz(yaw) @ Ry(pitch) @ Rx(roll)` (Waymo's pose convention)."""
+    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
+    return np.stack([
+        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+        np.stack([-sp, cp * sr, cp * cr], -1),
+    ], -2)
+
+
 def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
-                          inclinations: np.ndarray) -> np.ndarray:
+                          inclinations: np.ndarray, pixel_pose: np.ndarray | None = None,
+                          frame_pose: np.ndarray | None = None) -> np.ndarray:
     """Decodes the returns of one range image into vehicle-frame points.
 
     Args:
       range_image: [H, W, C >= 3] float, channels (range m, intensity, elongation, ...).
       extrinsic: [4, 4] lidar-to-vehicle transform.
       inclinations: [H] radians, row 0 the highest beam (see `beam_inclinations`).
+      pixel_pose: optional [H, W, 6] (roll, pitch, yaw, x, y, z), the vehicle's world pose when each
+        pixel was measured (Waymo's `lidar_pose` of the TOP lidar).
+      frame_pose: [4, 4] world-from-vehicle pose at the frame timestamp; needed with `pixel_pose`.
+        With both, every point moves from the vehicle frame of its pixel's time to the vehicle frame
+        of the frame timestamp (ego-motion correction during the sweep).
     Returns:
       [N, 5] float32 (x, y, z, intensity, elongation) of the pixels with range > 0, in row-major
       pixel order.
@@ -63,6 +79,13 @@ def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
         raise ValueError(f"extrinsic has shape {list(extrinsic.shape)}, expected [4, 4]")
     if inclinations.shape != (height,):
         raise ValueError(f"inclinations have shape {list(inclinations.shape)}, expected [{height}]")
+    if (pixel_pose is None) != (frame_pose is None):
+        raise ValueError("ego-motion correction needs both pixel_pose and frame_pose")
+    if pixel_pose is not None and np.shape(pixel_pose) != (height, width, 6):
+        raise ValueError(f"pixel pose has shape {list(np.shape(pixel_pose))}, expected "
+                         f"[{height}, {width}, 6] like the range image")
+    if frame_pose is not None and np.shape(frame_pose) != (4, 4):
+        raise ValueError(f"frame pose has shape {list(np.shape(frame_pose))}, expected [4, 4]")
 
     yaw = np.arctan2(extrinsic[1, 0], extrinsic[0, 0])
     azimuth = (2.0 * (width - np.arange(width, dtype=np.float64) - 0.5) / width - 1.0) * np.pi - yaw
@@ -72,5 +95,11 @@ def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
     sensor = np.stack([np.cos(azimuth)[cols] * horizontal, np.sin(azimuth)[cols] * horizontal,
                        np.sin(inclinations)[rows] * distance], axis=-1)
     vehicle = sensor @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+    if pixel_pose is not None:
+        pose = np.asarray(pixel_pose, np.float64)[rows, cols]
+        rotation = rotation_from_euler(pose[:, 0], pose[:, 1], pose[:, 2])
+        world = np.einsum("nij,nj->ni", rotation, vehicle) + pose[:, 3:6]
+        vehicle_from_world = np.linalg.inv(np.asarray(frame_pose, np.float64))
+        vehicle = world @ vehicle_from_world[:3, :3].T + vehicle_from_world[:3, 3]
     features = range_image[rows, cols, 1:3].astype(np.float64)
     return np.concatenate([vehicle, features], axis=-1).astype(np.float32)

@@ -2,7 +2,8 @@
 
 A `WaymoSegment` reads a segment's `lidar_calibration`, `lidar_box` and `lidar_hkp` files whole
 (they are small) and only the key columns of its `lidar` file; `frames()` then decodes the range
-images frame by frame in timestamp order, reading each Parquet row group once.
+images frame by frame in timestamp order (`RangeImageRows`). With `ego_motion_correction`, the TOP
+lidar's points are also corrected with its per-pixel poses (`lidar_pose`, `vehicle_pose`).
 
 Boxes and keypoints are joined on (`key.frame_timestamp_micros`, `key.laser_object_id`).
 Keypoints of an object without a box in that frame are dropped and counted, keypoint types outside
@@ -14,23 +15,26 @@ naming the file.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 
 from voxelkp_jax.data import waymo_v2_files as files
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, FrameRecord
 from voxelkp_jax.data.waymo_range_image import beam_inclinations, range_image_to_points
+from voxelkp_jax.data.waymo_v2_range_rows import RangeImageRows
 from voxelkp_jax.data.waymo_v2_files import WaymoFileError, list_segments, missing_files
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, SLOT_OF_WAYMO_TYPE, VIS_OCCLUDED, VIS_VISIBLE
 
-__all__ = ["ALL_LASERS", "LASER_NAMES", "SegmentCounts", "SegmentLabels", "WaymoFileError",
-           "WaymoSegment", "list_segments", "missing_files", "read_labels"]
+__all__ = ["ALL_LASERS", "LASER_NAMES", "TOP", "SegmentCounts", "SegmentLabels", "WaymoFileError",
+           "WaymoSegment", "list_segments", "missing_files", "read_calibration", "read_labels",
+           "read_vehicle_poses"]
 
 LASER_NAMES = {1: "TOP", 2: "FRONT", 3: "SIDE_LEFT", 4: "SIDE_RIGHT", 5: "REAR"}
 ALL_LASERS = tuple(LASER_NAMES)
+TOP = 1
 
 # Waymo `Label.Type`: 1 vehicle, 2 pedestrian, 3 sign, 4 cyclist; 0 (unknown) and others are OTHER.
 CLASS_OF_BOX_TYPE = {1: VEHICLE, 2: HUMAN, 3: SIGN, 4: HUMAN}
@@ -179,6 +183,18 @@ def read_calibration(path: Path, segment: str,
     return calibration
 
 
+def read_vehicle_poses(path: Path, segment: str) -> dict[int, np.ndarray]:
+    """timestamp -> [4, 4] world-from-vehicle pose, from a `vehicle_pose` file."""
+    table = files.read_component(path, "vehicle_pose", segment)
+    timestamps = files.numbers(table, files.KEY_TIMESTAMP, np.int64, path)
+    lengths = files.list_lengths(table, files.VEHICLE_POSE, path)
+    if np.any(lengths != 16):
+        raise WaymoFileError(f"{path}: {files.VEHICLE_POSE!r} must hold 16 numbers per row (a "
+                             "row-major 4x4 transform)")
+    poses = files.flat_list(table, files.VEHICLE_POSE, np.float64, path).reshape(-1, 4, 4)
+    return dict(zip(timestamps.tolist(), poses))
+
+
 class WaymoSegment:
     """One Waymo v2 segment: calibration and labels in memory, range images decoded per frame.
 
@@ -186,13 +202,18 @@ class WaymoSegment:
       root, split, segment: the files are `{root}/{split}/{component}/{segment}.parquet`.
       lasers: Waymo laser names to decode (1 TOP, 2 FRONT, 3 SIDE_LEFT, 4 SIDE_RIGHT, 5 REAR).
       returns: range image returns to decode, (1,) or (1, 2).
+      ego_motion_correction: move the TOP lidar's points to the vehicle frame of the frame timestamp
+        with its per-pixel poses, as Waymo's own decoder does; needs the `lidar_pose` and
+        `vehicle_pose` components too. The other lasers have no per-pixel poses.
     Attributes:
       timestamps: [F] int64 sorted timestamps of the frames in the `lidar` file.
+      labels: `SegmentLabels` of the whole segment.
       counts: `SegmentCounts`, accumulated over every `frames()` pass.
     """
 
     def __init__(self, root: str | Path, split: str, segment: str,
-                 lasers: Sequence[int] = ALL_LASERS, returns: Sequence[int] = (1,)):
+                 lasers: Sequence[int] = ALL_LASERS, returns: Sequence[int] = (1,),
+                 ego_motion_correction: bool = False):
         self.segment = segment
         self.lasers = tuple(int(laser) for laser in lasers)
         self.returns = tuple(int(r) for r in returns)
@@ -201,52 +222,36 @@ class WaymoSegment:
             if not chosen or len(set(chosen)) != len(chosen) or not set(chosen) <= set(allowed):
                 raise ValueError(f"{name} {list(chosen)} must be distinct values of "
                                  f"{list(allowed)}")
-        absent = missing_files(root, split, segment)
+        self.ego_motion_correction = bool(ego_motion_correction) and TOP in self.lasers
+        components = files.COMPONENTS + (
+            files.EGO_MOTION_COMPONENTS if self.ego_motion_correction else ())
+        absent = missing_files(root, split, segment, components)
         if absent:
             raise WaymoFileError(f"segment {segment!r} lacks the files {[str(p) for p in absent]}; "
-                                 f"download those components (all of {list(files.COMPONENTS)})")
-        self.paths = {c: files.component_path(root, split, c, segment) for c in files.COMPONENTS}
+                                 f"download those components (all of {list(components)})")
+        self.paths = {c: files.component_path(root, split, c, segment) for c in components}
         self._calibration = read_calibration(self.paths["lidar_calibration"], segment, self.lasers)
         self.labels = read_labels(self.paths["lidar_box"], self.paths["lidar_hkp"], segment)
         self.counts = SegmentCounts(
             keypoint_objects_without_box=self.labels.keypoint_objects_without_box,
             keypoint_labels_of_other_types=self.labels.keypoint_labels_of_other_types)
-        self._index_lidar()
-
-    def _index_lidar(self) -> None:
-        """Finds the row of every chosen laser in every frame, reading the key columns only."""
-        path = self.paths["lidar"]
-        self._value_columns = [c for r in self.returns for c in files.range_image_columns(r)]
-        key_columns = list(files.COMPONENT_COLUMNS["lidar"])
-        self._lidar = files.open_parquet(path, "lidar", key_columns + self._value_columns)
-        keys = self._lidar.read(columns=key_columns)
-        files.check_segment_column(keys, path, self.segment)
-        timestamps = files.numbers(keys, files.KEY_TIMESTAMP, np.int64, path)
-        laser_names = files.numbers(keys, files.KEY_LASER, np.int64, path)
-        metadata = self._lidar.metadata
-        self._row_group_starts = np.cumsum(
-            [0] + [metadata.row_group(i).num_rows for i in range(metadata.num_row_groups)])
-        self.timestamps = np.unique(timestamps)
-
-        rows_of_key = {}
-        for row, key in enumerate(zip(timestamps.tolist(), laser_names.tolist())):
-            rows_of_key.setdefault(key, []).append(row)
-        self._rows_of_frame = {}
-        for frame_ts in self.timestamps.tolist():
-            for laser in self.lasers:
-                found = rows_of_key.get((frame_ts, laser), [])
-                if len(found) != 1:
-                    raise WaymoFileError(f"{path}: {len(found)} rows for laser {laser} "
-                                         f"({LASER_NAMES[laser]}) at timestamp {frame_ts}, "
-                                         "expected 1; choose other lasers or download it again")
-            self._rows_of_frame[frame_ts] = [rows_of_key[frame_ts, laser][0]
-                                             for laser in self.lasers]
-
+        self._lidar = RangeImageRows(self.paths["lidar"], "lidar", segment, self.lasers,
+                                     self.returns)
+        self.timestamps = self._lidar.timestamps
         orphans = np.setdiff1d(self.labels.timestamps, self.timestamps)
         if len(orphans):
             raise WaymoFileError(f"{self.paths['lidar_box']}: boxes at {len(orphans)} timestamps "
-                                 f"that {path} lacks (first {int(orphans[0])}); the files come "
-                                 "from different versions of the segment, download them again")
+                                 f"that {self.paths['lidar']} lacks (first {int(orphans[0])}); the "
+                                 "files come from different versions of the segment, download "
+                                 "them again")
+        if self.ego_motion_correction:
+            self._pixel_poses = RangeImageRows(self.paths["lidar_pose"], "lidar_pose", segment,
+                                               (TOP,), (1,))
+            self._frame_poses = read_vehicle_poses(self.paths["vehicle_pose"], segment)
+            absent = sorted(set(self.timestamps.tolist()) - self._frame_poses.keys())
+            if absent:
+                raise WaymoFileError(f"{self.paths['vehicle_pose']}: no pose at {len(absent)} "
+                                     f"lidar timestamps (first {absent[0]}); download it again")
 
     @property
     def keypoint_timestamps(self) -> np.ndarray:
@@ -263,54 +268,31 @@ class WaymoSegment:
         """
         wanted = (self.keypoint_timestamps if keypoint_frames_only else self.timestamps).tolist()
         self.counts.frames_without_keypoints_skipped += len(self.timestamps) - len(wanted)
-        # Each row group is read once and freed after the last frame that needs it.
-        groups_of_frame = {ts: {self._row_group(row) for row in self._rows_of_frame[ts]}
-                           for ts in wanted}
-        frames_left = {}
-        for groups in groups_of_frame.values():
-            for group in groups:
-                frames_left[group] = frames_left.get(group, 0) + 1
-        cache = {}
-        for frame_ts, groups in groups_of_frame.items():
-            for group in groups - cache.keys():
-                cache[group] = self._lidar.read_row_group(group, columns=self._value_columns)
-            rows = zip(self.lasers, self._rows_of_frame[frame_ts])
-            points = np.concatenate([self._decode(cache, frame_ts, laser, row, r)
-                                     for laser, row in rows for r in self.returns])
-            for group in groups:
-                frames_left[group] -= 1
-                if not frames_left[group]:
-                    del cache[group]
+        pixel_poses = (self._pixel_poses.images(wanted) if self.ego_motion_correction
+                       else itertools.repeat({}))
+        for frame_ts, images, poses in zip(wanted, self._lidar.images(wanted), pixel_poses):
+            points = np.concatenate([
+                self._decode(frame_ts, laser, images[laser, r], poses.get((laser, 1)))
+                for laser in self.lasers for r in self.returns])
             yield self._record(frame_ts, points)
 
-    def _row_group(self, row: int) -> int:
-        return int(np.searchsorted(self._row_group_starts, row, side="right") - 1)
-
-    def _decode(self, cache: dict[int, pa.Table], frame_ts: int, laser: int, row: int,
-                return_index: int) -> np.ndarray:
-        """[N, 5] float32 points of one laser's return in one frame."""
-        group = self._row_group(row)
-        local = row - int(self._row_group_starts[group])
-        values_column, shape_column = files.range_image_columns(return_index)
-        values = cache[group].column(values_column)[local].values
-        shape = cache[group].column(shape_column)[local].as_py()
-        where = (f"{self.paths['lidar']}: laser {laser} ({LASER_NAMES[laser]}) at timestamp "
-                 f"{frame_ts}")
-        if values is None or shape is None:
-            raise WaymoFileError(f"{where}: {values_column!r} or {shape_column!r} is null; decode "
-                                 "return 1 only, or download the file again")
-        if len(shape) != 3 or shape[2] < 3 or int(np.prod(shape)) != len(values):
-            raise WaymoFileError(f"{where}: {len(values)} range image values do not fit the shape "
-                                 f"{shape} (expected [H, W, >= 3])")
-        image = np.asarray(values.to_numpy(zero_copy_only=False), np.float32).reshape(shape)
+    def _decode(self, frame_ts: int, laser: int, image: np.ndarray,
+                pixel_pose: np.ndarray | None) -> np.ndarray:
+        """[N, 5] float32 points of one range image of `laser`."""
         calibration = self._calibration[laser]
         try:
-            inclinations = beam_inclinations(shape[0], calibration.inclination_min,
+            inclinations = beam_inclinations(image.shape[0], calibration.inclination_min,
                                              calibration.inclination_max,
                                              calibration.inclination_values)
         except ValueError as e:
             raise WaymoFileError(f"{self.paths['lidar_calibration']}: laser {laser}: {e}") from e
-        return range_image_to_points(image, calibration.extrinsic, inclinations)
+        frame_pose = None if pixel_pose is None else self._frame_poses[frame_ts]
+        try:
+            return range_image_to_points(image, calibration.extrinsic, inclinations, pixel_pose,
+                                         frame_pose)
+        except ValueError as e:
+            raise WaymoFileError(f"{self.paths['lidar']}: laser {laser} at timestamp {frame_ts}: "
+                                 f"{e}") from e
 
     def _record(self, frame_ts: int, points: np.ndarray) -> FrameRecord:
         labels = self.labels

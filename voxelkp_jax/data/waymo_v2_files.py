@@ -23,9 +23,12 @@ KEY_LASER = "key.laser_name"
 KEY_OBJECT = "key.laser_object_id"
 
 
-def range_image_columns(return_index: int) -> tuple[str, str]:
-    """The (values, shape) columns of range image return 1 or 2 in the `lidar` component."""
-    prefix = f"[LiDARComponent].range_image_return{return_index}"
+RANGE_IMAGE_COMPONENTS = {"lidar": "[LiDARComponent]", "lidar_pose": "[LiDARPoseComponent]"}
+
+
+def range_image_columns(component: str, return_index: int) -> tuple[str, str]:
+    """The (values, shape) columns of range image return 1 or 2 of `lidar` or `lidar_pose`."""
+    prefix = f"{RANGE_IMAGE_COMPONENTS[component]}.range_image_return{return_index}"
     return f"{prefix}.values", f"{prefix}.shape"
 
 
@@ -43,15 +46,21 @@ HKP_TYPE = f"{_HKP}.type"
 HKP_LOCATION = tuple(f"{_HKP}.keypoint_3d.location_m.{axis}" for axis in "xyz")
 HKP_OCCLUDED = f"{_HKP}.keypoint_3d.visibility.is_occluded"
 
-# The columns read from each component (the `lidar` range image columns come on top, per return).
+VEHICLE_POSE = "[VehiclePoseComponent].world_from_vehicle.transform"
+
+# The columns read from each component (range image columns come on top, per return).
 COMPONENT_COLUMNS = {
     "lidar": (KEY_SEGMENT, KEY_TIMESTAMP, KEY_LASER),
     "lidar_calibration": (KEY_SEGMENT, KEY_LASER, CALIB_EXTRINSIC, CALIB_INCLINATION_MIN,
                           CALIB_INCLINATION_MAX, CALIB_INCLINATION_VALUES),
     "lidar_box": (KEY_SEGMENT, KEY_TIMESTAMP, KEY_OBJECT, *BOX_COLUMNS, BOX_TYPE),
     "lidar_hkp": (KEY_SEGMENT, KEY_TIMESTAMP, KEY_OBJECT, HKP_TYPE, *HKP_LOCATION, HKP_OCCLUDED),
+    "lidar_pose": (KEY_SEGMENT, KEY_TIMESTAMP, KEY_LASER),
+    "vehicle_pose": (KEY_SEGMENT, KEY_TIMESTAMP, VEHICLE_POSE),
 }
-COMPONENTS = tuple(COMPONENT_COLUMNS)
+COMPONENTS = ("lidar", "lidar_calibration", "lidar_box", "lidar_hkp")
+# Needed only for the TOP lidar's ego-motion correction.
+EGO_MOTION_COMPONENTS = ("lidar_pose", "vehicle_pose")
 
 
 class WaymoFileError(FrameFileError):
@@ -79,9 +88,10 @@ def list_segments(root: str | Path, split: str) -> list[str]:
     return segments
 
 
-def missing_files(root: str | Path, split: str, segment: str) -> list[Path]:
-    """The component files of a segment that do not exist."""
-    paths = (component_path(root, split, c, segment) for c in COMPONENTS)
+def missing_files(root: str | Path, split: str, segment: str,
+                  components: Sequence[str] = COMPONENTS) -> list[Path]:
+    """The files of a segment's `components` that do not exist."""
+    paths = (component_path(root, split, c, segment) for c in components)
     return [path for path in paths if not path.is_file()]
 
 
