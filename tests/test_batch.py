@@ -1,3 +1,4 @@
+import chex
 import jax
 import numpy as np
 import pytest
@@ -74,6 +75,15 @@ def test_points_over_capacity_are_counted_and_batcher_compiles_once(batcher):
 
 def test_sparse_voxels_layout_is_frame_major(batcher):
     batch = batcher(_frames(3), np.random.default_rng(2))
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def valid_voxels(b):
+        return b.sparse_voxels().mask.sum()
+
+    other = batcher(_frames(6)[3:], np.random.default_rng(2))
+    assert int(valid_voxels(batch)) == batch.voxel_mask.sum()
+    assert int(valid_voxels(other)) == other.voxel_mask.sum()
     voxels = batch.sparse_voxels()
     assert voxels.batch_size == 3 and voxels.capacity == 3 * 256
     rows = np.asarray(voxels.coords)[np.asarray(voxels.mask)]

@@ -8,9 +8,9 @@ from tiny_scenes import make_scene
 
 from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.box_geometry import points_in_boxes
-from voxelkp_jax.data.frame import HUMAN
+from voxelkp_jax.data.frame import HUMAN, write_dataset
 from voxelkp_jax.data.gt_database import build_gt_database
-from voxelkp_jax.data.pipeline import InputIterator
+from voxelkp_jax.data.pipeline import InputIterator, OnTheFlyFrames
 from voxelkp_jax.data.training_transform import training_transform
 
 POINT_RANGE = (-10.0, -10.0, -1.0, 10.0, 10.0, 3.0)
@@ -156,3 +156,22 @@ def test_training_transform_keeps_labelled_humans_and_is_seeded():
         assert points_in_boxes(out.points[:, :3], out.boxes).any(axis=0).all()
     np.testing.assert_array_equal(transform(frame, np.random.default_rng(6)).points,
                                   transform(frame, np.random.default_rng(6)).points)
+
+
+def test_dataset_and_on_the_fly_sources_with_parallel_frame_workers(tmp_path):
+    dataset = write_dataset(tmp_path / "ds", FRAMES[:6])
+    transform = training_transform(POINT_RANGE)
+    runs = []
+    for workers in (1, 3):
+        with InputIterator(dataset, _positions, batch_size=3, seed=1, transform=transform,
+                           frame_workers=workers, num_epochs=1) as it:
+            runs.append(list(it))
+    assert len(runs[0]) == 2
+    for a, b in zip(*runs):
+        assert _same(a, b)
+    generated = OnTheFlyFrames(lambda seed: make_scene(seed), 4, first_seed=20)
+    assert generated[1].frame_id == "scene21"
+    with pytest.raises(IndexError):
+        generated[4]
+    with InputIterator(generated, _positions, batch_size=2, seed=0, shuffle=False) as it:
+        np.testing.assert_array_equal(next(it)[2][0], make_scene(20).points)

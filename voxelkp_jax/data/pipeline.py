@@ -15,6 +15,7 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol
 
 import numpy as np
@@ -35,6 +36,27 @@ class FrameSource(Protocol):
 
 
 Collate = Callable[[Sequence[FrameRecord], np.random.Generator, np.ndarray], Any]
+
+
+class OnTheFlyFrames:
+    """A source whose frame i is `make_frame(first_seed + i)`, made when read.
+
+    For example `OnTheFlyFrames(synthetic.generate_frame, 100_000)` trains on generated frames without
+    writing them; give validation a disjoint `first_seed`.
+    """
+
+    def __init__(self, make_frame: Callable[[int], FrameRecord], length: int, first_seed: int = 0):
+        if length < 1:
+            raise ValueError(f"an on-the-fly source needs at least one frame, got length {length}")
+        self.make_frame, self.length, self.first_seed = make_frame, length, first_seed
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int) -> FrameRecord:
+        if not 0 <= i < self.length:
+            raise IndexError(f"frame {i} of an on-the-fly source of {self.length}")
+        return self.make_frame(self.first_seed + i)
 
 
 class _End:
@@ -61,22 +83,25 @@ class InputIterator:
         `jax.process_count()`).
       num_epochs: stop after this many epochs; None runs forever.
       prefetch: batches computed ahead by the background thread (at least 1).
+      frame_workers: threads that read and transform a batch's frames in parallel (NumPy releases the
+        interpreter lock in its large operations); 1 reads them one after another.
     Use as a context manager, or call `close()`, to stop the thread.
     """
 
     def __init__(self, source: FrameSource, collate: Collate, *, batch_size: int, seed: int,
                  transform: Transform | None = None, indices: Sequence[int] | None = None,
                  shuffle: bool = True, process_index: int = 0, process_count: int = 1,
-                 num_epochs: int | None = None, prefetch: int = 2):
+                 num_epochs: int | None = None, prefetch: int = 2, frame_workers: int = 1):
         if not 0 <= process_index < process_count:
             raise ValueError(f"process_index {process_index} must lie in [0, process_count "
                              f"{process_count})")
-        if batch_size < 1 or prefetch < 1:
-            raise ValueError(f"batch_size ({batch_size}) and prefetch ({prefetch}) must be at least 1")
+        if min(batch_size, prefetch, frame_workers) < 1:
+            raise ValueError(f"batch_size ({batch_size}), prefetch ({prefetch}) and frame_workers "
+                             f"({frame_workers}) must be at least 1")
         self.source, self.collate, self.transform = source, collate, transform
         self.batch_size, self.seed, self.shuffle = batch_size, seed, shuffle
         self.process_index, self.process_count = process_index, process_count
-        self.num_epochs, self.prefetch = num_epochs, prefetch
+        self.num_epochs, self.prefetch, self.frame_workers = num_epochs, prefetch, frame_workers
         self.indices = np.arange(len(source)) if indices is None else np.asarray(indices, np.int64)
         self.frames_per_process = len(self.indices) // process_count
         self.batches_per_epoch = self.frames_per_process // batch_size
@@ -118,12 +143,18 @@ class InputIterator:
     def make_batch(self, epoch: int, index: int):
         """Builds batch `index` of `epoch` (what the worker thread runs)."""
         positions = self.epoch_order(epoch)[index * self.batch_size:(index + 1) * self.batch_size]
-        frames = []
-        for i in positions:
+
+        def read(i: int) -> FrameRecord:
             frame = self.source[int(i)]
             if self.transform is not None:
                 frame = self.transform(frame, np.random.default_rng([self.seed, epoch, _FRAME_STREAM, i]))
-            frames.append(frame)
+            return frame
+
+        if self.frame_workers == 1:
+            frames = [read(i) for i in positions]
+        else:
+            with ThreadPoolExecutor(self.frame_workers, thread_name_prefix="voxelkp-frames") as pool:
+                frames = list(pool.map(read, positions))
         rng = np.random.default_rng([self.seed, epoch, _BATCH_STREAM, self.process_index, index])
         return self.collate(frames, rng, positions)
 
