@@ -1,0 +1,149 @@
+"""subm_conv and sparse_conv against lax.conv_general_dilated on the zero-filled dense grid."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import lax
+
+from voxelkp_jax import sparse
+from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites
+
+SHAPE_3D, SHAPE_2D = (9, 10, 11), (12, 13)
+
+
+def _weight(seed, kernel, c_in, c_out):
+    return jax.random.normal(jax.random.key(seed), (*kernel, c_in, c_out)) / np.sqrt(np.prod(kernel))
+
+
+def _inputs(shape, seed=0, num_active=60, capacity=250, channels=3):
+    # batch 2, under half the capacity used, garbage in the padding rows
+    return random_voxels(seed, spatial_shape=shape, batch_size=2, num_active=num_active,
+                         capacity=capacity, channels=channels)
+
+
+SUBM_CASES = [
+    (SHAPE_3D, (3, 3, 3), 1), (SHAPE_3D, (5, 5, 5), 1), (SHAPE_3D, (3, 3, 3), 2),
+    (SHAPE_3D, (3, 5, 1), (1, 2, 1)), (SHAPE_2D, (3, 3), 1), (SHAPE_2D, (5, 5), 2),
+]
+
+
+@pytest.mark.parametrize("shape,kernel,dilation", SUBM_CASES)
+def test_subm_conv_matches_dense_conv_at_active_sites(shape, kernel, dilation):
+    x = _inputs(shape)
+    weight, bias = _weight(1, kernel, 3, 4), jnp.arange(4.0)
+    dil = sparse.neighbors.as_tuple(dilation, len(shape), "dilation")
+    out = sparse.subm_conv(x, weight, bias, dilation=dilation)
+    dense = dense_conv(x, x.features, weight, stride=(1,) * len(shape),
+                       padding=[k // 2 * d for k, d in zip(kernel, dil)], dilation=dil)
+    expected = np.where(x.mask[:, None], read_sites(dense, x.coords) + bias, 0)
+    np.testing.assert_allclose(out.features, expected, rtol=1e-5, atol=1e-5)
+    assert out.coords is x.coords and out.mask is x.mask
+
+
+def test_subm_conv_reuses_a_precomputed_neighbor_table():
+    x = _inputs(SHAPE_3D)
+    weight = _weight(2, (3, 3, 3), 3, 5)
+    table = sparse.neighbor_table(x, 3)
+    np.testing.assert_array_equal(sparse.subm_conv(x, weight, neighbors=table).features,
+                                  sparse.subm_conv(x, weight).features)
+
+
+SPARSE_CASES = [
+    (SHAPE_3D, (3, 3, 3), 2, 1, 1), (SHAPE_3D, (5, 5, 5), 2, 2, 1), (SHAPE_3D, (3, 3, 3), 1, 0, 1),
+    (SHAPE_3D, (2, 2, 2), 2, 0, 1), (SHAPE_3D, (3, 3, 3), 2, 1, 2), (SHAPE_3D, (3, 1, 3), (1, 2, 3), 1, 1),
+    ((4, 10, 11), (4, 1, 1), 1, 0, 1), (SHAPE_2D, (3, 3), 1, 1, 1), (SHAPE_2D, (3, 3), 2, 1, 1),
+]
+
+
+def _as3(v, n):
+    return sparse.neighbors.as_tuple(v, n, "arg")
+
+
+@pytest.mark.parametrize("shape,kernel,stride,padding,dilation", SPARSE_CASES)
+def test_sparse_conv_matches_dense_conv_and_its_active_set(shape, kernel, stride, padding, dilation):
+    x = _inputs(shape)
+    weight, bias = _weight(3, kernel, 3, 4), jnp.full((4,), 0.5)
+    geometry = dict(stride=_as3(stride, len(shape)), padding=_as3(padding, len(shape)),
+                    dilation=_as3(dilation, len(shape)))
+    dense = dense_conv(x, x.features, weight, **geometry)
+    every_site = 2 * int(np.prod(dense.shape[1:-1]))
+    out, overflow = sparse.sparse_conv(x, weight, **geometry, out_capacity=every_site, bias=bias)
+    assert out.spatial_shape == dense.shape[1:-1]
+    assert int(overflow) == 0
+
+    occupancy = dense_conv(x, jnp.ones((x.capacity, 1)), jnp.ones((*kernel, 1, 1)), **geometry)[..., 0]
+    expected_sites = np.argwhere(np.asarray(occupancy) > 0.5)        # row-major = sorted (b, z, y, x)
+    n = int(out.mask.sum())
+    assert not out.mask[n:].any(), "valid rows come first"
+    np.testing.assert_array_equal(out.coords[:n], expected_sites)
+    np.testing.assert_allclose(out.features[:n], read_sites(dense, out.coords[:n]) + bias,
+                               rtol=1e-5, atol=1e-5)
+    assert not out.features[n:].any() and not out.coords[n:].any()
+
+
+def test_height_collapse_puts_every_output_on_z_zero():
+    x = _inputs((8, 6, 7))
+    out, _ = sparse.sparse_conv(x, _weight(4, (8, 1, 1), 3, 2), stride=1, padding=0, out_capacity=200)
+    assert out.spatial_shape == (1, 6, 7)
+    assert not out.coords[:, 1].any()
+
+
+def test_sparse_conv_counts_overflow_and_keeps_the_first_sorted_sites():
+    x = _inputs(SHAPE_3D)
+    weight = _weight(5, (3, 3, 3), 3, 4)
+    full, _ = sparse.sparse_conv(x, weight, stride=2, padding=1, out_capacity=600)
+    n = int(full.mask.sum())
+    cut, overflow = sparse.sparse_conv(x, weight, stride=2, padding=1, out_capacity=n - 7)
+    assert int(overflow) == 7
+    np.testing.assert_array_equal(cut.coords, full.coords[:n - 7])
+    np.testing.assert_allclose(cut.features, full.features[:n - 7], rtol=1e-6)
+
+
+def _loss_pair(x, make_sparse, make_dense, out_rows):
+    cotangent = jax.random.normal(jax.random.key(9), (out_rows, 4))
+
+    def sparse_loss(features, weight):
+        out = make_sparse(x.replace(features=features), weight)
+        return jnp.sum(out.features * cotangent)
+
+    def dense_loss(features, weight):
+        out = make_sparse(x.replace(features=features), weight)   # only its (fixed) sites
+        values = read_sites(make_dense(features, weight), out.coords)
+        return jnp.sum(jnp.where(out.mask[:, None], values, 0) * cotangent)
+
+    return sparse_loss, dense_loss
+
+
+@pytest.mark.parametrize("kind", ["subm", "strided"])
+def test_gradients_match_the_dense_reference(kind):
+    x = _inputs(SHAPE_3D, num_active=50, capacity=160)
+    weight = _weight(6, (3, 3, 3), 3, 4)
+    if kind == "subm":
+        make_sparse = lambda v, w: sparse.subm_conv(v, w, dilation=2)
+        geometry = dict(stride=(1,) * 3, padding=(2,) * 3, dilation=(2,) * 3)
+        rows = x.capacity
+    else:
+        make_sparse = lambda v, w: sparse.sparse_conv(v, w, stride=2, padding=1, out_capacity=300)[0]
+        geometry = dict(stride=(2,) * 3, padding=(1,) * 3, dilation=(1,) * 3)
+        rows = 300
+    sparse_loss, dense_loss = _loss_pair(
+        x, make_sparse, lambda f, w: dense_conv(x, f, w, **geometry), rows)
+    got = jax.grad(sparse_loss, argnums=(0, 1))(x.features, weight)
+    want = jax.grad(dense_loss, argnums=(0, 1))(x.features, weight)
+    np.testing.assert_allclose(got[0] * x.mask[:, None], want[0], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(got[1], want[1], rtol=1e-4, atol=1e-4)
+
+
+def test_no_recompilation_when_the_number_of_valid_voxels_changes():
+    weight, down = _weight(7, (3, 3, 3), 3, 4), _weight(8, (3, 3, 3), 4, 2)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def network(x):
+        y = sparse.subm_conv(x, weight)
+        return sparse.sparse_conv(y, down, stride=2, padding=1, out_capacity=300)
+
+    for num_active in (10, 40, 70):
+        network(_inputs(SHAPE_3D, seed=num_active, num_active=num_active))

@@ -1,0 +1,86 @@
+"""Voxel keys: (b, z, y, x) order, sorting and binary search without int64.
+
+A coordinate row packs into two int32 keys, `hi` = linear index of (b, all axes but the last) and
+`lo` = the last axis, compared lexicographically. A single packed int32 would overflow on the Waymo grid
+(61 x 1504 x 1504) at 16 samples; the pair only when B * 61 * 1504 reaches 2^31 (23,000 samples),
+which `pack_keys` checks statically.
+Invalid rows get `INVALID_KEY` in both halves, so they sort after every valid row.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+INVALID_KEY = np.iinfo(np.int32).max
+
+
+def pack_hi(batch: jax.Array, leading: jax.Array, valid: jax.Array, spatial_shape: Sequence[int],
+            batch_size: int) -> jax.Array:
+    """High key of (batch, *leading): [...] int32, INVALID_KEY where not valid.
+
+    Args:
+      batch: [...] int32 batch index.
+      leading: [..., D - 1] int32 coordinates on all axes but the last, inside the grid where `valid`.
+      valid: [...] bool.
+    """
+    extent = int(np.prod(spatial_shape[:-1], dtype=np.int64))
+    if batch_size * extent >= INVALID_KEY:
+        raise ValueError(f"batch size {batch_size} x grid {tuple(spatial_shape)} is too large for "
+                         f"int32 voxel keys; split the batch")
+    hi = batch
+    for axis, size in enumerate(spatial_shape[:-1]):
+        hi = hi * size + leading[..., axis]
+    return jnp.where(valid, hi, INVALID_KEY).astype(jnp.int32)
+
+
+def pack_keys(batch: jax.Array, coords: jax.Array, valid: jax.Array, spatial_shape: Sequence[int],
+              batch_size: int) -> tuple[jax.Array, jax.Array]:
+    """Keys (hi, lo) of (batch, *coords) rows, coords [..., D]; [...] int32 each, INVALID_KEY where
+    not valid."""
+    return (pack_hi(batch, coords[..., :-1], valid, spatial_shape, batch_size),
+            jnp.where(valid, coords[..., -1], INVALID_KEY).astype(jnp.int32))
+
+
+def sort_by_keys(hi: jax.Array, lo: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Sorts [n] keys; returns (sorted hi, sorted lo, order) with `order` [n] int32 the source rows."""
+    return lax.sort((hi, lo, jnp.arange(hi.shape[0], dtype=jnp.int32)), num_keys=2)
+
+
+def lower_bound(sorted_hi: jax.Array, sorted_lo: jax.Array, hi: jax.Array, lo: jax.Array) -> jax.Array:
+    """Number of sorted keys [n] strictly less than each query (hi, lo) [...]; int32 in [0, n]."""
+    n = sorted_hi.shape[0]
+    levels = max(n.bit_length(), 1)
+
+    def halve(level, pos):
+        candidate = pos + (1 << (levels - 1 - level))
+        probe = jnp.minimum(candidate, n) - 1
+        probe_hi, probe_lo = sorted_hi[probe], sorted_lo[probe]
+        less = (probe_hi < hi) | ((probe_hi == hi) & (probe_lo < lo))
+        return jnp.where((candidate <= n) & less, candidate, pos)
+
+    return lax.fori_loop(0, levels, halve, jnp.zeros(hi.shape, jnp.int32))
+
+
+def unique_slots(sorted_hi: jax.Array, sorted_lo: jax.Array, capacity: int
+                 ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Assigns each sorted row the output row of its distinct key, keeping the first `capacity` keys.
+
+    Args:
+      sorted_hi, sorted_lo: [n] int32 keys in sorted order (invalid rows last).
+      capacity: number of output rows.
+    Returns:
+      slot: [n] int32 output row in [0, capacity), or `capacity` for invalid or dropped rows.
+      is_first: [n] bool, True on the first row of each kept key.
+      num_unique: int32 scalar, number of distinct valid keys (kept or not).
+    """
+    valid = sorted_hi != INVALID_KEY
+    differs = (sorted_hi != jnp.roll(sorted_hi, 1)) | (sorted_lo != jnp.roll(sorted_lo, 1))
+    is_new = valid & differs.at[0].set(True)
+    rank = jnp.cumsum(is_new, dtype=jnp.int32) - 1
+    kept = valid & (rank < capacity)
+    return jnp.where(kept, rank, capacity), is_new & kept, jnp.sum(is_new, dtype=jnp.int32)

@@ -1,0 +1,127 @@
+"""Kernel maps: for every output site and kernel tap, the input row it reads (no dense grid).
+
+The input's keys are sorted once. For each output site and each tap of the leading axes (z, y) one binary
+search finds the first input row at or after the window's start on the last axis (x); the kernel's
+x-window then spans at most `(k - 1) * d + 1` consecutive sorted rows, which are read and matched to
+taps. So a 3x3x3 table costs 9 searches per site, not 27, and a 1504 x 1504 x 61 grid costs no more
+than a small one. Taps are numbered row-major over the kernel axes (last fastest), matching
+`weight.reshape(K, C_in, C_out)`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from voxelkp_jax.sparse.keys import lower_bound, pack_hi, pack_keys, sort_by_keys, unique_slots
+from voxelkp_jax.sparse.tensor import SparseVoxels
+
+
+def as_tuple(value: int | Sequence[int], num_dims: int, name: str) -> tuple[int, ...]:
+    """Broadcasts an int to `num_dims` axes, or checks a per-axis sequence's length."""
+    values = (int(value),) * num_dims if np.ndim(value) == 0 else tuple(int(v) for v in value)
+    if len(values) != num_dims:
+        raise ValueError(f"{name} {value!r} must have {num_dims} entries, one per spatial axis")
+    return values
+
+
+def kernel_map(x: SparseVoxels, out_coords: jax.Array, out_mask: jax.Array, *,
+               kernel_size: Sequence[int], stride: Sequence[int], padding: Sequence[int],
+               dilation: Sequence[int]) -> jax.Array:
+    """Input row read by each output site and tap: input `h = q * stride - padding + r * dilation`.
+
+    Args:
+      x: input voxels, capacity `cap`.
+      out_coords: [M, 1 + D] int32 output sites (batch index first).
+      out_mask: [M] bool, valid output sites.
+      kernel_size, stride, padding, dilation: per-axis ints (D entries each).
+    Returns:
+      [M, K] int32, K = prod(kernel_size), row of `x` or `cap` where the input site is empty, outside
+      the grid, or the output site is invalid.
+    """
+    cap, dims = x.capacity, x.num_dims
+    kernel, stride, padding, dilation = (np.array(v) for v in (kernel_size, stride, padding, dilation))
+    sorted_hi, sorted_lo, order = sort_by_keys(
+        *pack_keys(x.coords[:, 0], x.coords[:, 1:], x.mask, x.spatial_shape, x.batch_size))
+
+    lead_taps = np.array(list(itertools.product(*(range(k) for k in kernel[:-1]))), np.int32)
+    lead_taps = lead_taps.reshape(-1, dims - 1)                                      # [P, D - 1]
+    lead = (out_coords[:, None, 1:dims] * stride[:-1] - padding[:-1]
+            + lead_taps * dilation[:-1])                                             # [M, P, D - 1]
+    inside = out_mask[:, None] & jnp.all((lead >= 0) & (lead < np.array(x.spatial_shape[:-1])), -1)
+    batch = jnp.broadcast_to(out_coords[:, None, 0], inside.shape)
+    query_hi = pack_hi(batch, lead, inside, x.spatial_shape, x.batch_size)          # [M, P]
+    window_start = out_coords[:, -1] * stride[-1] - padding[-1]                      # [M]
+    first = lower_bound(sorted_hi, sorted_lo, query_hi,
+                        jnp.clip(window_start, 0, x.spatial_shape[-1] - 1)[:, None])
+
+    width = (kernel[-1] - 1) * dilation[-1] + 1
+    window = jnp.minimum(first[..., None] + np.arange(width), cap - 1)              # [M, P, W]
+    same_row = inside[..., None] & (sorted_hi[window] == query_hi[..., None])
+    tap_x = window_start[:, None] + np.arange(kernel[-1]) * dilation[-1]            # [M, kx]
+    hit = same_row[..., None] & (sorted_lo[window][..., None] == tap_x[:, None, None, :])
+    row = jnp.max(jnp.where(hit, order[window][..., None], -1), axis=-2)             # [M, P, kx]
+    return jnp.where(row < 0, cap, row).reshape(out_coords.shape[0], -1)
+
+
+def neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int], dilation: int | Sequence[int] = 1
+                   ) -> jax.Array:
+    """Submanifold neighbours: [cap, K] int32, entry (q, r) = row at `q + (r - k // 2) * dilation`.
+
+    `cap` marks an empty neighbour (or an invalid row q). Compute once per stage and pass to every
+    `subm_conv` with this kernel and dilation.
+    """
+    kernel = as_tuple(kernel_size, x.num_dims, "kernel_size")
+    if any(k % 2 == 0 for k in kernel):
+        raise ValueError(f"submanifold kernels must be odd, got {kernel}")
+    dilation = as_tuple(dilation, x.num_dims, "dilation")
+    return kernel_map(x, x.coords, x.mask, kernel_size=kernel, stride=(1,) * x.num_dims,
+                      padding=tuple(k // 2 * d for k, d in zip(kernel, dilation)), dilation=dilation)
+
+
+def output_shape(spatial_shape, kernel_size, stride, padding, dilation) -> tuple[int, ...]:
+    """spconv's output extent per axis: `(in + 2p - d(k - 1) - 1) // s + 1`."""
+    shape = tuple((n + 2 * p - d * (k - 1) - 1) // s + 1
+                  for n, k, s, p, d in zip(spatial_shape, kernel_size, stride, padding, dilation))
+    if min(shape) < 1:
+        raise ValueError(f"kernel {kernel_size} stride {stride} padding {padding} dilation "
+                         f"{dilation} leaves no output on grid {tuple(spatial_shape)}")
+    return shape
+
+
+def strided_output_sites(x: SparseVoxels, *, kernel_size, stride, padding, dilation,
+                         out_shape: Sequence[int], out_capacity: int
+                         ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Active outputs of a regular sparse conv: sites `q` with an active `h = q*s - p + r*d`.
+
+    Per axis an input coordinate c reaches the outputs `(c + p) // s - j` for
+    `j < (k - 1) * d // s + 1` that satisfy the tap equation; their product over axes lists every
+    candidate, which is then sorted and de-duplicated.
+
+    Returns:
+      coords: [out_capacity, 1 + D] int32, sorted by (b, z, y, x), zero on padding rows.
+      mask: [out_capacity] bool.
+      overflow: int32 scalar, active output sites that did not fit `out_capacity`.
+    """
+    kernel, stride, padding, dilation = (np.array(v) for v in (kernel_size, stride, padding, dilation))
+    reach = (kernel - 1) * dilation // stride + 1
+    steps = np.array(list(itertools.product(*(range(j) for j in reach))), np.int32)  # [J, D]
+    shifted = x.coords[:, None, 1:] + padding                                       # [cap, 1, D]
+    q = shifted // stride - steps                                                    # [cap, J, D]
+    offset = shifted - q * stride
+    valid = x.mask[:, None] & jnp.all(
+        (q >= 0) & (q < np.array(out_shape)) & (offset % dilation == 0)
+        & (offset // dilation < kernel), axis=-1)
+    batch = jnp.broadcast_to(x.coords[:, None, 0], valid.shape)
+    sorted_hi, sorted_lo, order = sort_by_keys(
+        *(k.reshape(-1) for k in pack_keys(batch, q, valid, out_shape, x.batch_size)))
+    slot, is_first, num_unique = unique_slots(sorted_hi, sorted_lo, out_capacity)
+    rows = jnp.concatenate([batch[..., None], q], -1).reshape(-1, 1 + len(out_shape))[order]
+    coords = jnp.zeros((out_capacity, rows.shape[1]), jnp.int32).at[
+        jnp.where(is_first, slot, out_capacity)].set(rows, mode="drop")
+    mask = jnp.arange(out_capacity) < num_unique
+    return coords, mask, jnp.maximum(num_unique - out_capacity, 0)
