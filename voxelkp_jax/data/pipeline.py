@@ -7,7 +7,8 @@ sampling from `(seed, e, process, k)`. So a restored iterator yields exactly the
 uninterrupted one would have, whatever the prefetch thread had already computed.
 
 Process p of P takes the p-th of P equal slices of each epoch's order (the few frames left over are
-skipped that epoch, different ones each epoch), so every process runs the same number of steps.
+skipped that epoch; with shuffling, different ones each epoch), so every process runs the same number
+of steps. The last partial batch of an epoch is skipped too: batch shapes never change.
 """
 
 from __future__ import annotations
@@ -114,13 +115,13 @@ class InputIterator:
         self._thread: threading.Thread | None = None
         self._finished = False
 
-
     def state(self) -> dict[str, int]:
         """The position of the next batch `next()` returns: {"epoch": e, "index": k}."""
         return {"epoch": self._epoch, "index": self._index}
 
     def restore(self, state: dict[str, int]) -> None:
-        """Moves to a position from `state()`; the next batch is the one that came after it."""
+        """Moves to a position saved by `state()`: `next()` then returns the batch that was next when
+        it was saved. Prefetched batches are dropped."""
         try:
             epoch, index = int(state["epoch"]), int(state["index"])
         except (KeyError, TypeError, ValueError) as e:
@@ -161,7 +162,6 @@ class InputIterator:
     def _following(self, epoch: int, index: int) -> tuple[int, int]:
         return (epoch, index + 1) if index + 1 < self.batches_per_epoch else (epoch + 1, 0)
 
-
     def __iter__(self) -> "InputIterator":
         return self
 
@@ -189,7 +189,6 @@ class InputIterator:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
 
     def _start_worker(self) -> None:
         self._queue = queue.Queue(maxsize=self.prefetch)
