@@ -4,11 +4,11 @@
         [--matcher mean_error|box_iou] [--pem-penalty 0.25] [--iou-threshold 0.5]
         [--visibility-threshold T] [--pck-thresholds 0.05 0.1 0.2 0.3 0.4 0.5]
 
-`--gt` is a dataset folder (`index.json` and frame files); only human boxes are ground truth, and boxes
-without a visible keypoint only absorb predictions (never false negatives). `--pred` holds one JSON file per
-frame (`voxelkp_jax.metrics.predictions`); a frame without a file counts as a frame without predictions.
-Prints the per-part table (MPJPE, PEM, OKS AP, PCK) as Markdown; `--out DIR` writes it as `scores.md` and
-`scores.json`, `--json PATH` writes the JSON alone.
+`--gt` is a dataset folder (`index.json` and frame files); only human boxes are ground truth, and
+boxes without a visible keypoint only absorb predictions (never false negatives). `--pred` holds one
+JSON file per frame (`voxelkp_jax.metrics.predictions`); a frame without a file counts as a frame
+without predictions. Prints the per-part table (MPJPE, PEM, OKS AP, PCK) as Markdown; `--out DIR`
+writes it as `scores.md` and `scores.json`, `--json PATH` writes the JSON alone.
 """
 
 from __future__ import annotations
@@ -29,20 +29,23 @@ from voxelkp_jax.metrics import (DEFAULT_PCK_THRESHOLDS, MATCHERS, PEM_PENALTY, 
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--gt", required=True, help="dataset folder with the ground-truth frames")
-    parser.add_argument("--pred", required=True, help="folder of prediction JSON files, one per frame")
-    parser.add_argument("--out", default=None, help="write scores.md and scores.json into this folder")
+    parser.add_argument("--pred", required=True, help="folder of prediction JSON files")
+    parser.add_argument("--out", default=None, help="write scores.md and scores.json here")
     parser.add_argument("--json", default=None, help="write the JSON result to this file")
     parser.add_argument("--matcher", choices=MATCHERS, default="mean_error",
-                        help="mean_error: official PEM matcher (default); box_iou: 3D IoU Hungarian, the "
-                             "paper's protocol for MPJPE and OKS")
+                        help="mean_error: official PEM matcher (default); box_iou: 3D IoU "
+                             "Hungarian, the paper's protocol for MPJPE and OKS")
     parser.add_argument("--pem-penalty", type=float, default=PEM_PENALTY, help="PEM's C in metres")
-    parser.add_argument("--iou-threshold", type=float, default=0.5, help="IoU a box_iou match needs")
+    parser.add_argument("--iou-threshold", type=float, default=0.5,
+                        help="IoU a box_iou match needs")
     parser.add_argument("--visibility-threshold", type=float, default=None,
-                        help="recompute visibility codes from the files' visibility_score (2 where >= T)")
-    parser.add_argument("--pck-thresholds", type=float, nargs="+", default=list(DEFAULT_PCK_THRESHOLDS),
-                        help="PCK thresholds in metres")
+                        help="recompute visibility codes from the files' visibility_score "
+                             "(2 where >= T)")
+    parser.add_argument("--pck-thresholds", type=float, nargs="+",
+                        default=list(DEFAULT_PCK_THRESHOLDS), help="PCK thresholds in metres")
     return parser.parse_args(argv)
 
 
@@ -52,7 +55,9 @@ def ground_truth_poses(frame: FrameRecord) -> Poses:
     return Poses.create(frame.boxes[humans], frame.keypoints[humans], frame.visibility[humans])
 
 
-def predicted_poses(prediction: FramePrediction | None, visibility_threshold: float | None) -> Poses:
+def predicted_poses(prediction: FramePrediction | None,
+                    visibility_threshold: float | None) -> Poses:
+    """The frame's predicted humans; none for a frame without a prediction file."""
     if prediction is None:
         return Poses.empty(NUM_KEYPOINTS)
     if visibility_threshold is not None:
@@ -90,14 +95,15 @@ def format_markdown(result: dict, rows: list[dict]) -> str:
         f"Matcher: `{metrics['MATCHER']}`; {result['frames']} frames "
         f"({result['frames_without_predictions']} without predictions); "
         f"{metrics['COUNT/MATCHED']} matched, {metrics['COUNT/FALSE_NEGATIVES']} false negatives, "
-        f"{metrics['COUNT/FALSE_POSITIVES']} false positives. MPJPE, PEM in metres; PCK thresholds in "
+        f"{metrics['COUNT/FALSE_POSITIVES']} false positives. MPJPE, PEM and PCK thresholds in "
         "metres.",
         "",
         "| " + " | ".join(headings) + " |",
         "|" + "|".join(["---"] + ["---:"] * (len(headings) - 1)) + "|",
     ]
     for row in rows:
-        cells = [row["part"]] + ["n/a" if math.isnan(v) else f"{v:.4f}" for v in list(row.values())[1:]]
+        values = list(row.values())[1:]
+        cells = [row["part"]] + ["n/a" if math.isnan(v) else f"{v:.4f}" for v in values]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -117,13 +123,15 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     try:
         dataset = Dataset(args.gt)
-        predictions = read_prediction_dir(args.pred, NUM_KEYPOINTS, known_frame_ids=dataset.frame_ids)
+        predictions = read_prediction_dir(args.pred, NUM_KEYPOINTS,
+                                          known_frame_ids=dataset.frame_ids)
         if args.visibility_threshold is not None:
             lacking = [fid for fid, p in predictions.items() if p.visibility_score is None]
             if lacking:
-                raise PredictionFileError(f"--visibility-threshold needs visibility_score in every prediction "
-                                          f"file; frame {lacking[0]!r} has none")
-        metrics = KeypointMetrics(args.matcher, pem_penalty=args.pem_penalty, iou_threshold=args.iou_threshold,
+                raise PredictionFileError(f"--visibility-threshold needs visibility_score in every "
+                                          f"prediction file; frame {lacking[0]!r} has none")
+        metrics = KeypointMetrics(args.matcher, pem_penalty=args.pem_penalty,
+                                  iou_threshold=args.iou_threshold,
                                   pck_thresholds=args.pck_thresholds)
         result = score(dataset, predictions, metrics, args.visibility_threshold)
     except (FrameFileError, PredictionFileError) as e:

@@ -35,7 +35,8 @@ def test_frame_with_a_match_a_false_negative_and_a_false_positive():
     # 14 matched keypoints at 0.1 m, 14 missed and 14 false ones at C.
     assert result["PEM/ALL"] == pytest.approx((14 * 0.1 + 28 * C) / 42)
     assert result["PCK/ALL @ 0.20"] == 1.0 and result["PCK/ALL @ 0.05"] == 0.0
-    # Objects for OKS: the match and the false negative (OKS 0); the false positive has no ground truth.
+    # Objects for OKS: the match and the false negative (OKS 0); the false positive has no ground
+    # truth.
     precisions = (_oks_of_shift(0.1) > THRESHOLDS) / 2
     assert result["OKS/ALL AP"] == pytest.approx(precisions.mean())
     assert result["OKS/ALL P @ 0.50"] == pytest.approx(precisions[0])
@@ -83,8 +84,8 @@ def test_occluded_keypoints_count_in_mpjpe_but_not_as_pem_true_positives():
 
 
 def test_part_group_without_labels_falls_back_to_the_enlarged_box_as_upstream():
-    # The head is not labelled but the rest is: upstream scores the head group against the 3x box, and
-    # predicted head keypoints inside it score 1.
+    # The head is not labelled but the rest is: upstream scores the head group against the 3x box,
+    # and predicted head keypoints inside it score 1.
     metrics = KeypointMetrics()
     no_head = np.where(np.isin(np.arange(K), PART_GROUPS["HEAD"]), 0, 2)
     metrics.update(poses(human(5, 0, visibility=no_head)), poses(human(5, 0, offset=(0.1, 0, 0))))

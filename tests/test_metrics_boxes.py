@@ -10,9 +10,9 @@ DIAGONAL_BOX = np.array([0.0, 0.0, 0.0, 2.0, 0.2, 10.0, np.pi / 4])
 
 
 def test_shift_uses_the_official_heading_sign():
-    # With the usual convention (0.6, 0.6) lies on the box's long axis and (0.6, -0.6) outside. Upstream
-    # rotates points by +heading into the box frame, which mirrors that: the first is 0.8485 - 0.1 m
-    # outside across the width and the second is inside.
+    # With the usual convention (0.6, 0.6) lies on the box's long axis and (0.6, -0.6) outside.
+    # Upstream rotates points by +heading into the box frame, which mirrors that: the first is
+    # 0.8485 - 0.1 m outside across the width and the second is inside.
     points = np.array([[0.6, 0.6, 0.0], [0.6, -0.6, 0.0]])
     shift = box_displacement(points, DIAGONAL_BOX)
     np.testing.assert_allclose(np.linalg.norm(shift, axis=-1), [0.6 * np.sqrt(2) - 0.1, 0.0], atol=1e-12)
@@ -86,7 +86,8 @@ def test_iou_hand_worked_cases():
     turned = box[:, [0, 1, 2, 4, 3, 5, 6]] + [0, 0, 0, 0, 0, 0, np.pi / 2]
     other = np.array([[0.8, 0.1, 0.4, 1.2, 2.0, 1.0, -0.4]])
     np.testing.assert_allclose(iou_3d_matrix(box, other), iou_3d_matrix(turned, other), rtol=1e-9)
-    # Rotating a square by 45 degrees about its centre: the octagon of area 8 (sqrt(2) - 1) for side 2.
+    # Rotating a square by 45 degrees about its centre: the octagon of area 8 (sqrt(2) - 1) for
+    # side 2.
     diamond = base + [0, 0, 0, 0, 0, 0, np.pi / 4]
     inter = 8 * (np.sqrt(2) - 1) * 2
     np.testing.assert_allclose(iou_3d_matrix(base[None], diamond[None]), [[inter / (16 - inter)]], rtol=1e-9)

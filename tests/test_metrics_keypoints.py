@@ -21,9 +21,9 @@ def _keypoints():
 
 def test_pem_rules():
     cost, weight = pem_terms(*_keypoints(), GT_VIS, PR_VIS, penalty=C)
-    # k0 both visible, clipped at C; k1 prediction missing; k2 ground truth occluded; k3 ground truth
-    # missing; k4 prediction occluded: all C. k5 both occluded and k6 both missing: left out. k7 both
-    # visible: its error.
+    # k0 both visible, clipped at C; k1 prediction missing; k2 ground truth occluded; k3 ground
+    # truth missing; k4 prediction occluded: all C. k5 both occluded and k6 both missing: left out.
+    # k7 both visible: its error.
     np.testing.assert_allclose(cost, [[C, C, C, C, C, 0, 0, 0.05]])
     np.testing.assert_array_equal(weight, [[1, 1, 1, 1, 1, 0, 0, 1]])
     assert weighted_mean(cost, weight) == pytest.approx((5 * C + 0.05) / 6)

@@ -19,8 +19,8 @@ def test_close_prediction_matches_and_far_one_does_not():
     assert _pairs(mean_error_matcher(gt, pr)) == [(1, 0)]
     paired = pair_objects(gt, pr, mean_error_matcher(gt, pr))
     assert (paired.num_matched, paired.num_false_negatives, paired.num_false_positives) == (1, 1, 1)
-    # Rows: the match, then the false negative with an all-zero prediction, then the false positive with
-    # an all-zero ground truth.
+    # Rows: the match, then the false negative with an all-zero prediction, then the false positive
+    # with an all-zero ground truth.
     np.testing.assert_array_equal(paired.gt.boxes[0], gt.boxes[1])
     np.testing.assert_array_equal(paired.gt.boxes[1], gt.boxes[0])
     assert not paired.pr.visibility[1].any() and not paired.gt.visibility[2].any()
@@ -35,7 +35,8 @@ def test_prediction_without_visible_keypoint_is_never_a_false_positive():
 
 
 def test_ground_truth_without_visible_keypoints_absorbs_predictions_in_stage_1():
-    # Occluded-only ground truth: it is not a false negative, and the prediction inside it is dropped.
+    # Occluded-only ground truth: it is not a false negative, and the prediction inside it is
+    # dropped.
     gt = poses(human(0, 0, visibility=1))
     pr = poses(human(0, 0))
     assert _pairs(mean_error_matcher(gt, pr)) == [(0, 0)]
@@ -44,8 +45,8 @@ def test_ground_truth_without_visible_keypoints_absorbs_predictions_in_stage_1()
 
 
 def test_prediction_near_visible_ground_truth_is_not_absorbed_by_an_overlapping_invisible_box():
-    # A big invisible box covers the visible human. Its prediction has 14 keypoints inside the big box, but
-    # it lies near the visible human's keypoints, so stage 1 must leave it to stage 2.
+    # A big invisible box covers the visible human. Its prediction has 14 keypoints inside the big
+    # box, but it lies near the visible human's keypoints, so stage 1 must leave it to stage 2.
     big = np.array([0.0, 0.0, 0.9, 4.0, 4.0, 3.0, 0.0])
     gt = Poses.create(np.stack([big, human(0, 0)[0]]), np.stack([np.zeros((K, 3)), human(0, 0)[1]]),
                       np.stack([np.zeros(K), np.full(K, 2)]))
@@ -56,9 +57,9 @@ def test_prediction_near_visible_ground_truth_is_not_absorbed_by_an_overlapping_
 
 
 def test_candidates_use_the_official_heading_sign():
-    # A thin box at 45 degrees; the human's keypoints sit at (0.6, -0.6) from its centre: inside with
-    # upstream's sign, 0.75 m outside with the usual one, and only the box decides candidacy (no visible
-    # predicted keypoint is within C of the box otherwise).
+    # A thin box at 45 degrees; the human's keypoints sit at (0.6, -0.6) from its centre: inside
+    # with upstream's sign, 0.75 m outside with the usual one, and only the box decides candidacy
+    # (no visible predicted keypoint is within C of the box otherwise).
     box = np.array([0.0, 0.0, 0.9, 2.0, 0.2, 1.8, np.pi / 4])
     keypoints = np.tile([0.6, -0.6, 0.9], (K, 1)) + PATTERN * 0.01
     gt = Poses.create(box[None], keypoints[None], np.full((1, K), 2))

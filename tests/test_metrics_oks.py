@@ -77,8 +77,9 @@ def test_nothing_predicted_for_labelled_ground_truth_scores_zero():
 
 
 def test_fallback_uses_the_3x_box_axis_aligned_and_all_keypoints():
-    # No labelled keypoint: distances to the box enlarged 3x (1.5 x 1.5 x 6 around the centre), averaged
-    # over all keypoints; the box heading is ignored (upstream builds the enlarged box without it).
+    # No labelled keypoint: distances to the box enlarged 3x (1.5 x 1.5 x 6 around the centre),
+    # averaged over all keypoints; the box heading is ignored (upstream builds the enlarged box
+    # without it).
     pr = np.array([[[0.7, 0.0, 1.0], [1.75, 0.0, 1.0]]])  # inside; 1.0 m beyond the +x face
     scales = np.array([0.1, 0.2])
     s = scales * 0.5 ** (1 / 3)

@@ -43,8 +43,9 @@ def tiny(tmp_path):
     gt = {"a": [human(0, 0), human(4, 0)], "b": [human(0, 3)], "c": [human(1, 1)]}
     write_dataset(tmp_path / "gt", [_frame(fid, h, vehicle=fid == "a") for fid, h in gt.items()])
     (tmp_path / "pred").mkdir()
-    pr = {"a": _write_prediction(tmp_path / "pred", "a", [human(0, 0, offset=(0.04, 0, 0))]),
-          "b": _write_prediction(tmp_path / "pred", "b", [human(0, 3, offset=(0, 0.12, 0)), human(-6, 0)])}
+    folder = tmp_path / "pred"
+    pr = {"a": _write_prediction(folder, "a", [human(0, 0, offset=(0.04, 0, 0))]),
+          "b": _write_prediction(folder, "b", [human(0, 3, offset=(0, 0.12, 0)), human(-6, 0)])}
     expected = KeypointMetrics()
     for fid, humans in gt.items():
         stored = poses(*humans)  # as the frame files hold it: float32
@@ -73,8 +74,8 @@ def test_box_iou_matcher_and_visibility_threshold(tiny, capsys):
     tmp_path, _ = tiny
     result = score.main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--matcher", "box_iou",
                          "--visibility-threshold", "0.95", "--json", str(tmp_path / "s.json")])
-    # Every visibility score is below 0.95: nothing predicted visible, so no false positive and PEM only
-    # counts missed ground-truth keypoints.
+    # Every visibility score is below 0.95: nothing predicted visible, so no false positive and PEM
+    # only counts missed ground-truth keypoints.
     assert result["metrics"]["MATCHER"] == "box_iou"
     assert result["metrics"]["COUNT/FALSE_POSITIVES"] == 0
     assert result["metrics"]["PEM/ALL"] == pytest.approx(0.25)
@@ -99,6 +100,7 @@ def test_bad_prediction_folders_name_the_file(tiny):
 def test_runs_as_a_module(tiny):
     tmp_path, expected = tiny
     out = subprocess.run([sys.executable, "-m", "experiments.score", "--gt", str(tmp_path / "gt"),
-                          "--pred", str(tmp_path / "pred")], cwd=ROOT, capture_output=True, text=True, check=True)
+                          "--pred", str(tmp_path / "pred")], cwd=ROOT, capture_output=True,
+                          text=True, check=True)
     assert f"| ALL | {expected['MPJPE/ALL']:.4f} |" in out.stdout
     assert "scoring" in out.stderr  # the progress bar

@@ -1,14 +1,15 @@
 """`KeypointMetrics`: official Waymo keypoint metrics accumulated over frames, per part group.
 
-Per frame: match (official mean-error matcher or 3D-box-IoU Hungarian), pair (`pair_objects`), then add
-up the terms. At the end every metric is a micro average over all keypoints (MPJPE, PEM, PCK) or objects
-(OKS) of all frames. Keys follow upstream's naming: `MPJPE/ALL`, `PEM/HEAD`, `OKS/ALL AP`,
-`OKS/ALL P @ 0.50`, `PCK/ALL @ 0.20` (PCK thresholds are absolute, in metres), plus `COUNT/...` keys and
-`MATCHER`, the name of the matcher that produced them.
+Per frame: match (official mean-error matcher or 3D-box-IoU Hungarian), pair (`pair_objects`), then
+add up the terms. At the end every metric is a micro average over all keypoints (MPJPE, PEM, PCK) or
+objects (OKS) of all frames. Keys follow upstream's naming: `MPJPE/ALL`, `PEM/HEAD`, `OKS/ALL AP`,
+`OKS/ALL P @ 0.50`, `PCK/ALL @ 0.20` (PCK thresholds are absolute, in metres), plus `COUNT/...` keys
+and `MATCHER`, the name of the matcher that produced them.
 
 Two deliberate departures from upstream's Keras means, both documented in the README: an empty
-denominator gives NaN, not 0; and "AP" is the mean over thresholds of the precisions over all objects,
-where upstream averages per `update_state` call (the same when all objects arrive in one call).
+denominator gives NaN, not 0; and "AP" is the mean over thresholds of the precisions over all
+objects, where upstream averages per `update_state` call (the same when all objects arrive in one
+call).
 """
 
 from collections.abc import Mapping, Sequence
@@ -16,8 +17,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from voxelkp_jax import keypoints as keypoint_defaults
-from voxelkp_jax.metrics.keypoints import (DEFAULT_OKS_THRESHOLDS, DEFAULT_PCK_THRESHOLDS, PEM_PENALTY,
-                                           mpjpe_terms, object_keypoint_similarity, pck_terms, pem_terms)
+from voxelkp_jax.metrics.keypoints import (
+    DEFAULT_OKS_THRESHOLDS, DEFAULT_PCK_THRESHOLDS, PEM_PENALTY, mpjpe_terms,
+    object_keypoint_similarity, pck_terms, pem_terms)
 from voxelkp_jax.metrics.matching import MATCHERS, PairedPoses, Poses, match, pair_objects
 
 
@@ -43,7 +45,8 @@ class KeypointMetrics:
             raise ValueError(f"unknown matcher {matcher!r}; use one of {MATCHERS}")
         self.matcher = matcher
         self.oks_scales = np.asarray(oks_scales, np.float64)
-        self.part_groups = {name: np.asarray(slots, np.int64) for name, slots in part_groups.items()}
+        self.part_groups = {name: np.asarray(slots, np.int64)
+                            for name, slots in part_groups.items()}
         for name, slots in self.part_groups.items():
             if slots.size == 0 or slots.min() < 0 or slots.max() >= len(self.oks_scales):
                 raise ValueError(f"part group {name!r} {slots.tolist()} must name slots of the "
@@ -53,8 +56,8 @@ class KeypointMetrics:
         self.oks_thresholds = tuple(float(t) for t in oks_thresholds)
         self.pck_thresholds = tuple(float(t) for t in pck_thresholds)
         groups = len(self.part_groups)
-        self._sums = {name: np.zeros(groups) for name in ("mpjpe", "mpjpe_weight", "pem", "pem_weight",
-                                                          "pck_weight", "oks_objects")}
+        sums = ("mpjpe", "mpjpe_weight", "pem", "pem_weight", "pck_weight", "oks_objects")
+        self._sums = {name: np.zeros(groups) for name in sums}
         self._pck_hits = np.zeros((groups, len(self.pck_thresholds)))
         self._oks_above = np.zeros((groups, len(self.oks_thresholds)))
         self._counts = {"FRAMES": 0, "MATCHED": 0, "FALSE_NEGATIVES": 0, "FALSE_POSITIVES": 0}
@@ -64,11 +67,17 @@ class KeypointMetrics:
         return len(self.oks_scales)
 
     def update(self, gt: Poses, pr: Poses) -> PairedPoses:
-        """Adds one frame; returns its paired objects (matches, false negatives, false positives)."""
+        """Adds one frame; returns its paired objects (matches, false negatives, false positives).
+
+        Args:
+          gt: the frame's ground-truth humans (all of them: those without a visible keypoint only
+            absorb predictions).
+          pr: the frame's predicted humans; `Poses.empty(K)` for a frame without predictions.
+        """
         for name, poses in (("ground truth", gt), ("predictions", pr)):
             if len(poses) and poses.num_keypoints != self.num_keypoints:
-                raise ValueError(f"{name} have {poses.num_keypoints} keypoints per object, the metrics "
-                                 f"were set up for {self.num_keypoints}")
+                raise ValueError(f"{name} have {poses.num_keypoints} keypoints per object, the "
+                                 f"metrics were set up for {self.num_keypoints}")
         matching = match(gt, pr, self.matcher, self.pem_penalty, self.iou_threshold)
         pairs = pair_objects(gt, pr, matching)
         self._counts["FRAMES"] += 1
@@ -91,20 +100,25 @@ class KeypointMetrics:
         hits, weight = pck_terms(*args, thresholds=self.pck_thresholds)
         self._pck_hits[g] += np.sum(hits * weight, axis=(1, 2))
         self._sums["pck_weight"][g] += np.sum(weight)
-        # Only rows with real ground truth count as objects for OKS (upstream weighs padded boxes 0).
+        # Only rows with real ground truth count as objects for OKS (upstream gives
+        # padded boxes weight 0).
         has_gt = pairs.has_gt
         oks = object_keypoint_similarity(*(a[has_gt] for a in args), pairs.gt.boxes[has_gt],
                                          self.oks_scales[slots])
         self._oks_above[g] += np.sum(oks[None] > np.asarray(self.oks_thresholds)[:, None], axis=1)
         self._sums["oks_objects"][g] += len(oks)
 
-    def result(self) -> dict[str, float | str]:
-        """All metrics so far: `MPJPE/G`, `PEM/G` (metres), `OKS/G AP`, `OKS/G P @ t`, `PCK/G @ t` for every
-        part group G, `COUNT/...` integers and `MATCHER`. Metrics with nothing to average are NaN."""
+    def result(self) -> dict[str, float | int | str]:
+        """All metrics so far, keyed as upstream names them.
+
+        For every part group G: `MPJPE/G`, `PEM/G` (metres), `OKS/G AP`, `OKS/G P @ t`, `PCK/G @ t`;
+        then `COUNT/FRAMES`, `COUNT/MATCHED`, `COUNT/FALSE_NEGATIVES`, `COUNT/FALSE_POSITIVES` and
+        `MATCHER`. A metric with nothing to average is NaN.
+        """
         def ratio(numerator, denominator):
             return float(numerator / denominator) if denominator > 0 else float("nan")
 
-        result: dict[str, float | str] = {"MATCHER": self.matcher}
+        result: dict[str, float | int | str] = {"MATCHER": self.matcher}
         for g, name in enumerate(self.part_groups):
             result[f"MPJPE/{name}"] = ratio(self._sums["mpjpe"][g], self._sums["mpjpe_weight"][g])
             result[f"PEM/{name}"] = ratio(self._sums["pem"][g], self._sums["pem_weight"][g])

@@ -1,8 +1,8 @@
-"""Exact IoU of rotated 3D boxes: the BEV rectangles are clipped against each other (convex polygons,
-Sutherland-Hodgman), the overlap area times the z overlap is the intersection volume.
+"""Exact IoU of rotated 3D boxes: the BEV rectangles are clipped against each other (convex
+polygons, Sutherland-Hodgman), the overlap area times the z overlap is the intersection volume.
 
-Boxes are `(cx, cy, cz, l, w, h, heading)`, heading rotating +x onto the box's forward direction. IoU does
-not depend on the heading sign convention as long as both boxes use the same one.
+Boxes are `(cx, cy, cz, l, w, h, heading)`, heading rotating +x onto the box's forward direction.
+IoU does not depend on the heading sign convention as long as both boxes use the same one.
 """
 
 import numpy as np
@@ -17,7 +17,8 @@ def bev_corners(box) -> np.ndarray:
 
 
 def _clip_polygon(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
-    """The part of convex polygon `subject [S, 2]` inside convex counter-clockwise polygon `clip [C, 2]`."""
+    """The part of convex polygon `subject [S, 2]` inside the convex counter-clockwise polygon
+    `clip [C, 2]`."""
     output = subject
     for a, b in zip(clip, np.roll(clip, -1, axis=0)):
         if len(output) == 0:
@@ -58,7 +59,8 @@ def intersection_volume(box_a, box_b) -> float:
 def _check_boxes(name: str, boxes) -> np.ndarray:
     boxes = np.asarray(boxes, np.float64)
     if boxes.ndim != 2 or boxes.shape[1] != 7:
-        raise ValueError(f"{name} must be [N, 7] (cx, cy, cz, l, w, h, heading), got {list(boxes.shape)}")
+        raise ValueError(f"{name} must be [N, 7] (cx, cy, cz, l, w, h, heading), "
+                         f"got {list(boxes.shape)}")
     if not np.isfinite(boxes).all() or np.any(boxes[:, 3:6] <= 0):
         raise ValueError(f"{name} must be finite with positive sizes")
     return boxes

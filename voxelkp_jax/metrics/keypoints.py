@@ -1,4 +1,4 @@
-"""Per-object and per-keypoint scores of paired ground truth and predictions (official Waymo semantics).
+"""Per-object and per-keypoint scores of paired ground truth and predictions (official Waymo rules).
 
 Every function takes already paired objects: row i of the ground truth goes with row i of the
 predictions (see `matching.pair_objects`). Any number of keypoints K and 2D or 3D locations work.
@@ -24,8 +24,8 @@ def _check_pairs(gt_keypoints, pr_keypoints, gt_visibility, pr_visibility):
     if gt_keypoints.ndim != 3 or gt_keypoints.shape[-1] not in (2, 3):
         raise ValueError(f"keypoints must be [P, K, 2 or 3], got shape {list(gt_keypoints.shape)}")
     if pr_keypoints.shape != gt_keypoints.shape:
-        raise ValueError(f"paired keypoints differ in shape: ground truth {list(gt_keypoints.shape)}, "
-                         f"prediction {list(pr_keypoints.shape)}")
+        raise ValueError(f"paired keypoints differ in shape: ground truth "
+                         f"{list(gt_keypoints.shape)}, prediction {list(pr_keypoints.shape)}")
     for name, vis in (("ground-truth", gt_visibility), ("predicted", pr_visibility)):
         if vis.shape != gt_keypoints.shape[:2]:
             raise ValueError(f"{name} visibility has shape {list(vis.shape)}, expected "
@@ -35,8 +35,8 @@ def _check_pairs(gt_keypoints, pr_keypoints, gt_visibility, pr_visibility):
 
 def position_errors(gt_keypoints, pr_keypoints) -> np.ndarray:
     """L2 distance of each keypoint pair: [P, K, D] x 2 -> [P, K] float64."""
-    return np.linalg.norm(np.asarray(gt_keypoints, np.float64) - np.asarray(pr_keypoints, np.float64),
-                          axis=-1)
+    difference = np.asarray(gt_keypoints, np.float64) - np.asarray(pr_keypoints, np.float64)
+    return np.linalg.norm(difference, axis=-1)
 
 
 def mpjpe_terms(gt_keypoints, pr_keypoints, gt_visibility, pr_visibility):
@@ -50,11 +50,13 @@ def mpjpe_terms(gt_keypoints, pr_keypoints, gt_visibility, pr_visibility):
     return position_errors(gt_keypoints, pr_keypoints), weight
 
 
-def pem_terms(gt_keypoints, pr_keypoints, gt_visibility, pr_visibility, penalty: float = PEM_PENALTY):
-    """PEM per keypoint, [P, K] costs and [P, K] weights (the 2023 pose-estimation challenge metric).
+def pem_terms(gt_keypoints, pr_keypoints, gt_visibility, pr_visibility,
+              penalty: float = PEM_PENALTY):
+    """PEM per keypoint, [P, K] costs and [P, K] weights (the 2023 pose-estimation challenge).
 
-    Both visible: `min(error, penalty)`; only one of them visible (an occluded or missing partner counts as
-    not visible): `penalty`; neither visible: weight 0, left out of numerator and denominator.
+    Both visible: `min(error, penalty)`; only one of them visible (an occluded or missing partner
+    counts as not visible): `penalty`; neither visible: weight 0, left out of numerator and
+    denominator.
     """
     gt_keypoints, pr_keypoints, gt_visibility, pr_visibility = _check_pairs(
         gt_keypoints, pr_keypoints, gt_visibility, pr_visibility)
@@ -68,7 +70,7 @@ def pem_terms(gt_keypoints, pr_keypoints, gt_visibility, pr_visibility, penalty:
 
 def pck_terms(gt_keypoints, pr_keypoints, gt_visibility, pr_visibility,
               thresholds=DEFAULT_PCK_THRESHOLDS):
-    """Percentage of correct keypoints: [T, P, K] hits (error <= threshold in metres) and [P, K] weights.
+    """Percentage of correct keypoints: [T, P, K] hits (error <= threshold, metres), [P, K] weights.
 
     Weights are the MPJPE ones (labelled on both sides); the comparison is `<=` as upstream's.
     """
@@ -81,17 +83,18 @@ def object_keypoint_similarity(gt_keypoints, pr_keypoints, gt_visibility, pr_vis
                                scales) -> np.ndarray:
     """OKS of each paired object, [P] float64 in [0, 1].
 
-    `sum_k w_k exp(-d_k^2 / (2 (s_k S)^2)) / sum_k w_k` with `w = (gt_vis > 0)(pr_vis > 0)`, S the object
-    scale of the ground-truth box and s the per-keypoint scales; a pair whose weights are all zero scores 0.
-    If the ground truth has no labelled keypoint the prediction is compared with the box instead: the mean
-    over all K keypoints of the same term with d = the shift into the ground-truth box enlarged 3x,
-    axis-aligned (upstream builds that box without its heading).
+    `sum_k w_k exp(-d_k^2 / (2 (s_k S)^2)) / sum_k w_k` with `w = (gt_vis > 0)(pr_vis > 0)`, S the
+    object scale of the ground-truth box and s the per-keypoint scales; a pair whose weights are all
+    zero scores 0. If the ground truth has no labelled keypoint the prediction is compared with the
+    box instead: the mean over all K keypoints of the same term with d = the shift into the
+    ground-truth box enlarged 3x, axis-aligned (upstream builds that box without its heading).
 
     Args:
       gt_keypoints, pr_keypoints: [P, K, D] float, D = 2 or 3.
       gt_visibility, pr_visibility: [P, K] int codes.
       gt_boxes: [P, 2D] or [P, 2D + 1] ground-truth boxes (see `boxes`).
-      scales: [K] per-keypoint scales (`voxelkp_jax.keypoints.OKS_SCALES` for the 14 laser keypoints).
+      scales: [K] per-keypoint scales (`voxelkp_jax.keypoints.OKS_SCALES` for the 14 laser
+      keypoints).
     """
     gt_keypoints, pr_keypoints, gt_visibility, pr_visibility = _check_pairs(
         gt_keypoints, pr_keypoints, gt_visibility, pr_visibility)
@@ -99,9 +102,11 @@ def object_keypoint_similarity(gt_keypoints, pr_keypoints, gt_visibility, pr_vis
     gt_boxes = np.asarray(gt_boxes, np.float64)
     scales = np.asarray(scales, np.float64)
     if gt_boxes.shape[:1] != (num,) or gt_boxes.ndim != 2:
-        raise ValueError(f"gt_boxes must be [{num}, {2 * dims} or {2 * dims + 1}], got {list(gt_boxes.shape)}")
+        raise ValueError(f"gt_boxes must be [{num}, {2 * dims} or {2 * dims + 1}], "
+                         f"got {list(gt_boxes.shape)}")
     if scales.shape != (num_keypoints,):
-        raise ValueError(f"scales must be [{num_keypoints}] (one per keypoint), got {list(scales.shape)}")
+        raise ValueError(f"scales must be [{num_keypoints}] (one per keypoint), "
+                         f"got {list(scales.shape)}")
     keypoint_scale = scales[None, :] * object_scale(gt_boxes[:, :2 * dims])[:, None]
     labelled = (gt_visibility > 0).any(axis=-1)
     enlarged = np.concatenate([gt_boxes[:, :dims], 3 * gt_boxes[:, dims:2 * dims]], axis=-1)

@@ -2,12 +2,13 @@
 
 Two matchers return every assigned (gt, prediction) pair:
 - `mean_error_matcher`: the official Waymo two-stage matcher of the PEM metric (default).
-- `box_iou_matcher`: Hungarian on rotated 3D box IoU >= 0.5, the protocol of the VoxelKP paper's MPJPE
-  and OKS numbers (and of the Waymo challenge's C++ matcher).
-`pair_objects` then turns a matching into aligned rows the way upstream reorders them: matched ground
-truth with visible keypoints, false negatives padded with an empty prediction, false positives padded with
-an empty ground truth. Pairs with ground truth that has no visible keypoint are dropped (neither true nor
-false positive), and so are unmatched predictions without a visible keypoint.
+- `box_iou_matcher`: Hungarian on rotated 3D box IoU >= 0.5, the protocol of the VoxelKP paper's
+  MPJPE and OKS numbers (and of the Waymo challenge's C++ matcher).
+`pair_objects` then turns a matching into aligned rows the way upstream reorders them: matched
+ground truth with visible keypoints, false negatives padded with an empty prediction, false
+positives padded with an empty ground truth. Pairs with ground truth that has no visible keypoint
+are dropped (neither true nor false positive), and so are unmatched predictions without a visible
+keypoint.
 """
 
 import dataclasses
@@ -52,7 +53,8 @@ class Poses:
         if keypoints.ndim != 3 or keypoints.shape[0] != m or keypoints.shape[2] != 3:
             raise ValueError(f"keypoints must be [{m}, K, 3], got {list(keypoints.shape)}")
         if visibility.shape != keypoints.shape[:2]:
-            raise ValueError(f"visibility must be {list(keypoints.shape[:2])}, got {list(visibility.shape)}")
+            raise ValueError(f"visibility must be {list(keypoints.shape[:2])}, "
+                             f"got {list(visibility.shape)}")
         if not (np.isfinite(boxes).all() and np.isfinite(keypoints).all()):
             raise ValueError("boxes and keypoints must be finite (no NaN or infinity)")
         if not np.isin(visibility, (0, 1, 2)).all():
@@ -61,7 +63,8 @@ class Poses:
 
     @classmethod
     def empty(cls, num_keypoints: int) -> "Poses":
-        return cls(np.zeros((0, 7)), np.zeros((0, num_keypoints, 3)), np.zeros((0, num_keypoints), np.int8))
+        return cls(np.zeros((0, 7)), np.zeros((0, num_keypoints, 3)),
+                   np.zeros((0, num_keypoints), np.int8))
 
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
@@ -106,25 +109,27 @@ def _check_frame(gt: Poses, pr: Poses) -> None:
 
 
 def _hungarian(score: np.ndarray, maximize: bool, keep) -> Matching:
-    """scipy's assignment on the full [G, P] matrix (upstream's call, so ties break the same way), then
-    only the pairs whose score satisfies `keep`."""
+    """scipy's assignment on the full [G, P] matrix (upstream's call, so ties break the same way),
+    then only the pairs whose score satisfies `keep`."""
     rows, cols = linear_sum_assignment(score, maximize=maximize)
     kept = keep(score[rows, cols])
     return Matching.from_pairs(rows[kept], cols[kept])
 
 
 def keypoint_box_distance(gt_boxes: np.ndarray, pr: Poses) -> np.ndarray:
-    """Distance of every visible predicted keypoint to every box: [G, M, K], infinity where not visible."""
+    """Distance of every visible predicted keypoint to every box: [G, M, K], infinity where the
+    keypoint is not visible."""
     num_boxes, num_objects, num_keypoints = len(gt_boxes), len(pr), pr.num_keypoints
-    locations = np.broadcast_to(pr.keypoints.reshape(1, -1, 3), (num_boxes, num_objects * num_keypoints, 3))
+    locations = np.broadcast_to(pr.keypoints.reshape(1, -1, 3),
+                                (num_boxes, num_objects * num_keypoints, 3))
     distance = np.linalg.norm(box_displacement(locations, gt_boxes), axis=-1)
     distance = distance.reshape(num_boxes, num_objects, num_keypoints)
     return np.where((pr.visibility == VIS_VISIBLE)[None], distance, np.inf)
 
 
 def _absorbable_by_invisible_gt(gt: Poses, pr: Poses, max_distance: float) -> np.ndarray:
-    """[G, M]: gt has no visible keypoint, and no visible predicted keypoint lies within `max_distance`
-    of the same visible keypoint of any ground truth."""
+    """[G, M]: gt has no visible keypoint, and no visible predicted keypoint lies within
+    `max_distance` of the same visible keypoint of any ground truth."""
     both_visible = (gt.visibility == VIS_VISIBLE)[:, None] & (pr.visibility == VIS_VISIBLE)[None]
     near = np.linalg.norm(gt.keypoints[:, None] - pr.keypoints[None], axis=-1) < max_distance
     near_visible_gt = (both_visible & near).any(axis=2).any(axis=0)
@@ -134,16 +139,17 @@ def _absorbable_by_invisible_gt(gt: Poses, pr: Poses, max_distance: float) -> np
 def mean_error_matcher(gt: Poses, pr: Poses, penalty: float = PEM_PENALTY) -> Matching:
     """The official Waymo matcher of the PEM metric, for one frame.
 
-    A (gt, prediction) pair is a candidate when some visible predicted keypoint lies within `penalty`
-    (<=) of the gt box (the shift into the box, official heading sign).
-    Stage 1: predictions not near any visible gt keypoint are assigned (Hungarian, maximising the number
-    of their visible keypoints inside the box) to gt boxes without a visible keypoint; pairs with at least
-    one keypoint inside are kept and their rows and columns leave the candidates.
+    A (gt, prediction) pair is a candidate when some visible predicted keypoint lies within
+    `penalty` (<=) of the gt box (the shift into the box, official heading sign).
+    Stage 1: predictions not near any visible gt keypoint are assigned (Hungarian, maximising the
+    number of their visible keypoints inside the box) to gt boxes without a visible keypoint; pairs
+    with at least one keypoint inside are kept and their rows and columns leave the candidates.
     Stage 2: Hungarian on the mean over all K keypoints of the per-keypoint PEM cost, clipped to
     `penalty`; non-candidates cost `penalty`; pairs with cost < `penalty` are kept.
 
     Returns:
-      All assigned pairs, stage 2 first; `pair_objects` drops those whose gt has no visible keypoint.
+      All assigned pairs, stage 2 first; `pair_objects` drops those whose gt has no visible
+      keypoint.
     """
     _check_frame(gt, pr)
     if len(gt) == 0 or len(pr) == 0:
@@ -156,18 +162,19 @@ def mean_error_matcher(gt: Poses, pr: Poses, penalty: float = PEM_PENALTY) -> Ma
     candidate[stage1.gt, :] = False
     candidate[:, stage1.pr] = False
 
-    gt_rows, pr_rows = (rows.reshape(-1) for rows in np.meshgrid(np.arange(len(gt)), np.arange(len(pr)),
-                                                                 indexing="ij"))
+    gt_rows, pr_rows = (rows.reshape(-1) for rows in
+                        np.meshgrid(np.arange(len(gt)), np.arange(len(pr)), indexing="ij"))
     cost, _ = pem_terms(gt.keypoints[gt_rows], pr.keypoints[pr_rows], gt.visibility[gt_rows],
                         pr.visibility[pr_rows], penalty)
     cost = cost.reshape(len(gt), len(pr), -1)
     mean_cost = np.where(candidate, np.clip(cost.mean(axis=2), 0, penalty), penalty)
     stage2 = _hungarian(mean_cost, maximize=False, keep=lambda c: c < penalty)
-    return Matching.from_pairs(np.concatenate([stage2.gt, stage1.gt]), np.concatenate([stage2.pr, stage1.pr]))
+    return Matching.from_pairs(np.concatenate([stage2.gt, stage1.gt]),
+                               np.concatenate([stage2.pr, stage1.pr]))
 
 
 def box_iou_matcher(gt: Poses, pr: Poses, iou_threshold: float = 0.5) -> Matching:
-    """Hungarian matching maximising the total rotated 3D IoU over pairs with IoU >= `iou_threshold`."""
+    """Hungarian matching maximising the total rotated 3D IoU of pairs with IoU >= threshold."""
     _check_frame(gt, pr)
     if len(gt) == 0 or len(pr) == 0:
         return Matching.from_pairs([], [])
@@ -209,9 +216,9 @@ class PairedPoses:
 def pair_objects(gt: Poses, pr: Poses, matching: Matching) -> PairedPoses:
     """Aligns a frame's ground truth and predictions for the metrics, as upstream's reorder does.
 
-    Matches whose gt has no visible keypoint are dropped. Unmatched gt with a visible keypoint are false
-    negatives; unmatched predictions with a visible keypoint are false positives. Everything else (gt
-    without visible keypoints, predictions without visible keypoints) is left out.
+    Matches whose gt has no visible keypoint are dropped. Unmatched gt with a visible keypoint are
+    false negatives; unmatched predictions with a visible keypoint are false positives. Everything
+    else (gt without visible keypoints, predictions without visible keypoints) is left out.
     """
     _check_frame(gt, pr)
     num_keypoints = gt.num_keypoints if len(gt) else pr.num_keypoints

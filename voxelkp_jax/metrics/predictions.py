@@ -29,7 +29,7 @@ VISIBILITY_THRESHOLD = 0.5
 
 
 class PredictionFileError(ValueError):
-    """A prediction file is missing, unreadable or malformed; the message names the file and the problem."""
+    """A prediction file is missing, unreadable or malformed; the message names file and problem."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,10 +56,11 @@ class FramePrediction:
         return int(self.boxes.shape[0])
 
     def with_visibility_threshold(self, threshold: float) -> "FramePrediction":
-        """A copy whose codes come from the visibility scores (2 where score >= threshold, else 0)."""
+        """A copy with codes from the visibility scores (2 where score >= threshold, else 0)."""
         if self.visibility_score is None:
             raise ValueError(f"frame {self.frame_id!r}: no visibility_score to threshold")
-        return dataclasses.replace(self, visibility=visibility_from_scores(self.visibility_score, threshold))
+        codes = visibility_from_scores(self.visibility_score, threshold)
+        return dataclasses.replace(self, visibility=codes)
 
 
 def visibility_from_scores(scores, threshold: float = VISIBILITY_THRESHOLD) -> np.ndarray:
@@ -68,7 +69,7 @@ def visibility_from_scores(scores, threshold: float = VISIBILITY_THRESHOLD) -> n
 
 
 def prediction_filename(frame_id: str) -> str:
-    """A file name for the frame's predictions; the reader goes by the id inside, not by the name."""
+    """A file name for the frame's predictions; the reader goes by the id inside, not the name."""
     return re.sub(r"[^A-Za-z0-9._-]", "_", frame_id) + ".json"
 
 
@@ -118,8 +119,9 @@ def _validated(where: str, raw: dict, num_keypoints: int) -> FramePrediction:
                            arrays["visibility"].astype(np.int8), score)
 
 
-def prediction_from_dict(raw, num_keypoints: int = NUM_KEYPOINTS, where: str = "prediction") -> FramePrediction:
-    """Validates a decoded prediction object; raises PredictionFileError naming `where` and the problem."""
+def prediction_from_dict(raw, num_keypoints: int = NUM_KEYPOINTS,
+                         where: str = "prediction") -> FramePrediction:
+    """Validates a decoded prediction object; raises PredictionFileError naming `where` and what."""
     return _validated(where, raw, num_keypoints)
 
 
@@ -139,7 +141,8 @@ def read_prediction_dir(directory: str | os.PathLike, num_keypoints: int = NUM_K
                         known_frame_ids=None) -> dict[str, FramePrediction]:
     """Reads every `*.json` file of a folder, keyed by frame id.
 
-    Duplicate frame ids are an error, and so is a frame id outside `known_frame_ids` when that is given.
+    Duplicate frame ids are an error, and so is a frame id outside `known_frame_ids` when that is
+    given.
     """
     directory = Path(directory)
     if not directory.is_dir():
@@ -149,7 +152,8 @@ def read_prediction_dir(directory: str | os.PathLike, num_keypoints: int = NUM_K
     for path in sorted(directory.glob("*.json")):
         prediction = read_prediction(path, num_keypoints)
         if known is not None and prediction.frame_id not in known:
-            raise PredictionFileError(f"{path}: frame id {prediction.frame_id!r} is not in the ground truth")
+            raise PredictionFileError(f"{path}: frame id {prediction.frame_id!r} is not in the "
+                                      "ground truth")
         if prediction.frame_id in predictions:
             raise PredictionFileError(f"{path}: frame id {prediction.frame_id!r} is also in "
                                       f"{source[prediction.frame_id]}; keep one file per frame")
@@ -161,12 +165,12 @@ def read_prediction_dir(directory: str | os.PathLike, num_keypoints: int = NUM_K
 def _finite_list(name: str, value) -> list:
     array = np.asarray(value, np.float64)
     if not np.isfinite(array).all():
-        raise ValueError(f"{name} holds NaN or infinite values; a prediction file cannot store them")
+        raise ValueError(f"{name} holds NaN or infinite values; a prediction file cannot hold them")
     return array.tolist()
 
 
 def write_prediction(path: str | os.PathLike, prediction: FramePrediction) -> None:
-    """Writes `prediction` to `path` as JSON, atomically; refuses anything the reader would reject."""
+    """Writes `prediction` to `path` as JSON, atomically; refuses what the reader would reject."""
     raw = {
         "frame_id": prediction.frame_id,
         "boxes": _finite_list("boxes", prediction.boxes),
@@ -176,6 +180,7 @@ def write_prediction(path: str | os.PathLike, prediction: FramePrediction) -> No
     }
     if prediction.visibility_score is not None:
         raw["visibility_score"] = _finite_list("visibility_score", prediction.visibility_score)
-    num_keypoints = int(np.shape(prediction.keypoints)[1]) if np.ndim(prediction.keypoints) == 3 else 0
+    shape = np.shape(prediction.keypoints)
+    num_keypoints = int(shape[1]) if len(shape) == 3 else 0
     prediction_from_dict(raw, num_keypoints, where=f"{path} (not written)")
     write_text_atomic(path, json.dumps(raw, allow_nan=False))
