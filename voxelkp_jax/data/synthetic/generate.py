@@ -45,6 +45,13 @@ def frame_id_of(seed: int) -> str:
     return f"synthetic-{seed}"
 
 
+def dataset_frame_seed(dataset_seed: int, index: int) -> int:
+    """The seed of frame `index` of the dataset made with `dataset_seed`: datasets never share frames."""
+    if not 0 <= index < 2 ** 32 or dataset_seed < 0:
+        raise ValueError(f"need dataset_seed >= 0 and 0 <= index < 2**32, got {dataset_seed}, {index}")
+    return dataset_seed * 2 ** 32 + index
+
+
 def generate_frame(seed: int, config: SyntheticConfig | None = None) -> FrameRecord:
     """A Waymo-like LiDAR frame with labelled humans and vehicles, the same for the same seed and config."""
     return generate_synthetic_frame(seed, config).record

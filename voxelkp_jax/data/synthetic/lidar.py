@@ -23,19 +23,21 @@ class LidarConfig:
 
     `beam_spacing_ratio` is the bottom beam gap over the top beam gap: beams are denser near the horizon.
     Range noise is Gaussian along the ray; a return is dropped with probability
-    `drop_base + drop_far * (range / max_range)^2`.
+    `drop_base + drop_far * (range / max_range)^2`. Returns from porous primitives (foliage) come
+    from an exponentially distributed depth (mean `foliage_depth`) inside the surface.
     """
 
     num_beams: int = 64
     num_azimuths: int = 2650
     max_inclination_deg: float = 2.4
     min_inclination_deg: float = -17.6
-    beam_spacing_ratio: float = 3.0
+    beam_spacing_ratio: float = 4.0
     max_range: float = 75.0
     position: tuple[float, float, float] = (1.43, 0.0, 2.184)
     range_noise: float = 0.02
     drop_base: float = 0.02
     drop_far: float = 0.08
+    foliage_depth: float = 0.3
 
     def __post_init__(self):
         if self.num_beams < 2 or self.num_azimuths < 1:
@@ -174,6 +176,8 @@ def scan(config: LidarConfig, prims: Primitives, ground: Ground | None,
     true_xyz = origin + hits.distance[keep, None] * dirs[keep]
     cos_inc = np.abs(np.sum(surface_normals(true_xyz, index, prims, ground) * dirs[keep], axis=-1))
     measured = hits.distance[keep] + rng.normal(0.0, config.range_noise, keep.size)
+    porous = prims.porosity[np.maximum(index, 0)] > 0
+    measured += np.where((index >= 0) & porous, rng.exponential(config.foliage_depth, keep.size), 0.0)
     xyz = origin + measured[:, None] * dirs[keep]
 
     on_prim = index >= 0

@@ -77,7 +77,7 @@ def _tilt(ground: Ground) -> np.ndarray:
 def build_street(config: SyntheticConfig, rng: np.random.Generator) -> Street:
     ground = Ground(0.0, *rng.uniform(-config.max_slope, config.max_slope, 2),
                     reflectivity=rng.uniform(0.06, 0.16))
-    half = rng.uniform(3.5, 9.0)
+    half = rng.uniform(4.0, 12.0)
     offset = rng.uniform(-0.4, 0.4) * (half - 1.8)
     street = Street(ground=ground, road=(-half - offset, half - offset),
                     sidewalk_width=tuple(rng.uniform(2.0, 5.0, 2)),
@@ -115,7 +115,7 @@ def _sidewalks(street: Street, rng) -> None:
 
 def _buildings(street: Street, rng) -> None:
     for sign, curb, width in _sides(street):
-        if rng.random() < 0.15:  # an open side: park, parking lot or field
+        if rng.random() < 0.3:  # an open side: park, parking lot or field
             continue
         x = -EXTENT
         while x < EXTENT:
@@ -123,7 +123,7 @@ def _buildings(street: Street, rng) -> None:
             if rng.random() < 0.3:
                 x += rng.uniform(2.0, 12.0)  # an alley or cross street
             depth, height = rng.uniform(8.0, 20.0), rng.uniform(3.5, 25.0)
-            front = curb + sign * (width + rng.uniform(0.0, 2.0))
+            front = curb + sign * (width + rng.exponential(8.0))
             xc, yc = x + length / 2, front + sign * depth / 2
             base = street.ground.z_at(xc, yc) - 1.5
             top = street.ground.z_at(xc, yc) + height

@@ -1,0 +1,83 @@
+"""How Waymo-like are the procedural frames? Points per human against distance, points, voxels and
+neighbours per frame, and generation time, next to the Waymo reference figures.
+
+    python -m experiments.synthetic_report --frames 20 --seed 0 [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.data.synthetic import SyntheticConfig, generate_synthetic_frame
+from voxelkp_jax.data.synthetic.faithfulness import (WAYMO, distance_table, falloff_exponent, human_rows,
+                                                     voxel_stats)
+
+
+def measure(frames: int, seed: int, config: SyntheticConfig) -> dict:
+    generated, seconds, per_frame = [], [], []
+    for i in range(frames):
+        start = time.perf_counter()
+        frame = generate_synthetic_frame(seed + i, config)
+        seconds.append(time.perf_counter() - start)
+        voxels, neighbours = voxel_stats(frame.record.points)
+        per_frame.append((frame.record.num_points, voxels, neighbours, frame.scan.num_pairs))
+        generated.append(frame)
+    rows = human_rows(generated, config.lidar.position[:2])
+    points, voxels, neighbours, pairs = np.array(per_frame, float).T
+    close = rows.distance < 6.5
+    summary = {
+        "frames": frames,
+        "labelled_humans": int(rows.points.size),
+        "points_per_human": float(rows.points.mean()),
+        "mean_human_distance_m": float(rows.distance.mean()),
+        "falloff_exponent": falloff_exponent(rows),
+        "points_per_frame": float(points.mean()),
+        "voxels_per_frame": float(voxels.mean()),
+        "active_neighbours": float(neighbours.mean()),
+        "close_humans_with_ankle_visible": float(rows.ankles_visible[close].mean()) if close.any() else None,
+        "seconds_per_frame": float(np.mean(seconds)),
+        "max_seconds_per_frame": float(np.max(seconds)),
+        "ray_primitive_pairs_per_frame": float(pairs.mean()),
+    }
+    return {"summary": summary, "by_distance": distance_table(rows), "waymo": WAYMO}
+
+
+def _print(result: dict) -> None:
+    cols = ("distance_m", "humans", "mean_points", "median_points", "min_lowest_return_m",
+            "visible_keypoints", "ankles_visible")
+    print("Labelled humans by distance (lowest return: height of a person's lowest return above the ground)")
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for row in result["by_distance"]:
+        print("| " + " | ".join(f"{row[c]:.2f}" if isinstance(row[c], float) else str(row[c]) for c in cols) + " |")
+    print()
+    print("| statistic | synthetic | Waymo |")
+    print("|---|---|---|")
+    for key, value in result["summary"].items():
+        ref = result["waymo"].get(key, "")
+        shown = f"{value:.3g}" if isinstance(value, float) else str(value)
+        print(f"| {key} | {shown} | {ref if ref == '' else f'{ref:g}'} |")
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=20, help="frames to generate (seeds seed..seed+frames-1)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", help="also write the result as JSON to this path")
+    args = parser.parse_args(argv)
+    if args.frames < 1:
+        parser.error("--frames must be at least 1")
+    result = measure(args.frames, args.seed, SyntheticConfig())
+    _print(result)
+    if args.json:
+        write_text_atomic(args.json, json.dumps(result, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    main()
