@@ -7,7 +7,8 @@ from voxelkp_jax.metrics import Poses
 K = 14
 C = 0.25
 # Keypoint offsets from the box centre, all inside a 0.6 x 0.6 x 1.8 box.
-PATTERN = np.stack([np.linspace(-0.2, 0.2, K), np.linspace(0.2, -0.2, K), np.linspace(-0.8, 0.8, K)], axis=1)
+PATTERN = np.stack(
+    [np.linspace(-0.2, 0.2, K), np.linspace(0.2, -0.2, K), np.linspace(-0.8, 0.8, K)], axis=1)
 
 
 def human(x, y, visibility=2, heading=0.0, offset=(0.0, 0.0, 0.0), size=(0.6, 0.6, 1.8)):

@@ -15,6 +15,10 @@ def _oks_of_shift(shift, slots=slice(None)):
     return np.mean(np.exp(-shift ** 2 / (2 * (OKS_SCALES[slots] * SCALE) ** 2)))
 
 
+def _counts(result):
+    return tuple(result[f"COUNT/{k}"] for k in ("MATCHED", "FALSE_NEGATIVES", "FALSE_POSITIVES"))
+
+
 def test_result_keys_follow_the_official_naming():
     result = KeypointMetrics().result()
     for group in PART_GROUPS:
@@ -22,15 +26,17 @@ def test_result_keys_follow_the_official_naming():
                     f"OKS/{group} P @ 0.95", f"PCK/{group} @ 0.20", f"PCK/{group} @ 0.05"):
             assert key in result, key
     assert result["MATCHER"] == "mean_error"
-    assert {"COUNT/FRAMES", "COUNT/MATCHED", "COUNT/FALSE_NEGATIVES", "COUNT/FALSE_POSITIVES"} <= set(result)
+    counts = ("FRAMES", "MATCHED", "FALSE_NEGATIVES", "FALSE_POSITIVES")
+    assert {f"COUNT/{name}" for name in counts} <= set(result)
     assert np.isnan(result["MPJPE/ALL"]) and np.isnan(result["OKS/ALL AP"])
 
 
 def test_frame_with_a_match_a_false_negative_and_a_false_positive():
     metrics = KeypointMetrics()
-    metrics.update(poses(human(0, 0), human(10, 0)), poses(human(0, 0, offset=(0.1, 0, 0)), human(-10, 0)))
+    metrics.update(poses(human(0, 0), human(10, 0)),
+                   poses(human(0, 0, offset=(0.1, 0, 0)), human(-10, 0)))
     result = metrics.result()
-    assert (result["COUNT/MATCHED"], result["COUNT/FALSE_NEGATIVES"], result["COUNT/FALSE_POSITIVES"]) == (1, 1, 1)
+    assert _counts(result) == (1, 1, 1)
     assert result["MPJPE/ALL"] == pytest.approx(0.1)
     # 14 matched keypoints at 0.1 m, 14 missed and 14 false ones at C.
     assert result["PEM/ALL"] == pytest.approx((14 * 0.1 + 28 * C) / 42)
@@ -91,7 +97,8 @@ def test_part_group_without_labels_falls_back_to_the_enlarged_box_as_upstream():
     metrics.update(poses(human(5, 0, visibility=no_head)), poses(human(5, 0, offset=(0.1, 0, 0))))
     assert metrics.result()["COUNT/MATCHED"] == 1
     assert metrics.result()["OKS/HEAD AP"] == 1.0
-    assert metrics.result()["OKS/ALL AP"] == pytest.approx(np.mean(_oks_of_shift(0.1, no_head > 0) > THRESHOLDS))
+    expected = np.mean(_oks_of_shift(0.1, no_head > 0) > THRESHOLDS)
+    assert metrics.result()["OKS/ALL AP"] == pytest.approx(expected)
 
 
 def test_the_matcher_is_chosen_by_argument_and_named_in_the_result():
@@ -100,15 +107,18 @@ def test_the_matcher_is_chosen_by_argument_and_named_in_the_result():
     by_error, by_box = KeypointMetrics("mean_error"), KeypointMetrics("box_iou")
     by_error.update(gt, pr)
     by_box.update(gt, pr)
-    assert by_error.result()["COUNT/MATCHED"] == 0 and by_error.result()["COUNT/FALSE_POSITIVES"] == 1
-    assert by_box.result()["MATCHER"] == "box_iou" and by_box.result()["MPJPE/ALL"] == pytest.approx(0.6)
+    assert _counts(by_error.result()) == (0, 1, 1)
+    assert by_box.result()["MATCHER"] == "box_iou"
+    assert by_box.result()["MPJPE/ALL"] == pytest.approx(0.6)
     with pytest.raises(ValueError, match="unknown matcher"):
         KeypointMetrics("nearest")
 
 
 def test_any_number_of_keypoints_and_custom_groups():
-    metrics = KeypointMetrics(part_groups={"A": (0, 1), "ALL": (0, 1, 2)}, oks_scales=np.full(3, 0.1))
-    gt = Poses.create(np.array([[0.0, 0, 0.9, 0.6, 0.6, 1.8, 0]]), np.zeros((1, 3, 3)), np.full((1, 3), 2))
+    metrics = KeypointMetrics(part_groups={"A": (0, 1), "ALL": (0, 1, 2)},
+                              oks_scales=np.full(3, 0.1))
+    gt = Poses.create(np.array([[0.0, 0, 0.9, 0.6, 0.6, 1.8, 0]]), np.zeros((1, 3, 3)),
+                      np.full((1, 3), 2))
     pr = Poses.create(gt.boxes, gt.keypoints + [0, 0, 0.1], gt.visibility)
     metrics.update(gt, pr)
     assert metrics.result()["MPJPE/A"] == pytest.approx(0.1)

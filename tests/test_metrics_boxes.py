@@ -1,4 +1,4 @@
-"""Box shift (official heading sign), object scale, and rotated 3D IoU against a Monte Carlo reference."""
+"""Box shift (official heading sign), object scale, rotated 3D IoU against Monte Carlo sampling."""
 
 import numpy as np
 import pytest
@@ -15,7 +15,8 @@ def test_shift_uses_the_official_heading_sign():
     # 0.8485 - 0.1 m outside across the width and the second is inside.
     points = np.array([[0.6, 0.6, 0.0], [0.6, -0.6, 0.0]])
     shift = box_displacement(points, DIAGONAL_BOX)
-    np.testing.assert_allclose(np.linalg.norm(shift, axis=-1), [0.6 * np.sqrt(2) - 0.1, 0.0], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(shift, axis=-1), [0.6 * np.sqrt(2) - 0.1, 0.0],
+                               atol=1e-12)
     np.testing.assert_allclose(box_displacement(points + shift, DIAGONAL_BOX), 0.0, atol=1e-12)
 
 
@@ -27,7 +28,8 @@ def test_shift_is_zero_inside_and_per_axis_outside_an_axis_aligned_box():
 
 def test_shift_z_is_measured_from_the_box_centre():
     box = np.array([0.0, 0.0, 1.0, 1.0, 1.0, 2.0, 0.3])
-    np.testing.assert_allclose(box_displacement(np.array([[0.0, 0.0, 2.5]]), box), [[0, 0, -0.5]], atol=1e-12)
+    np.testing.assert_allclose(box_displacement(np.array([[0.0, 0.0, 2.5]]), box), [[0, 0, -0.5]],
+                               atol=1e-12)
 
 
 def test_shift_broadcasts_boxes_over_points_and_rejects_bad_shapes():
@@ -48,7 +50,8 @@ def _inside(points, box):
     """Usual convention: world point -> box frame by R(-heading)."""
     cos, sin = np.cos(box[6]), np.sin(box[6])
     d = points - box[:3]
-    local = np.stack([cos * d[:, 0] + sin * d[:, 1], -sin * d[:, 0] + cos * d[:, 1], d[:, 2]], axis=1)
+    local = np.stack([cos * d[:, 0] + sin * d[:, 1], -sin * d[:, 0] + cos * d[:, 1], d[:, 2]],
+                     axis=1)
     return np.all(np.abs(local) <= box[3:6] / 2, axis=1)
 
 
@@ -66,8 +69,9 @@ def test_intersection_matches_monte_carlo_on_random_rotated_pairs():
     # 5 standard deviations of a sampled fraction, at its worst (p = 1/2).
     tolerance_fraction = 5 * 0.5 / np.sqrt(samples)
     for _ in range(20):
-        box_a = np.r_[rng.uniform(-0.5, 0.5, 3), rng.uniform(0.3, 2.0, 3), rng.uniform(-np.pi, np.pi)]
-        box_b = np.r_[box_a[:3] + rng.uniform(-0.6, 0.6, 3), rng.uniform(0.3, 2.0, 3), rng.uniform(-np.pi, np.pi)]
+        box_a = np.r_[rng.uniform(-0.5, 0.5, 3), rng.uniform(0.3, 2.0, 3), rng.uniform(-3.2, 3.2)]
+        box_b = np.r_[box_a[:3] + rng.uniform(-0.6, 0.6, 3), rng.uniform(0.3, 2.0, 3),
+                      rng.uniform(-3.2, 3.2)]
         reference = _monte_carlo_intersection(box_a, box_b, rng, samples)
         exact = intersection_volume(box_a, box_b)
         assert abs(exact - reference) <= tolerance_fraction * np.prod(box_a[3:6]), (box_a, box_b)
@@ -90,7 +94,8 @@ def test_iou_hand_worked_cases():
     # side 2.
     diamond = base + [0, 0, 0, 0, 0, 0, np.pi / 4]
     inter = 8 * (np.sqrt(2) - 1) * 2
-    np.testing.assert_allclose(iou_3d_matrix(base[None], diamond[None]), [[inter / (16 - inter)]], rtol=1e-9)
+    np.testing.assert_allclose(iou_3d_matrix(base[None], diamond[None]), [[inter / (16 - inter)]],
+                               rtol=1e-9)
 
 
 def test_iou_matrix_shapes_and_errors():

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from metrics_frames import C, K, PATTERN, human, poses
-from voxelkp_jax.metrics import Poses, box_iou_matcher, iou_3d_matrix, mean_error_matcher, pair_objects
+from voxelkp_jax.metrics import (Poses, box_iou_matcher, iou_3d_matrix, mean_error_matcher,
+                                 pair_objects)
 
 
 def _pairs(matching):
@@ -79,10 +80,12 @@ def test_pair_costing_the_full_penalty_is_not_a_match():
 
 def test_empty_frames():
     one = poses(human(0, 0))
-    for gt, pr, counts in ((poses(), poses(), (0, 0, 0)), (one, poses(), (0, 1, 0)), (poses(), one, (0, 0, 1))):
+    cases = ((poses(), poses(), (0, 0, 0)), (one, poses(), (0, 1, 0)), (poses(), one, (0, 0, 1)))
+    for gt, pr, counts in cases:
         for matcher in (mean_error_matcher, box_iou_matcher):
             paired = pair_objects(gt, pr, matcher(gt, pr))
-            assert (paired.num_matched, paired.num_false_negatives, paired.num_false_positives) == counts
+            assert (paired.num_matched, paired.num_false_negatives,
+                    paired.num_false_positives) == counts
             assert len(paired.gt) == len(paired.pr) == sum(counts)
 
 
@@ -97,7 +100,7 @@ def test_iou_matcher_drops_invisible_ground_truth_matches_and_needs_the_threshol
 
 
 def _best_partial_matching(score, allowed):
-    """All partial one-to-one matchings over `allowed` pairs, the one with the largest total score."""
+    """Of all partial one-to-one matchings over `allowed` pairs, the one with the largest total."""
     num_gt, num_pr = score.shape
     best, best_pairs = 0.0, []
     for size in range(1, min(num_gt, num_pr) + 1):
@@ -111,7 +114,7 @@ def _best_partial_matching(score, allowed):
 
 
 def _usual_frame_to_official(point, box):
-    """Independent reimplementation of the shift length: upstream's R(+heading) into the box frame."""
+    """The shift length, reimplemented: upstream's R(+heading) into the box frame."""
     cos, sin = np.cos(box[6]), np.sin(box[6])
     d = point - box[:3]
     local = np.array([cos * d[0] - sin * d[1], sin * d[0] + cos * d[1], d[2]])
@@ -154,7 +157,8 @@ def test_iou_matcher_agrees_with_brute_force(num_gt, num_pr):
     rng = np.random.default_rng(num_gt * 10 + num_pr)
     for _ in range(10):
         def frame(n):
-            return poses(*(human(x, y, heading=rng.uniform(-np.pi, np.pi), size=rng.uniform(0.5, 1.2, 3))
+            return poses(*(human(x, y, heading=rng.uniform(-np.pi, np.pi),
+                                 size=rng.uniform(0.5, 1.2, 3))
                            for x, y in rng.uniform(-0.6, 0.6, (n, 2))))
         gt, pr = frame(num_gt), frame(num_pr)
         iou = iou_3d_matrix(gt.boxes, pr.boxes)

@@ -1,4 +1,4 @@
-"""OKS against the 60 official Waymo test cases (2D, 17 COCO keypoints), plus hand-worked 3D cases."""
+"""OKS against the 60 official Waymo test cases (2D, 17 COCO keypoints) and hand-worked 3D cases."""
 
 import json
 from pathlib import Path
@@ -10,8 +10,8 @@ from voxelkp_jax.keypoints import OKS_SCALES
 from voxelkp_jax.metrics import object_keypoint_similarity, oks_average_precision, oks_precisions
 
 FIXTURE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "waymo_oks_testdata.json"
-COCO_SCALES = np.array([.26, .25, .25, .35, .35, .79, .79, .72, .72, .62, .62, 1.07, 1.07, .87, .87, .89,
-                        .89]) / 5
+COCO_SCALES = np.array([.26, .25, .25, .35, .35, .79, .79, .72, .72, .62, .62, 1.07, 1.07, .87, .87,
+                        .89, .89]) / 5
 
 
 def _fixture_cases():
@@ -43,8 +43,8 @@ def test_all_60_official_cases_agree():
 def test_all_official_cases_in_one_batch_match_one_by_one():
     cases = _fixture_cases()
     arrays = [np.concatenate(parts) for parts in zip(*(_as_arrays(s) for s in cases))]
-    np.testing.assert_allclose(object_keypoint_similarity(*arrays, COCO_SCALES), [s["oks"] for s in cases],
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(object_keypoint_similarity(*arrays, COCO_SCALES),
+                               [s["oks"] for s in cases], rtol=1e-9, atol=1e-12)
 
 
 def _box(l=0.5, w=0.5, h=2.0, heading=0.0):
@@ -73,7 +73,8 @@ def test_missing_prediction_is_ignored_not_penalised():
 
 def test_nothing_predicted_for_labelled_ground_truth_scores_zero():
     gt = np.zeros((1, 3, 3))
-    assert object_keypoint_similarity(gt, gt, [[2, 1, 0]], [[0, 0, 0]], _box(), np.ones(3) * 0.1)[0] == 0.0
+    oks = object_keypoint_similarity(gt, gt, [[2, 1, 0]], [[0, 0, 0]], _box(), np.full(3, 0.1))
+    assert oks[0] == 0.0
 
 
 def test_fallback_uses_the_3x_box_axis_aligned_and_all_keypoints():
@@ -85,20 +86,19 @@ def test_fallback_uses_the_3x_box_axis_aligned_and_all_keypoints():
     s = scales * 0.5 ** (1 / 3)
     expected = (1.0 + np.exp(-1.0 / (2 * s[1] ** 2))) / 2
     for heading in (0.0, np.pi / 4):
-        oks = object_keypoint_similarity(np.zeros((1, 2, 3)), pr, [[0, 0]], [[2, 2]], _box(heading=heading),
-                                         scales)
+        oks = object_keypoint_similarity(np.zeros((1, 2, 3)), pr, [[0, 0]], [[2, 2]],
+                                         _box(heading=heading), scales)
         np.testing.assert_allclose(oks, [expected], rtol=1e-12)
 
 
 def test_works_for_any_number_of_keypoints():
     rng = np.random.default_rng(1)
     gt = rng.normal(size=(4, 5, 3))
-    oks = object_keypoint_similarity(gt, gt, np.full((4, 5), 2), np.full((4, 5), 2), np.tile(_box(), (4, 1)),
-                                     np.full(5, 0.1))
+    visible, boxes = np.full((4, 5), 2), np.tile(_box(), (4, 1))
+    oks = object_keypoint_similarity(gt, gt, visible, visible, boxes, np.full(5, 0.1))
     np.testing.assert_allclose(oks, np.ones(4))
     with pytest.raises(ValueError, match="scales"):
-        object_keypoint_similarity(gt, gt, np.full((4, 5), 2), np.full((4, 5), 2), np.tile(_box(), (4, 1)),
-                                   OKS_SCALES)
+        object_keypoint_similarity(gt, gt, visible, visible, boxes, OKS_SCALES)
 
 
 def test_precision_thresholds_are_strict():

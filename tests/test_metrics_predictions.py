@@ -5,16 +5,17 @@ import json
 import numpy as np
 import pytest
 
-from voxelkp_jax.metrics import (FramePrediction, PredictionFileError, prediction_filename, read_prediction,
-                                 read_prediction_dir, visibility_from_scores, write_prediction)
+from voxelkp_jax.metrics import (FramePrediction, PredictionFileError, prediction_filename,
+                                 read_prediction, read_prediction_dir, visibility_from_scores,
+                                 write_prediction)
 
 
 def _prediction(frame_id="seg_1", num=2, with_scores=True):
     rng = np.random.default_rng(0)
     score = rng.random((num, 14))
-    return FramePrediction(frame_id, np.c_[rng.normal(size=(num, 3)), np.ones((num, 3)), rng.normal(size=num)],
-                           rng.random(num), rng.normal(size=(num, 14, 3)), visibility_from_scores(score),
-                           score if with_scores else None)
+    boxes = np.c_[rng.normal(size=(num, 3)), np.ones((num, 3)), rng.normal(size=num)]
+    return FramePrediction(frame_id, boxes, rng.random(num), rng.normal(size=(num, 14, 3)),
+                           visibility_from_scores(score), score if with_scores else None)
 
 
 def test_round_trip(tmp_path):
@@ -31,7 +32,8 @@ def test_round_trip(tmp_path):
 def test_visibility_threshold_recomputes_codes():
     prediction = _prediction()
     rethresholded = prediction.with_visibility_threshold(0.9)
-    np.testing.assert_array_equal(rethresholded.visibility, np.where(prediction.visibility_score >= 0.9, 2, 0))
+    np.testing.assert_array_equal(rethresholded.visibility,
+                                  np.where(prediction.visibility_score >= 0.9, 2, 0))
     with pytest.raises(ValueError, match="no visibility_score"):
         _prediction(with_scores=False).with_visibility_threshold(0.5)
 
@@ -85,7 +87,7 @@ def test_folder_reader_rejects_duplicates_and_unknown_frames(tmp_path):
     write_prediction(tmp_path / "a.json", _prediction("f1"))
     write_prediction(tmp_path / "b.json", _prediction("f2"))
     assert sorted(read_prediction_dir(tmp_path)) == ["f1", "f2"]
-    with pytest.raises(PredictionFileError, match="b.json: frame id 'f2' is not in the ground truth"):
+    with pytest.raises(PredictionFileError, match="b.json: frame id 'f2' is not in the ground"):
         read_prediction_dir(tmp_path, known_frame_ids=["f1"])
     write_prediction(tmp_path / "c.json", _prediction("f1"))
     with pytest.raises(PredictionFileError, match="c.json: frame id 'f1' is also in .*a.json"):
@@ -99,7 +101,8 @@ def test_writer_refuses_what_the_reader_would_reject(tmp_path):
     bad.keypoints[0, 0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         write_prediction(tmp_path / "x.json", bad)
-    wrong = FramePrediction("f", np.zeros((1, 7)), np.ones(1), np.zeros((1, 14, 3)), np.full((1, 14), 2))
+    wrong = FramePrediction("f", np.zeros((1, 7)), np.ones(1), np.zeros((1, 14, 3)),
+                            np.full((1, 14), 2))
     with pytest.raises(PredictionFileError, match="not written.*positive"):
         write_prediction(tmp_path / "y.json", wrong)
     assert not list(tmp_path.iterdir())

@@ -19,7 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _frame(frame_id, humans, vehicle=False):
     gt = poses(*humans)
-    boxes, keypoints, visibility, box_class = gt.boxes, gt.keypoints, gt.visibility, np.zeros(len(gt))
+    boxes, keypoints, visibility = gt.boxes, gt.keypoints, gt.visibility
+    box_class = np.zeros(len(gt))
     if vehicle:
         boxes = np.r_[boxes, [[0.0, 0, 0.9, 4, 2, 1.5, 0]]]
         keypoints = np.r_[keypoints, np.zeros((1, 14, 3))]
@@ -31,15 +32,15 @@ def _frame(frame_id, humans, vehicle=False):
 def _write_prediction(folder, frame_id, humans):
     pr = poses(*humans)
     write_prediction(folder / prediction_filename(frame_id),
-                     FramePrediction(frame_id, pr.boxes, np.ones(len(pr)), pr.keypoints, pr.visibility,
-                                     np.where(pr.visibility == 2, 0.9, 0.1)))
+                     FramePrediction(frame_id, pr.boxes, np.ones(len(pr)), pr.keypoints,
+                                     pr.visibility, np.where(pr.visibility == 2, 0.9, 0.1)))
     return pr
 
 
 @pytest.fixture
 def tiny(tmp_path):
-    """Frame a: a match and a missed human (plus a vehicle, not ground truth); b: a match and a false
-    positive; c: no prediction file."""
+    """Frame a: a match and a missed human (plus a vehicle, not ground truth); b: a match and a
+    false positive; c: no prediction file."""
     gt = {"a": [human(0, 0), human(4, 0)], "b": [human(0, 3)], "c": [human(1, 1)]}
     write_dataset(tmp_path / "gt", [_frame(fid, h, vehicle=fid == "a") for fid, h in gt.items()])
     (tmp_path / "pred").mkdir()
@@ -67,13 +68,15 @@ def test_scores_a_tiny_dataset(tiny):
     assert written["metrics"]["PEM/ALL"] == pytest.approx(expected["PEM/ALL"])
     assert [row["part"] for row in written["table"]][-1] == "ALL"
     markdown = (tmp_path / "out" / "scores.md").read_text()
-    assert "| ALL |" in markdown and "Matcher: `mean_error`" in markdown and "1 without predictions" in markdown
+    assert "| ALL |" in markdown and "Matcher: `mean_error`" in markdown
+    assert "1 without predictions" in markdown
 
 
 def test_box_iou_matcher_and_visibility_threshold(tiny, capsys):
     tmp_path, _ = tiny
-    result = score.main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--matcher", "box_iou",
-                         "--visibility-threshold", "0.95", "--json", str(tmp_path / "s.json")])
+    result = score.main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"),
+                         "--matcher", "box_iou", "--visibility-threshold", "0.95",
+                         "--json", str(tmp_path / "s.json")])
     # Every visibility score is below 0.95: nothing predicted visible, so no false positive and PEM
     # only counts missed ground-truth keypoints.
     assert result["metrics"]["MATCHER"] == "box_iou"
