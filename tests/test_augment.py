@@ -14,13 +14,13 @@ ATOL = 2e-5
 
 
 def _keypoints_local(frame):
-    return world_to_box(frame.keypoints.astype(np.float64), frame.boxes[:, None].astype(np.float64))
+    return world_to_box(frame.keypoints, frame.boxes[:, None])
 
 
 def _points_local(frame):
     """Box-frame coordinates of each object's points, box by box (points in box order)."""
     owner = first_box_of_point(frame.points[:, :3], frame.boxes)
-    return [world_to_box(frame.points[owner == j, :3].astype(np.float64), frame.boxes[j].astype(np.float64))
+    return [world_to_box(frame.points[owner == j, :3], frame.boxes[j])
             for j in range(frame.num_boxes)]
 
 
@@ -31,7 +31,8 @@ def _assert_keypoints_inside(frame):
 
 def test_mirror_slots_swap_left_and_right_names():
     for slot, partner in enumerate(MIRROR_SLOTS):
-        assert NAMES[partner] == NAMES[slot].replace("left", "@").replace("right", "left").replace("@", "right")
+        swapped = NAMES[slot].replace("left", "@").replace("right", "left").replace("@", "right")
+        assert NAMES[partner] == swapped
     assert sorted(MIRROR_SLOTS) == list(range(14)) and len(LEFT_RIGHT_PAIRS) == 6
 
 
@@ -43,8 +44,8 @@ def test_mirror_mirrors_box_frame_and_swaps_sides(axis):
     sign[axis] = -1
     # The new heading points along the mirrored forward direction.
     forward = np.stack([np.cos(frame.boxes[:, 6]), np.sin(frame.boxes[:, 6])], -1) * sign[:2]
-    np.testing.assert_allclose(np.stack([np.cos(out.boxes[:, 6]), np.sin(out.boxes[:, 6])], -1), forward,
-                               atol=1e-6)
+    heading = np.stack([np.cos(out.boxes[:, 6]), np.sin(out.boxes[:, 6])], -1)
+    np.testing.assert_allclose(heading, forward, atol=1e-6)
     # In the box frame a mirror negates the lateral axis; the person's left slot is the old right one.
     expected = _keypoints_local(frame)[:, MIRROR_SLOTS] * [1, -1, 1]
     np.testing.assert_allclose(_keypoints_local(out), expected, atol=ATOL)
@@ -107,7 +108,8 @@ def test_object_transform_of_one_object_leaves_the_others():
     owner = first_box_of_point(frame.points[:, :3], frame.boxes)
     np.testing.assert_allclose(out.points[owner != 1], frame.points[owner != 1], atol=1e-5)
     assert np.abs(out.points[owner == 1] - frame.points[owner == 1]).max() > 0.01
-    np.testing.assert_allclose(np.delete(out.keypoints, 1, 0), np.delete(frame.keypoints, 1, 0), atol=1e-5)
+    np.testing.assert_allclose(np.delete(out.keypoints, 1, 0), np.delete(frame.keypoints, 1, 0),
+                               atol=1e-5)
 
 
 @pytest.mark.parametrize("transform", [object_augment.random_object_rotation,
@@ -130,7 +132,7 @@ def test_frustum_dropout_cuts_only_slices_near_faces():
     assert kept[owner < 0].all()
     axis, side = np.array([2, 2, 1, 1]), np.array([1, -1, 1, -1])
     for j in range(frame.num_boxes):
-        local = world_to_box(frame.points[owner == j, :3].astype(np.float64), frame.boxes[j].astype(np.float64))
+        local = world_to_box(frame.points[owner == j, :3], frame.boxes[j])
         depth = side * local[:, axis] / frame.boxes[j, 3:6][axis]  # 0.5 at the face, 0 at the centre
         k = kept[owner == j]
         assert np.all(k[np.all(depth < 0.5 - 0.2, axis=1)]), "a point deeper than any cut was dropped"
@@ -155,7 +157,8 @@ def test_inter_object_noise_adds_copies_inside_other_boxes():
 
 def test_point_jitter_adds_noisy_copies():
     frame = make_scene(8)
-    out = object_augment.point_jitter(frame, np.random.default_rng(3), prob=1.0, fraction=0.2, sigma=0.2)
+    out = object_augment.point_jitter(frame, np.random.default_rng(3), prob=1.0, fraction=0.2,
+                                      sigma=0.2)
     np.testing.assert_array_equal(out.points[:frame.num_points], frame.points)
     added = out.points[frame.num_points:]
     assert len(added) == 8 * frame.num_boxes

@@ -17,7 +17,7 @@ def _frames(n):
 
 
 def _dense_reference(frame_points, config):
-    """Mean of each in-range voxel's points (intensity through tanh) on the zero-filled (z, y, x) grid."""
+    """Mean of each in-range voxel's points (intensity through tanh) on the zero-filled grid."""
     lo, size = np.array(config.point_range[:3]), np.array(config.voxel_size)
     shape = sparse.sparse_shape(config.point_range, config.voxel_size)
     total = np.zeros((*shape, 5))

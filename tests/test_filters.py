@@ -49,4 +49,5 @@ def test_empty_and_out_of_range_boxes_are_dropped_with_their_keypoints():
 def test_frames_with_keypoints_skips_unlabelled_frames():
     labelled = make_scene(3)
     unlabelled = labelled.replace(has_keypoints=np.zeros(labelled.num_boxes, bool))
-    np.testing.assert_array_equal(frames_with_keypoints([unlabelled, labelled, unlabelled, labelled]), [1, 3])
+    source = [unlabelled, labelled, unlabelled, labelled]
+    np.testing.assert_array_equal(frames_with_keypoints(source), [1, 3])

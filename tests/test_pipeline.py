@@ -42,8 +42,8 @@ def test_epochs_are_seeded_permutations():
 
 
 def test_processes_get_disjoint_equal_slices():
-    iterators = [InputIterator(FRAMES, _positions, batch_size=1, seed=0, process_index=p, process_count=3,
-                               indices=np.arange(1, 10)) for p in range(3)]
+    iterators = [InputIterator(FRAMES, _positions, batch_size=1, seed=0, process_index=p,
+                               process_count=3, indices=np.arange(1, 10)) for p in range(3)]
     for epoch in range(2):
         orders = [it.epoch_order(epoch) for it in iterators]
         assert all(len(o) == 3 for o in orders)
@@ -62,8 +62,8 @@ def _same(a, b):
 def test_restore_resumes_on_the_exact_next_batch():
     database = build_gt_database(make_scene(100 + s, num_humans=4) for s in range(3))
     transform = training_transform(POINT_RANGE, database=database)
-    batcher = Batcher(BatchConfig(point_range=POINT_RANGE, voxel_size=(0.5, 0.5, 0.5), voxel_capacity=256,
-                                  point_capacity=2000, max_objects=16))
+    batcher = Batcher(BatchConfig(point_range=POINT_RANGE, voxel_size=(0.5, 0.5, 0.5),
+                                  voxel_capacity=256, point_capacity=2000, max_objects=16))
 
     def make():
         return InputIterator(FRAMES, batcher, batch_size=3, seed=7, transform=transform, prefetch=2)
@@ -145,7 +145,8 @@ def test_training_transform_keeps_labelled_humans_and_is_seeded():
     frame = make_scene(3, num_humans=3)
     vehicle = frame.boxes[~frame.has_keypoints]
     database = build_gt_database(make_scene(200 + s, num_humans=4) for s in range(4))
-    pasted = training_transform(POINT_RANGE, augment=None, database=database)(frame, np.random.default_rng(5))
+    paste_only = training_transform(POINT_RANGE, augment=None, database=database)
+    pasted = paste_only(frame, np.random.default_rng(5))
     assert pasted.num_boxes > 3  # pasted humans joined the three
     assert not points_in_boxes(pasted.points[:, :3], vehicle).any()
     bare = training_transform(POINT_RANGE, augment=None)(frame, np.random.default_rng(5))

@@ -1,6 +1,6 @@
-"""Tiny hand-made scenes for the data-pipeline tests: a few humans with points and keypoints strictly
-inside their boxes, an optional vehicle box without keypoints, and background points away from all
-boxes."""
+"""Tiny hand-made scenes for the data-pipeline tests: a few humans with points and keypoints
+strictly inside their boxes, an optional vehicle box without keypoints, and background points
+away from all boxes."""
 
 import numpy as np
 

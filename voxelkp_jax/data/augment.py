@@ -1,9 +1,9 @@
 """The training augmentation: per-object transforms, then whole-scene ones (SPEC section 8).
 
-Every step is a pure function `(FrameRecord, np.random.Generator) -> FrameRecord`; all randomness comes
-from the generator passed in, so a frame's augmentation is fixed by its seed. The defaults are the
-paper's and the released config's numbers. Setting a probability to 0 (or a range to its identity)
-switches a step off.
+Every step is a pure function `(FrameRecord, np.random.Generator) -> FrameRecord`; all randomness
+comes from the generator passed in, so a frame's augmentation is fixed by its seed. The defaults are
+the paper's and the released config's numbers. Setting a probability to 0 (or a range to its
+identity) switches a step off.
 """
 
 from __future__ import annotations
@@ -43,7 +43,8 @@ class AugmentConfig:
                      "inter_object_noise_prob", "jitter_prob", "frustum_dropout_max_fraction",
                      "inter_object_noise_fraction", "jitter_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"AugmentConfig.{name} must lie in [0, 1], got {getattr(self, name)}")
+                raise ValueError(f"AugmentConfig.{name} must lie in [0, 1], "
+                                 f"got {getattr(self, name)}")
         for name in ("scale_range", "object_scale_range"):
             low, high = getattr(self, name)
             if not 0 < low <= high:
@@ -66,8 +67,9 @@ def compose(transforms: Sequence[Transform]) -> Transform:
 def train_augmentation(config: AugmentConfig = AugmentConfig()) -> Transform:
     """The augmentation of SPEC section 8 with `config`'s numbers.
 
-    Order: object rotation, object scaling, frustum dropout, inter-object noise, point jitter (while the
-    objects stand where the labels put them), then mirror, rotation and scaling of the whole scene.
+    Order: object rotation, object scaling, frustum dropout, inter-object noise, point jitter
+    (while the objects stand where the labels put them), then mirror, rotation and scaling of the
+    whole scene.
     """
     c = config
     return compose([
@@ -78,9 +80,11 @@ def train_augmentation(config: AugmentConfig = AugmentConfig()) -> Transform:
                           max_fraction=c.frustum_dropout_max_fraction),
         functools.partial(object_augment.inter_object_noise, prob=c.inter_object_noise_prob,
                           fraction=c.inter_object_noise_fraction),
-        functools.partial(object_augment.point_jitter, prob=c.jitter_prob, fraction=c.jitter_fraction,
-                          sigma=c.jitter_sigma),
-        functools.partial(global_augment.random_mirror, prob_x=c.mirror_x_prob, prob_y=c.mirror_y_prob),
+        functools.partial(object_augment.point_jitter, prob=c.jitter_prob,
+                          fraction=c.jitter_fraction, sigma=c.jitter_sigma),
+        functools.partial(global_augment.random_mirror, prob_x=c.mirror_x_prob,
+                          prob_y=c.mirror_y_prob),
         functools.partial(global_augment.random_rotation, max_angle=c.max_rotation),
-        functools.partial(global_augment.random_scaling, low=c.scale_range[0], high=c.scale_range[1]),
+        functools.partial(global_augment.random_scaling, low=c.scale_range[0],
+                          high=c.scale_range[1]),
     ])

@@ -1,8 +1,8 @@
 """Frames -> a fixed-shape training `Batch`, voxelized on the host CPU.
 
 Every array has the frame as its leading axis and a static size after it (point, voxel and object
-capacities come from `BatchConfig`), so the training step compiles once, and splitting B frames across
-D devices is a reshape of the leading axis (`Batch.split_for_devices`) or a sharding of it.
+capacities come from `BatchConfig`), so the training step compiles once, and splitting B frames
+across D devices is a reshape of the leading axis (`Batch.split_for_devices`) or a sharding of it.
 Voxelization runs under jit on the CPU device, so the input pipeline never occupies the accelerator.
 Nothing is dropped silently: points over the point capacity, the voxelizer's drops and objects over
 `max_objects` are all counted per frame in the batch.
@@ -38,7 +38,8 @@ class BatchConfig:
     def __post_init__(self):
         for name in ("max_points_per_voxel", "voxel_capacity", "point_capacity", "max_objects"):
             if getattr(self, name) < 1:
-                raise ValueError(f"BatchConfig.{name} must be at least 1, got {getattr(self, name)}")
+                raise ValueError(f"BatchConfig.{name} must be at least 1, "
+                                 f"got {getattr(self, name)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,10 +90,11 @@ class Batch:
             spatial_shape=self.spatial_shape, batch_size=b)
 
     def split_for_devices(self, num_devices: int) -> "Batch":
-        """Reshapes the leading axis B to [num_devices, B / num_devices] (for pmap-style layouts)."""
+        """Reshapes the leading axis B to [num_devices, B / num_devices] (pmap-style layouts)."""
         if self.batch_size % num_devices:
-            raise ValueError(f"a batch of {self.batch_size} frames does not split over {num_devices} "
-                             "devices; make the global batch size a multiple of the device count")
+            raise ValueError(f"a batch of {self.batch_size} frames does not split over "
+                             f"{num_devices} devices; make the global batch size a multiple of "
+                             "the device count")
         return jax.tree.map(lambda x: np.reshape(x, (num_devices, -1, *np.shape(x)[1:])), self)
 
 
@@ -115,8 +117,9 @@ class Batcher:
         try:
             self._device = jax.devices("cpu")[0]
         except RuntimeError as e:
-            raise RuntimeError("the input pipeline voxelizes on the CPU backend, which is not enabled; "
-                               "add 'cpu' to JAX_PLATFORMS (e.g. JAX_PLATFORMS=cuda,cpu)") from e
+            raise RuntimeError("the input pipeline voxelizes on the CPU backend, which is not "
+                               "enabled; add 'cpu' to JAX_PLATFORMS (e.g. JAX_PLATFORMS=cuda,cpu)"
+                               ) from e
         self._voxelize = jax.jit(self._voxelize_batch)
 
     def _voxelize_batch(self, points, point_mask):
@@ -124,7 +127,8 @@ class Batcher:
         c = self.config
         voxels, stats = sparse.voxelize_batch(
             points, point_mask, point_range=c.point_range, voxel_size=c.voxel_size,
-            max_points_per_voxel=c.max_points_per_voxel, capacity=c.voxel_capacity, seed=c.voxelize_seed)
+            max_points_per_voxel=c.max_points_per_voxel, capacity=c.voxel_capacity,
+            seed=c.voxelize_seed)
         b = points.shape[0]
         return (voxels.features.reshape(b, c.voxel_capacity, -1),
                 voxels.coords[:, 1:].reshape(b, c.voxel_capacity, 3),
@@ -154,7 +158,8 @@ class Batcher:
             point_mask[i, :len(kept)] = True
             points_over[i] = frame.num_points - len(kept)
         cpu_points, cpu_mask = jax.device_put((points, point_mask), self._device)
-        features, coords, mask, stats = jax.tree.map(np.asarray, self._voxelize(cpu_points, cpu_mask))
+        voxelized = self._voxelize(cpu_points, cpu_mask)
+        features, coords, mask, stats = jax.tree.map(np.asarray, voxelized)
         labels = _pad_objects(frames, c.max_objects)
         return Batch(voxel_features=features, voxel_coords=coords, voxel_mask=mask,
                      voxelize_stats=stats, points_over_capacity=points_over,

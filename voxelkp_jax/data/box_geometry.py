@@ -1,9 +1,9 @@
 """Box-frame geometry on the host (NumPy): box-local coordinates, points in boxes, BEV overlap.
 
 A box is `(cx, cy, cz, l, w, h, heading)`; its frame has the origin at the box centre, +u along the
-heading (length), +v to the box's left (width), +w up (height). Every function broadcasts, so the same
-code maps a frame's points into all its boxes (`xyz[:, None]` against `boxes[None]`) and each box's
-keypoints into their own box (`keypoints` against `boxes[:, None]`).
+heading (length), +v to the box's left (width), +w up (height). Every function broadcasts, so the
+same code maps a frame's points into all its boxes (`xyz[:, None]` against `boxes[None]`) and each
+box's keypoints into their own box (`keypoints` against `boxes[:, None]`).
 """
 
 from __future__ import annotations
@@ -24,13 +24,15 @@ def rotate_z(xyz: np.ndarray, angle) -> np.ndarray:
 
 
 def world_to_box(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """Coordinates of `xyz` [..., 3] in the frames of `boxes` [..., 7] (broadcast) -> [..., 3]."""
-    return rotate_z(xyz - boxes[..., :3], -boxes[..., 6])
+    """Coordinates of `xyz` [..., 3] in the frames of `boxes` [..., 7] -> [..., 3] float64."""
+    boxes = np.asarray(boxes, np.float64)
+    return rotate_z(np.asarray(xyz, np.float64) - boxes[..., :3], -boxes[..., 6])
 
 
 def box_to_world(local: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """Inverse of `world_to_box`: box-frame `local` [..., 3] back to the vehicle frame -> [..., 3]."""
-    return rotate_z(local, boxes[..., 6]) + boxes[..., :3]
+    """Inverse of `world_to_box`: box-frame `local` [..., 3] -> vehicle frame [..., 3] float64."""
+    boxes = np.asarray(boxes, np.float64)
+    return rotate_z(np.asarray(local, np.float64), boxes[..., 6]) + boxes[..., :3]
 
 
 def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -77,15 +79,16 @@ def bev_corners(boxes: np.ndarray) -> np.ndarray:
 def bev_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Whether the rotated BEV rectangles of `a` [M, 7] and `b` [K, 7] overlap with positive area.
 
-    Separating-axis test: two convex polygons are disjoint exactly when their projections onto one of
-    the polygons' edge normals do not overlap. Rectangles that only touch count as not overlapping.
+    Separating-axis test: two convex polygons are disjoint exactly when their projections onto one
+    of the polygons' edge normals do not overlap. Rectangles that only touch do not overlap.
 
     Returns:
       [M, K] bool.
     """
     corners_a, corners_b = bev_corners(a), bev_corners(b)
-    axes = np.concatenate([np.broadcast_to(_edge_normals(a)[:, None], (len(a), len(b), 2, 2)),
-                           np.broadcast_to(_edge_normals(b)[None, :], (len(a), len(b), 2, 2))], axis=2)
+    pair_shape = (len(a), len(b), 2, 2)
+    axes = np.concatenate([np.broadcast_to(_edge_normals(a)[:, None], pair_shape),
+                           np.broadcast_to(_edge_normals(b)[None, :], pair_shape)], axis=2)
     proj_a = np.einsum("mcd,mkad->mkac", corners_a, axes)
     proj_b = np.einsum("kcd,mkad->mkac", corners_b, axes)
     separated = (proj_a.max(-1) <= proj_b.min(-1)) | (proj_b.max(-1) <= proj_a.min(-1))

@@ -1,8 +1,8 @@
 """Training-time filters of a frame's points and boxes (SPEC section 8).
 
 What happens to each kind of object when training:
-- Boxes without keypoint labels (vehicles, signs, humans nobody labelled): their points are removed, so
-  the network never sees an unlabelled human it would be punished for finding, and the boxes are
+- Boxes without keypoint labels (vehicles, signs, humans nobody labelled): their points are removed,
+  so the network never sees an unlabelled human it would be punished for finding, and the boxes are
   dropped by `keep_training_objects`.
 - Humans with keypoints are the training objects. One left with no points (cut by augmentation, or
   never seen by the sensor) is dropped: there is nothing to predict it from.
@@ -50,8 +50,9 @@ def drop_boxes_outside_range(frame: FrameRecord, point_range: Sequence[float]) -
 
 
 def frames_with_keypoints(source) -> np.ndarray:
-    """[F] int positions of the frames of `source` (indexable, with len) holding any keypoint labels.
+    """[F] int positions of the frames of `source` (indexable, with len) with keypoint labels.
 
     Training keeps only these; pass them as the input iterator's `indices`. Reads every frame once.
     """
-    return np.array([i for i in range(len(source)) if source[i].has_keypoints.any()], dtype=np.int64)
+    labelled = [i for i in range(len(source)) if source[i].has_keypoints.any()]
+    return np.array(labelled, dtype=np.int64)

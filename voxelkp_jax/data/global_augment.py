@@ -1,10 +1,11 @@
 """Whole-scene augmentations: mirror, rotation about the sensor's z axis, scaling (SPEC section 8).
 
-Each moves points, boxes and keypoints together, so every keypoint keeps its place in its box's frame
-(scaled by the factor for scaling). A mirror is the one exception, and on purpose: a mirrored person is
-a left-right mirror image, so the keypoint that was their left shoulder now sits where a right shoulder
-sits. Mirrors therefore swap each left/right keypoint pair (`keypoints.LEFT_RIGHT_PAIRS`), keypoints and
-visibility together; without the swap the network would learn skeletons with crossed sides.
+Each moves points, boxes and keypoints together, so every keypoint keeps its place in its box's
+frame (scaled by the factor for scaling). A mirror is the one exception, and on purpose: a mirrored
+person is a left-right mirror image, so the keypoint that was their left shoulder now sits where a
+right shoulder sits. Mirrors therefore swap each left/right keypoint pair
+(`keypoints.LEFT_RIGHT_PAIRS`), keypoints and visibility together; without the swap the network
+would learn skeletons with crossed sides.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ MIRROR_SLOTS = _mirror_slots()
 
 
 def mirror(frame: FrameRecord, axis: int) -> FrameRecord:
-    """Mirrors the scene by negating coordinate `axis` (0: x, 1: y); swaps left/right keypoint slots.
+    """Mirrors the scene by negating coordinate `axis` (0: x, 1: y); swaps left/right keypoints.
 
     Negating y (OpenPCDet's "flip along x") maps heading h to -h; negating x maps it to pi - h.
     """

@@ -1,9 +1,11 @@
-"""Ground-truth sampling: a database of labelled humans cut from training frames, pasted into others.
+"""Ground-truth sampling: a database of labelled humans cut from training frames, pasted into
+others.
 
-Build the database from the TRAINING split only (pasting validation humans into training frames would
-leak them). An entry is one human with keypoints: the points inside its box, the box, its keypoints
-and visibility, all in the vehicle frame of the frame it came from. A pasted human goes back exactly
-where it was cut, so its points keep the look the sensor gave them at that range and angle.
+Build the database from the TRAINING split only (pasting validation humans into training frames
+would leak them). An entry is one human with keypoints: the points inside its box, the box, its
+keypoints and visibility, all in the vehicle frame of the frame it came from. A pasted human goes
+back exactly where it was cut, so its points keep the look the sensor gave them at that range and
+angle.
 
 On disk the database is one `.npz` (no pickle): entries' points back to back plus offsets.
 """
@@ -51,12 +53,14 @@ class GTDatabase:
         e = len(self.boxes)
         if self.points.ndim != 2 or self.points.shape[1] != 5:
             raise ValueError(f"GTDatabase points must be [P, 5], got {list(self.points.shape)}")
-        for name, shape in (("offsets", (e + 1,)), ("boxes", (e, 7)), ("keypoints", (e, NUM_KEYPOINTS, 3)),
-                            ("visibility", (e, NUM_KEYPOINTS)), ("frame_ids", (e,))):
+        expected = {"offsets": (e + 1,), "boxes": (e, 7), "keypoints": (e, NUM_KEYPOINTS, 3),
+                    "visibility": (e, NUM_KEYPOINTS), "frame_ids": (e,)}
+        for name, shape in expected.items():
             if getattr(self, name).shape != shape:
                 raise ValueError(f"GTDatabase {name} has shape {list(getattr(self, name).shape)}, "
                                  f"expected {list(shape)} for {e} entries")
-        if self.offsets[0] != 0 or self.offsets[-1] != len(self.points) or np.any(np.diff(self.offsets) < 0):
+        offsets = self.offsets
+        if offsets[0] != 0 or offsets[-1] != len(self.points) or np.any(np.diff(offsets) < 0):
             raise ValueError("GTDatabase offsets must rise from 0 to the number of points")
 
     def __len__(self) -> int:
@@ -80,7 +84,7 @@ class GTDatabase:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "GTDatabase":
-        """Reads a database written by `save`; raises FrameFileError naming the file on any problem."""
+        """Reads a database written by `save`; a problem raises FrameFileError naming the file."""
         path = Path(path)
         if not path.is_file():
             raise FrameFileError(f"{path}: no such ground-truth database; build one with "
@@ -91,14 +95,15 @@ class GTDatabase:
                 if "format" not in data.files or str(data["format"]) != FORMAT:
                     raise FrameFileError(f"{path}: not a ground-truth database file")
                 if int(data["version"]) != VERSION:
-                    raise FrameFileError(f"{path}: database version {int(data['version'])}, this code "
-                                         f"reads version {VERSION}; rebuild it")
+                    raise FrameFileError(f"{path}: database version {int(data['version'])}, "
+                                         f"this code reads version {VERSION}; rebuild it")
                 arrays = {k: data[k] for k in names}
             return cls(**arrays)
         except FrameFileError:
             raise
         except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
-            raise FrameFileError(f"{path}: corrupt or truncated ground-truth database ({e}); rebuild it") from e
+            raise FrameFileError(f"{path}: corrupt or truncated ground-truth database ({e}); "
+                                 "rebuild it") from e
 
 
 def build_gt_database(frames: Iterable[FrameRecord]) -> GTDatabase:
@@ -127,10 +132,10 @@ def build_gt_database(frames: Iterable[FrameRecord]) -> GTDatabase:
 class GroundTruthSampler:
     """Pastes up to `max_objects` database humans with at least `min_points` points into a frame.
 
-    Candidates are drawn without repeats; one whose BEV (rotated) box overlaps a box of the frame (any
-    class) or an already-accepted candidate is rejected, so a frame gets at most `max_objects`. Scene
-    points inside accepted boxes are removed before the humans' points are added. Use as a transform:
-    `sampler(frame, rng) -> frame`.
+    Candidates are drawn without repeats; one whose BEV (rotated) box overlaps a box of the frame
+    (any class) or an already-accepted candidate is rejected, so a frame gets at most `max_objects`.
+    Scene points inside accepted boxes are removed before the humans' points are added. Use as a
+    transform: `sampler(frame, rng) -> frame`.
     """
 
     database: GTDatabase
@@ -157,7 +162,8 @@ class GroundTruthSampler:
         covered = points_in_boxes(frame.points[:, :3], pasted).any(axis=1)
         n = len(entries)
         return frame.replace(
-            points=np.concatenate([frame.points[~covered], *map(self.database.entry_points, entries)]),
+            points=np.concatenate([frame.points[~covered],
+                                   *map(self.database.entry_points, entries)]),
             boxes=np.concatenate([frame.boxes, pasted]),
             box_class=np.concatenate([frame.box_class, np.full(n, HUMAN, np.int32)]),
             keypoints=np.concatenate([frame.keypoints, self.database.keypoints[entries]]),

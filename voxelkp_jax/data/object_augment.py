@@ -1,10 +1,10 @@
 """Per-object augmentations, applied to every box about its own centre (SPEC section 8).
 
-Each object owns the points inside its box; a point inside two overlapping boxes belongs to the first
-(`box_geometry.first_box_of_point`), so no point moves twice. Points outside every box never move.
-Rotation and scaling carry the object's keypoints with it, so keypoints keep their box-frame position
-(times the factor). Dropout, inter-object noise and jitter change only points; the keypoint labels
-stay as they are (a dropped point does not change where the joint is).
+Each object owns the points inside its box; a point inside two overlapping boxes belongs to the
+first (`box_geometry.first_box_of_point`), so no point moves twice. Points outside every box never
+move. Rotation and scaling carry the object's keypoints with it, so keypoints keep their box-frame
+position (times the factor). Dropout, inter-object noise and jitter change only points; the keypoint
+labels stay as they are (a dropped point does not change where the joint is).
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ _DROPOUT_SIDE = np.array([1, -1, 1, -1])
 
 
 def transform_objects(frame: FrameRecord, angles, factors) -> FrameRecord:
-    """Rotates box j by `angles[j]` and scales it by `factors[j]` about its centre, with its contents.
+    """Rotates box j by `angles[j]` and scales it by `factors[j]` about its centre, with its points
+    and keypoints.
 
     Args:
       frame: the scene.
@@ -32,17 +33,17 @@ def transform_objects(frame: FrameRecord, angles, factors) -> FrameRecord:
     factors = np.broadcast_to(np.asarray(factors, np.float64), (m,))
     if not np.all(factors > 0):
         raise ValueError(f"object scale factors must be positive, got {factors}")
-    boxes = frame.boxes.astype(np.float64)
+    boxes = frame.boxes
     new_boxes = boxes.copy()
     new_boxes[:, 3:6] *= factors[:, None]
     new_boxes[:, 6] = wrap_angle(boxes[:, 6] + angles)
 
     owner = first_box_of_point(frame.points[:, :3], frame.boxes)
     moved = owner >= 0
-    local = world_to_box(frame.points[moved, :3].astype(np.float64), boxes[owner[moved]])
+    local = world_to_box(frame.points[moved, :3], boxes[owner[moved]])
     points = frame.points.copy()
     points[moved, :3] = box_to_world(local * factors[owner[moved], None], new_boxes[owner[moved]])
-    keypoint_local = world_to_box(frame.keypoints.astype(np.float64), boxes[:, None])
+    keypoint_local = world_to_box(frame.keypoints, boxes[:, None])
     keypoints = box_to_world(keypoint_local * factors[:, None, None], new_boxes[:, None])
     return frame.replace(points=points, boxes=new_boxes.astype(np.float32),
                          keypoints=keypoints.astype(np.float32))
@@ -63,8 +64,8 @@ def random_object_scaling(frame: FrameRecord, rng: np.random.Generator, *, low: 
 def frustum_dropout(frame: FrameRecord, rng: np.random.Generator, *, prob: float = 0.05,
                     max_fraction: float = 0.2) -> FrameRecord:
     """Cuts slices off objects: per object and per direction (top, bottom, left, right), with
-    probability `prob`, drops the object's points beyond a cut placed U[0, max_fraction] of the box's
-    extent in from that face (box frame: top/bottom along height, left/right along width).
+    probability `prob`, drops the object's points beyond a cut placed U[0, max_fraction] of the
+    box's extent in from that face (box frame: top/bottom along height, left/right along width).
     """
     m = frame.num_boxes
     apply = rng.random((m, 4)) < prob
@@ -74,7 +75,7 @@ def frustum_dropout(frame: FrameRecord, rng: np.random.Generator, *, prob: float
     owner = first_box_of_point(frame.points[:, :3], frame.boxes)
     in_box = np.flatnonzero(owner >= 0)
     own = owner[in_box]
-    local = world_to_box(frame.points[in_box, :3].astype(np.float64), frame.boxes[own].astype(np.float64))
+    local = world_to_box(frame.points[in_box, :3], frame.boxes[own])
     extent = frame.boxes[own][:, 3:6][:, _DROPOUT_AXIS]
     beyond = _DROPOUT_SIDE * local[:, _DROPOUT_AXIS] > extent * (0.5 - fraction[own])
     keep = np.ones(frame.num_points, bool)
@@ -85,20 +86,20 @@ def frustum_dropout(frame: FrameRecord, rng: np.random.Generator, *, prob: float
 def inter_object_noise(frame: FrameRecord, rng: np.random.Generator, *, prob: float = 0.3,
                        fraction: float = 0.1) -> FrameRecord:
     """Confuses objects with each other: each object, with probability `prob`, receives copies of
-    `fraction` of another random object's points, placed at the same size-normalised box-frame position
-    inside its own box. Needs at least two objects; the source points stay where they are.
+    `fraction` of another random object's points, placed at the same size-normalised box-frame
+    position inside its own box. Needs at least two objects; the source points stay where they are.
     """
     m = frame.num_boxes
     if m < 2:
         return frame
     owner = first_box_of_point(frame.points[:, :3], frame.boxes)
-    boxes = frame.boxes.astype(np.float64)
+    boxes = frame.boxes
     copies = []
     for target in np.flatnonzero(rng.random(m) < prob):
         source = rng.integers(m - 1)
         source += source >= target
         chosen = _choose_fraction(rng, np.flatnonzero(owner == source), fraction)
-        local = world_to_box(frame.points[chosen, :3].astype(np.float64), boxes[source])
+        local = world_to_box(frame.points[chosen, :3], boxes[source])
         copy = frame.points[chosen].copy()
         copy[:, :3] = box_to_world(local / boxes[source, 3:6] * boxes[target, 3:6], boxes[target])
         copies.append(copy)
@@ -107,15 +108,15 @@ def inter_object_noise(frame: FrameRecord, rng: np.random.Generator, *, prob: fl
 
 def point_jitter(frame: FrameRecord, rng: np.random.Generator, *, prob: float = 0.3,
                  fraction: float = 0.2, sigma: float = 0.2) -> FrameRecord:
-    """Adds noisy copies: each object, with probability `prob`, gains copies of `fraction` of its points
-    moved by box-frame Gaussian noise N(0, sigma * (l, w, h)); the originals stay.
+    """Adds noisy copies: each object, with probability `prob`, gains copies of `fraction` of its
+    points moved by box-frame Gaussian noise N(0, sigma * (l, w, h)); the originals stay.
     """
     owner = first_box_of_point(frame.points[:, :3], frame.boxes)
-    boxes = frame.boxes.astype(np.float64)
+    boxes = frame.boxes
     copies = []
     for target in np.flatnonzero(rng.random(frame.num_boxes) < prob):
         chosen = _choose_fraction(rng, np.flatnonzero(owner == target), fraction)
-        local = world_to_box(frame.points[chosen, :3].astype(np.float64), boxes[target])
+        local = world_to_box(frame.points[chosen, :3], boxes[target])
         local += rng.normal(0.0, 1.0, local.shape) * sigma * boxes[target, 3:6]
         copy = frame.points[chosen].copy()
         copy[:, :3] = box_to_world(local, boxes[target])

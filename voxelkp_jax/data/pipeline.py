@@ -1,5 +1,5 @@
-"""The training input iterator: seeded per-epoch shuffling, process sharding, background prefetch, and a
-position that can be saved and restored.
+"""The training input iterator: seeded per-epoch shuffling, process sharding, background prefetch,
+and a position that can be saved and restored.
 
 Everything random is a pure function of the position, never of timing: epoch e's order is a
 permutation drawn from `(seed, e)`, frame i's augmentation from `(seed, e, i)`, and batch k's point
@@ -7,8 +7,8 @@ sampling from `(seed, e, process, k)`. So a restored iterator yields exactly the
 uninterrupted one would have, whatever the prefetch thread had already computed.
 
 Process p of P takes the p-th of P equal slices of each epoch's order (the few frames left over are
-skipped that epoch; with shuffling, different ones each epoch), so every process runs the same number
-of steps. The last partial batch of an epoch is skipped too: batch shapes never change.
+skipped that epoch; with shuffling, different ones each epoch), so every process runs the same
+number of steps. The last partial batch of an epoch is skipped too: batch shapes never change.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ _POLL_SECONDS = 0.05
 
 
 class FrameSource(Protocol):
-    """Anything indexable by position with a length: a `Dataset`, a list, an on-the-fly generator."""
+    """Anything indexable by position with a length: a `Dataset`, a list, `OnTheFlyFrames`."""
 
     def __len__(self) -> int: ...
 
@@ -42,8 +42,8 @@ Collate = Callable[[Sequence[FrameRecord], np.random.Generator, np.ndarray], Any
 class OnTheFlyFrames:
     """A source whose frame i is `make_frame(first_seed + i)`, made when read.
 
-    For example `OnTheFlyFrames(synthetic.generate_frame, 100_000)` trains on generated frames without
-    writing them; give validation a disjoint `first_seed`.
+    For example `OnTheFlyFrames(synthetic.generate_frame, 100_000)` trains on generated frames
+    without writing them; give validation a disjoint `first_seed`.
     """
 
     def __init__(self, make_frame: Callable[[int], FrameRecord], length: int, first_seed: int = 0):
@@ -78,14 +78,14 @@ class InputIterator:
       batch_size: frames per batch on this process.
       seed: fixes the order and all augmentation.
       transform: `(frame, rng) -> frame`, e.g. `training_transform(...)`; None for none.
-      indices: the source positions to use (e.g. `filters.frames_with_keypoints(source)`); default all.
+      indices: source positions to use (e.g. `filters.frames_with_keypoints(source)`); default all.
       shuffle: shuffle each epoch (False: source order).
       process_index, process_count: this process's slice (for multi-host, `jax.process_index()` and
         `jax.process_count()`).
       num_epochs: stop after this many epochs; None runs forever.
       prefetch: batches computed ahead by the background thread (at least 1).
-      frame_workers: threads that read and transform a batch's frames in parallel (NumPy releases the
-        interpreter lock in its large operations); 1 reads them one after another.
+      frame_workers: threads that read and transform a batch's frames in parallel (NumPy releases
+        the interpreter lock in its large operations); 1 reads them one after another.
     Use as a context manager, or call `close()`, to stop the thread.
     """
 
@@ -107,8 +107,8 @@ class InputIterator:
         self.frames_per_process = len(self.indices) // process_count
         self.batches_per_epoch = self.frames_per_process // batch_size
         if self.batches_per_epoch == 0:
-            raise ValueError(f"{len(self.indices)} frames over {process_count} processes do not fill "
-                             f"one batch of {batch_size}; use more frames or a smaller batch")
+            raise ValueError(f"{len(self.indices)} frames over {process_count} processes do not "
+                             f"fill one batch of {batch_size}; use more frames or a smaller batch")
         self._epoch, self._index = 0, 0
         self._queue: queue.Queue | None = None
         self._stop: threading.Event | None = None
@@ -120,8 +120,8 @@ class InputIterator:
         return {"epoch": self._epoch, "index": self._index}
 
     def restore(self, state: dict[str, int]) -> None:
-        """Moves to a position saved by `state()`: `next()` then returns the batch that was next when
-        it was saved. Prefetched batches are dropped."""
+        """Moves to a position saved by `state()`: `next()` then returns the batch that was next
+        when it was saved. Prefetched batches are dropped."""
         try:
             epoch, index = int(state["epoch"]), int(state["index"])
         except (KeyError, TypeError, ValueError) as e:
@@ -148,14 +148,15 @@ class InputIterator:
         def read(i: int) -> FrameRecord:
             frame = self.source[int(i)]
             if self.transform is not None:
-                frame = self.transform(frame, np.random.default_rng([self.seed, epoch, _FRAME_STREAM, i]))
+                rng = np.random.default_rng([self.seed, epoch, _FRAME_STREAM, i])
+                frame = self.transform(frame, rng)
             return frame
 
         if self.frame_workers == 1:
             frames = [read(i) for i in positions]
         else:
-            with ThreadPoolExecutor(self.frame_workers, thread_name_prefix="voxelkp-frames") as pool:
-                frames = list(pool.map(read, positions))
+            with ThreadPoolExecutor(self.frame_workers, thread_name_prefix="voxelkp-frames") as p:
+                frames = list(p.map(read, positions))
         rng = np.random.default_rng([self.seed, epoch, _BATCH_STREAM, self.process_index, index])
         return self.collate(frames, rng, positions)
 
@@ -193,9 +194,9 @@ class InputIterator:
     def _start_worker(self) -> None:
         self._queue = queue.Queue(maxsize=self.prefetch)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._work, args=(self._epoch, self._index, self._queue,
-                                                                 self._stop),
-                                        name="voxelkp-input", daemon=True)
+        args = (self._epoch, self._index, self._queue, self._stop)
+        self._thread = threading.Thread(target=self._work, args=args, name="voxelkp-input",
+                                        daemon=True)
         self._thread.start()
 
     def _stop_worker(self) -> None:
@@ -217,7 +218,7 @@ class InputIterator:
             else:
                 try:
                     item = (self.make_batch(epoch, index), self._following(epoch, index))
-                except BaseException as e:  # noqa: BLE001 - handed to the consumer, which re-raises it
+                except BaseException as e:  # noqa: BLE001 - the consumer re-raises it
                     item = _Failure(e)
             while not stop.is_set():
                 try:

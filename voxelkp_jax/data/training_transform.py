@@ -1,4 +1,5 @@
-"""The whole per-frame training processing (SPEC section 8), as one `(frame, rng) -> frame` transform.
+"""The whole per-frame training processing (SPEC section 8), as one `(frame, rng) -> frame`
+transform.
 
 Order, and why:
 1. Remove the points inside boxes without keypoints, while those boxes are still known.
@@ -23,13 +24,14 @@ def _without_rng(step):
     return lambda frame, rng: step(frame)
 
 
-def training_transform(point_range: Sequence[float], augment: AugmentConfig | None = AugmentConfig(),
+def training_transform(point_range: Sequence[float],
+                       augment: AugmentConfig | None = AugmentConfig(),
                        database: GTDatabase | None = None, *, max_pasted: int = 10,
                        min_pasted_points: int = 5) -> Transform:
     """The training transform for frames voxelized over `point_range`.
 
     Args:
-      point_range: (x0, y0, z0, x1, y1, z1) of the voxelizer; boxes whose centre leaves it are dropped.
+      point_range: (x0, y0, z0, x1, y1, z1) of the voxelizer; boxes whose centre leaves it go.
       augment: augmentation numbers, or None for none (filters and pasting only).
       database: ground-truth database for pasting, or None to paste nothing.
       max_pasted: humans pasted per frame at most.
@@ -37,7 +39,8 @@ def training_transform(point_range: Sequence[float], augment: AugmentConfig | No
     """
     steps = [_without_rng(filters.remove_points_in_unlabelled_boxes)]
     if database is not None:
-        steps.append(GroundTruthSampler(database, max_objects=max_pasted, min_points=min_pasted_points))
+        steps.append(GroundTruthSampler(database, max_objects=max_pasted,
+                                        min_points=min_pasted_points))
     steps.append(_without_rng(filters.keep_training_objects))
     if augment is not None:
         steps.append(train_augmentation(augment))
