@@ -205,3 +205,13 @@ def test_config_validation():
     out = train_augmentation(off)(frame, np.random.default_rng(0))
     np.testing.assert_allclose(out.points, frame.points, atol=1e-5)
     np.testing.assert_allclose(out.keypoints, frame.keypoints, atol=1e-5)
+
+
+def test_frames_without_boxes_or_points_pass_through():
+    scene = make_scene(11)
+    no_boxes = scene.select_boxes(np.zeros(scene.num_boxes, bool))
+    no_points = scene.replace(points=np.zeros((0, 5), np.float32))
+    augment = train_augmentation()
+    for frame in (no_boxes, no_points, no_points.select_boxes(np.zeros(scene.num_boxes, bool))):
+        out = augment(frame, np.random.default_rng(0))
+        assert (out.num_boxes, out.num_points) == (frame.num_boxes, frame.num_points)

@@ -176,3 +176,12 @@ def test_dataset_and_on_the_fly_sources_with_parallel_frame_workers(tmp_path):
         generated[4]
     with InputIterator(generated, _positions, batch_size=2, seed=0, shuffle=False) as it:
         np.testing.assert_array_equal(next(it)[2][0], make_scene(20).points)
+
+
+def test_training_transform_of_frames_without_boxes_or_points():
+    scene = make_scene(4)
+    empty = scene.replace(points=np.zeros((0, 5), np.float32))
+    database = build_gt_database([make_scene(300)])
+    for frame in (empty, scene.select_boxes(np.zeros(scene.num_boxes, bool))):
+        out = training_transform(POINT_RANGE, database=database)(frame, np.random.default_rng(0))
+        assert np.all(points_in_boxes(out.points[:, :3], out.boxes).sum(axis=0) > 0)

@@ -65,6 +65,8 @@ def first_box_of_point(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     Per-object transforms move each point with exactly one box, so a point in two overlapping boxes
     belongs to the first.
     """
+    if len(boxes) == 0:
+        return np.full(len(xyz), -1)
     inside = points_in_boxes(xyz, boxes)
     return np.where(inside.any(axis=1), inside.argmax(axis=1), -1)
 
