@@ -16,7 +16,7 @@ from waymo_v2_segment import (
 from experiments import convert_waymo
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
 from voxelkp_jax.data.waymo_range_image import (
-    beam_inclinations, range_image_to_points, rotation_from_euler)
+    beam_inclinations, range_image_to_points, rotate_by_euler)
 from voxelkp_jax.data.waymo_v2 import WaymoFileError, WaymoSegment, list_segments
 
 
@@ -68,10 +68,12 @@ def test_decode_equals_points_the_image_was_made_from(given_values):
     np.testing.assert_allclose(decoded, row_major(points, rows, cols, width), rtol=1e-6, atol=2e-5)
 
 
-def test_rotation_from_euler_is_z_then_y_then_x():
-    angles = np.random.default_rng(2).uniform(-np.pi, np.pi, (10, 3))
-    expected = Rotation.from_euler("ZYX", angles[:, ::-1]).as_matrix()
-    np.testing.assert_allclose(rotation_from_euler(*angles.T), expected, atol=1e-12)
+def test_rotate_by_euler_is_z_then_y_then_x():
+    rng = np.random.default_rng(2)
+    angles = rng.uniform(-np.pi, np.pi, (10, 3))
+    vectors = rng.normal(size=(10, 3))
+    expected = Rotation.from_euler("ZYX", angles[:, ::-1]).apply(vectors)
+    np.testing.assert_allclose(rotate_by_euler(vectors, *angles.T), expected, atol=1e-12)
 
 
 def test_ego_motion_correction():

@@ -40,14 +40,20 @@ def beam_inclinations(height: int, inclination_min: float, inclination_max: floa
     return ascending[::-1].copy()
 
 
-def rotation_from_euler(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """[..., 3, 3] rotations `Rz(yaw) @ Ry(pitch) @ Rx(roll)` (Waymo's pose convention)."""
-    cr, sr, cp, sp, cy, sy = (f(a) for a in (roll, pitch, yaw) for f in (np.cos, np.sin))
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-        np.stack([-sp, cp * sr, cp * cr], -1),
-    ], -2)
+def rotate_by_euler(vectors: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
+                    yaw: np.ndarray) -> np.ndarray:
+    """Rotates [N, 3] vectors by `Rz(yaw) @ Ry(pitch) @ Rx(roll)` (Waymo's pose convention).
+
+    Angles are [N] radians. Applied axis by axis, which is cheaper than building N matrices.
+    """
+    x, y, z = np.moveaxis(np.asarray(vectors, np.float64), -1, 0)
+    cos, sin = np.cos(roll), np.sin(roll)
+    y, z = cos * y - sin * z, sin * y + cos * z
+    cos, sin = np.cos(pitch), np.sin(pitch)
+    x, z = cos * x + sin * z, cos * z - sin * x
+    cos, sin = np.cos(yaw), np.sin(yaw)
+    x, y = cos * x - sin * y, sin * x + cos * y
+    return np.stack([x, y, z], axis=-1)
 
 
 def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
@@ -89,17 +95,20 @@ def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
 
     yaw = np.arctan2(extrinsic[1, 0], extrinsic[0, 0])
     azimuth = (2.0 * (width - np.arange(width, dtype=np.float64) - 0.5) / width - 1.0) * np.pi - yaw
-    rows, cols = np.nonzero(range_image[..., 0] > 0)
-    distance = range_image[rows, cols, 0].astype(np.float64)
+    has_return = range_image[..., 0] > 0
+    rows, cols = np.nonzero(has_return)
+    pixels = range_image[has_return]
+    distance = pixels[:, 0].astype(np.float64)
     horizontal = np.cos(inclinations)[rows] * distance
     sensor = np.stack([np.cos(azimuth)[cols] * horizontal, np.sin(azimuth)[cols] * horizontal,
                        np.sin(inclinations)[rows] * distance], axis=-1)
     vehicle = sensor @ extrinsic[:3, :3].T + extrinsic[:3, 3]
     if pixel_pose is not None:
-        pose = np.asarray(pixel_pose, np.float64)[rows, cols]
-        rotation = rotation_from_euler(pose[:, 0], pose[:, 1], pose[:, 2])
-        world = np.einsum("nij,nj->ni", rotation, vehicle) + pose[:, 3:6]
+        pose = np.asarray(pixel_pose, np.float64)[has_return]
+        world = rotate_by_euler(vehicle, pose[:, 0], pose[:, 1], pose[:, 2]) + pose[:, 3:6]
         vehicle_from_world = np.linalg.inv(np.asarray(frame_pose, np.float64))
         vehicle = world @ vehicle_from_world[:3, :3].T + vehicle_from_world[:3, 3]
-    features = range_image[rows, cols, 1:3].astype(np.float64)
-    return np.concatenate([vehicle, features], axis=-1).astype(np.float32)
+    points = np.empty((len(rows), 5), np.float32)
+    points[:, :3] = vehicle
+    points[:, 3:] = pixels[:, 1:3]
+    return points
