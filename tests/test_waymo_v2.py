@@ -227,8 +227,10 @@ def test_segment_without_labels(tmp_path):
 
 
 @pytest.mark.parametrize("boxes,hkp,message", [
-    (BOXES, HKP + [(1000, "ped", [9], [False])], "two keypoint rows"),
-    (BOXES, [(1000, "ped", [1, 9, 1], [False] * 3)], "appears twice"),
+    (BOXES, HKP + [(1000, "ped", [9], [False])],
+     "object 'ped' has two keypoint rows at timestamp 1000"),
+    (BOXES, [(2000, "cyc", [1, 9, 9], [False] * 3)],
+     "type 9 appears twice for object 'cyc' at timestamp 2000"),
     (BOXES + [BOXES[0]], HKP, "two boxes at timestamp 1000"),
     (BOXES + [(4000, "late", (1, 1, 1), (1, 1, 1), 0.0, 1)], HKP, "boxes at 1 timestamps that"),
 ])

@@ -26,7 +26,8 @@ from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, FrameRecord
 from voxelkp_jax.data.waymo_range_image import beam_inclinations, range_image_to_points
 from voxelkp_jax.data.waymo_v2_range_rows import RangeImageRows
 from voxelkp_jax.data.waymo_v2_files import WaymoFileError, list_segments, missing_files
-from voxelkp_jax.keypoints import NUM_KEYPOINTS, SLOT_OF_WAYMO_TYPE, VIS_OCCLUDED, VIS_VISIBLE
+from voxelkp_jax.keypoints import (
+    NUM_KEYPOINTS, SLOT_OF_WAYMO_TYPE, VIS_OCCLUDED, VIS_VISIBLE, WAYMO_TYPE_IDS)
 
 __all__ = ["ALL_LASERS", "LASER_NAMES", "TOP", "SegmentCounts", "SegmentLabels", "WaymoFileError",
            "WaymoSegment", "list_segments", "missing_files", "read_calibration", "read_labels",
@@ -46,6 +47,12 @@ def _lookup(mapping: dict[int, int], ids: np.ndarray, default: int) -> np.ndarra
     table[list(mapping)] = list(mapping.values())
     known = (ids >= 0) & (ids < len(table))
     return np.where(known, table[np.where(known, ids, 0)], default)
+
+
+def _repeated(values: np.ndarray) -> int | None:
+    """The smallest value that occurs more than once, or None."""
+    unique, counts = np.unique(values, return_counts=True)
+    return int(unique[counts > 1][0]) if np.any(counts > 1) else None
 
 
 @dataclasses.dataclass
@@ -114,8 +121,10 @@ def read_labels(box_path: Path, hkp_path: Path, segment: str) -> SegmentLabels:
                    hkp.column(files.KEY_OBJECT).to_pylist())
     box_of_row = np.array([box_of_key.get(key, -1) for key in hkp_keys], np.int64)
     matched = box_of_row[box_of_row >= 0]
-    if len(np.unique(matched)) != len(matched):
-        raise WaymoFileError(f"{hkp_path}: an object has two keypoint rows in one frame")
+    twice = _repeated(matched)
+    if twice is not None:
+        raise WaymoFileError(f"{hkp_path}: object {object_ids[twice]!r} has two keypoint rows at "
+                             f"timestamp {timestamps[twice]}")
 
     list_columns = (files.HKP_TYPE, *files.HKP_LOCATION, files.HKP_OCCLUDED)
     lengths = [files.list_lengths(hkp, c, hkp_path) for c in list_columns]
@@ -130,8 +139,11 @@ def read_labels(box_path: Path, hkp_path: Path, segment: str) -> SegmentLabels:
     label_box = np.repeat(box_of_row, lengths[0])
     slot = _lookup(SLOT_OF_WAYMO_TYPE, types, -1)
     keep = (slot >= 0) & (label_box >= 0)
-    if len(np.unique(label_box[keep] * NUM_KEYPOINTS + slot[keep])) != int(keep.sum()):
-        raise WaymoFileError(f"{hkp_path}: a keypoint type appears twice for one object")
+    twice = _repeated(label_box[keep] * NUM_KEYPOINTS + slot[keep])
+    if twice is not None:
+        box, type_id = twice // NUM_KEYPOINTS, WAYMO_TYPE_IDS[twice % NUM_KEYPOINTS]
+        raise WaymoFileError(f"{hkp_path}: keypoint type {type_id} appears twice for object "
+                             f"{object_ids[box]!r} at timestamp {timestamps[box]}")
 
     m = len(box_array)
     keypoints = np.repeat(box_array[:, None, :3], NUM_KEYPOINTS, axis=1)
