@@ -48,6 +48,15 @@ def test_frame_with_a_match_a_false_negative_and_a_false_positive():
     assert result["OKS/ALL P @ 0.50"] == pytest.approx(precisions[0])
 
 
+def test_oks_thresholds_are_strict():
+    # A perfect prediction has OKS exactly 1, which is not above a threshold of 1.
+    metrics = KeypointMetrics(oks_thresholds=(0.5, 1.0))
+    metrics.update(poses(human(0, 0)), poses(human(0, 0)))
+    result = metrics.result()
+    precisions = (result["OKS/ALL P @ 0.50"], result["OKS/ALL P @ 1.00"], result["OKS/ALL AP"])
+    assert precisions == (1, 0, 0.5)
+
+
 def test_averages_are_over_keypoints_of_all_frames():
     metrics = KeypointMetrics()
     metrics.update(poses(human(0, 0)), poses(human(0, 0, offset=(0.1, 0, 0))))

@@ -10,8 +10,8 @@ from voxelkp_jax.metrics.box_iou import intersection_volume, iou_3d_matrix
 from voxelkp_jax.metrics.boxes import box_displacement, object_scale
 from voxelkp_jax.metrics.keypoints import (
     DEFAULT_OKS_THRESHOLDS, DEFAULT_PCK_THRESHOLDS, PEM_PENALTY, mpjpe_terms,
-    object_keypoint_similarity, oks_average_precision, oks_precisions, pck_terms, pem_terms,
-    position_errors, weighted_mean)
+    object_keypoint_similarity, oks_above, oks_average_precision, oks_precisions, pck_terms,
+    pem_terms, position_errors, weighted_mean)
 from voxelkp_jax.metrics.matching import (
     MATCHERS, Matching, PairedPoses, Poses, box_iou_matcher, match, mean_error_matcher,
     pair_objects)
@@ -24,7 +24,7 @@ __all__ = [
     "FramePrediction", "KeypointMetrics", "Matching", "PairedPoses", "Poses", "PredictionFileError",
     "box_displacement", "box_iou_matcher", "intersection_volume", "iou_3d_matrix", "match",
     "mean_error_matcher", "mpjpe_terms", "object_keypoint_similarity", "object_scale",
-    "oks_average_precision", "oks_precisions", "pair_objects", "pck_terms", "pem_terms",
-    "position_errors", "prediction_filename", "prediction_from_dict", "read_prediction",
+    "oks_above", "oks_average_precision", "oks_precisions", "pair_objects", "pck_terms",
+    "pem_terms", "position_errors", "prediction_filename", "prediction_from_dict", "read_prediction",
     "read_prediction_dir", "visibility_from_scores", "weighted_mean", "write_prediction",
 ]

@@ -19,7 +19,7 @@ import numpy as np
 from voxelkp_jax import keypoints as keypoint_defaults
 from voxelkp_jax.metrics.keypoints import (
     DEFAULT_OKS_THRESHOLDS, DEFAULT_PCK_THRESHOLDS, PEM_PENALTY, mpjpe_terms,
-    object_keypoint_similarity, pck_terms, pem_terms)
+    object_keypoint_similarity, oks_above, pck_terms, pem_terms)
 from voxelkp_jax.metrics.matching import MATCHERS, PairedPoses, Poses, match, pair_objects
 
 
@@ -105,7 +105,7 @@ class KeypointMetrics:
         has_gt = pairs.has_gt
         oks = object_keypoint_similarity(*(a[has_gt] for a in args), pairs.gt.boxes[has_gt],
                                          self.oks_scales[slots])
-        self._oks_above[g] += np.sum(oks[None] > np.asarray(self.oks_thresholds)[:, None], axis=1)
+        self._oks_above[g] += oks_above(oks, self.oks_thresholds).sum(axis=1)
         self._sums["oks_objects"][g] += len(oks)
 
     def result(self) -> dict[str, float | int | str]:

@@ -122,12 +122,16 @@ def object_keypoint_similarity(gt_keypoints, pr_keypoints, gt_visibility, pr_vis
     return np.where(labelled, similarity, per_point.mean(axis=-1) if num_keypoints else 0.0)
 
 
+def oks_above(oks, thresholds=DEFAULT_OKS_THRESHOLDS) -> np.ndarray:
+    """[N] -> [T, N] bool: OKS strictly above each threshold (upstream compares with `>`)."""
+    return np.asarray(oks, np.float64)[None, :] > np.asarray(thresholds, np.float64)[:, None]
+
+
 def oks_precisions(oks, thresholds=DEFAULT_OKS_THRESHOLDS) -> np.ndarray:
     """Fraction of objects with OKS strictly above each threshold: [N] -> [T] (NaN when N = 0)."""
-    oks = np.asarray(oks, np.float64)
-    if oks.size == 0:
+    if np.size(oks) == 0:
         return np.full(len(thresholds), np.nan)
-    return (oks[None, :] > np.asarray(thresholds, np.float64)[:, None]).mean(axis=-1)
+    return oks_above(oks, thresholds).mean(axis=-1)
 
 
 def oks_average_precision(oks, thresholds=DEFAULT_OKS_THRESHOLDS) -> float:
