@@ -3,7 +3,7 @@
 Two matchers return every assigned (gt, prediction) pair:
 - `mean_error_matcher`: the official Waymo two-stage matcher of the PEM metric (default).
 - `box_iou_matcher`: Hungarian on rotated 3D box IoU >= 0.5, the protocol of the VoxelKP paper's
-  MPJPE and OKS numbers (and of the Waymo challenge's C++ matcher).
+  MPJPE and OKS numbers (upstream's PEM docstring names IoU Hungarian matching as well).
 `pair_objects` then turns a matching into aligned rows the way upstream reorders them: matched
 ground truth with visible keypoints, false negatives padded with an empty prediction, false
 positives padded with an empty ground truth. Pairs with ground truth that has no visible keypoint
