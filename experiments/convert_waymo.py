@@ -81,23 +81,33 @@ def main(argv=None) -> dict:
     if absent:
         raise WaymoFileError(f"{len(absent)} component files are missing: {absent}; download "
                              "them or convert fewer segments (--segments)")
-    segments = [WaymoSegment(args.root, args.split, name, lasers=args.lasers, returns=args.returns,
-                             ego_motion_correction=args.ego_motion_correction) for name in names]
-    total_frames = sum(s.num_frames(args.keypoint_frames_only) for s in segments)
+
+    def open_segment(name: str) -> WaymoSegment:
+        return WaymoSegment(args.root, args.split, name, lasers=args.lasers, returns=args.returns,
+                            ego_motion_correction=args.ego_motion_correction)
+
+    # A first pass checks every segment before anything is written and sizes the progress bar;
+    # segments are opened one at a time, as a split has more of them than a process may open files.
+    total_frames = 0
+    for name in names:
+        with open_segment(name) as segment:
+            total_frames += segment.num_frames(args.keypoint_frames_only)
+    rows = {}
 
     def frames() -> Iterator[FrameRecord]:
         with tqdm(total=total_frames, unit="frame", desc=f"converting {args.split}") as bar:
-            for segment in segments:
-                for frame in segment.frames(args.keypoint_frames_only):
-                    yield frame
-                    bar.update()
+            for name in names:
+                with open_segment(name) as segment:
+                    for frame in segment.frames(args.keypoint_frames_only):
+                        yield frame
+                        bar.update()
+                    rows[name] = segment.counts
 
     info = {"source": "waymo_v2", "split": args.split, "segments": names, "lasers": args.lasers,
             "returns": args.returns, "keypoint_frames_only": args.keypoint_frames_only,
             "ego_motion_correction": args.ego_motion_correction}
     write_dataset(args.out, frames(), info=info)
 
-    rows = {s.segment: s.counts for s in segments}
     total = SegmentCounts()
     for counts in rows.values():
         total += counts

@@ -221,6 +221,8 @@ class WaymoSegment:
       timestamps: [F] int64 sorted timestamps of the frames in the `lidar` file.
       labels: `SegmentLabels` of the whole segment.
       counts: `SegmentCounts`, accumulated over every `frames()` pass.
+
+    Holds the `lidar` (and `lidar_pose`) file open until `close()`; usable as a context manager.
     """
 
     def __init__(self, root: str | Path, split: str, segment: str,
@@ -264,6 +266,17 @@ class WaymoSegment:
             if absent:
                 raise WaymoFileError(f"{self.paths['vehicle_pose']}: no pose at {len(absent)} "
                                      f"lidar timestamps (first {absent[0]}); download it again")
+
+    def close(self) -> None:
+        self._lidar.close()
+        if self.ego_motion_correction:
+            self._pixel_poses.close()
+
+    def __enter__(self) -> "WaymoSegment":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
 
     @property
     def keypoint_timestamps(self) -> np.ndarray:

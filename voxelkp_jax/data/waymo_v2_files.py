@@ -138,18 +138,22 @@ def numbers(table: pa.Table, column: str, dtype, path: Path) -> np.ndarray:
         raise WaymoFileError(f"{path}: column {column!r} is not numeric ({array.type})") from e
 
 
-def list_lengths(table: pa.Table, column: str, path: Path) -> np.ndarray:
-    """[rows] int64 length of each list in a list column (a null list has length 0)."""
+def _list_column(table: pa.Table, column: str, path: Path) -> pa.ChunkedArray:
     array = table.column(column)
     if not (pa.types.is_list(array.type) or pa.types.is_large_list(array.type)):
         raise WaymoFileError(f"{path}: column {column!r} should be a list column, got {array.type}")
-    return np.asarray(pc.fill_null(pc.list_value_length(array), 0).to_numpy(), np.int64)
+    return array
+
+
+def list_lengths(table: pa.Table, column: str, path: Path) -> np.ndarray:
+    """[rows] int64 length of each list in a list column (a null list has length 0)."""
+    lengths = pc.list_value_length(_list_column(table, column, path))
+    return np.asarray(pc.fill_null(lengths, 0).to_numpy(), np.int64)
 
 
 def flat_list(table: pa.Table, column: str, dtype, path: Path, fill=None) -> np.ndarray:
     """The elements of a list column, row after row; null elements become `fill` (or an error)."""
-    list_lengths(table, column, path)
-    flat = pc.list_flatten(table.column(column))
+    flat = pc.list_flatten(_list_column(table, column, path))
     if flat.null_count:
         if fill is None:
             raise WaymoFileError(f"{path}: column {column!r} has {flat.null_count} null elements")

@@ -76,6 +76,10 @@ class RangeImageRows:
                 if not frames_left[group]:
                     del cache[group]
 
+    def close(self) -> None:
+        """Closes the Parquet file (a split has hundreds of segments; do not keep them all open)."""
+        self._parquet.close()
+
     def _group(self, row: int) -> int:
         return int(np.searchsorted(self._group_starts, row, side="right") - 1)
 
