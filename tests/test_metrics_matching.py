@@ -78,6 +78,19 @@ def test_pair_costing_the_full_penalty_is_not_a_match():
     assert _pairs(mean_error_matcher(gt, poses(human(0, 0, offset=(0.2, 0, 0))))) == [(0, 0)]
 
 
+def test_poses_are_validated():
+    box, keypoints, visibility = human(0, 0)
+    for bad, problem in (((box[:6], keypoints, visibility), "boxes must be"),
+                         ((box, keypoints[:, :2], visibility), "keypoints must be"),
+                         ((box, keypoints, visibility[:5]), "visibility must be"),
+                         ((box * [1, 1, 1, 0, 1, 1, 1], keypoints, visibility), "positive"),
+                         ((box, keypoints * np.nan, visibility), "finite"),
+                         ((box, keypoints, visibility + 1), "visibility codes")):
+        bad_box, bad_keypoints, bad_visibility = bad
+        with pytest.raises(ValueError, match=problem):
+            Poses.create(bad_box[None], bad_keypoints[None], bad_visibility[None])
+
+
 def test_empty_frames():
     one = poses(human(0, 0))
     cases = ((poses(), poses(), (0, 0, 0)), (one, poses(), (0, 1, 0)), (poses(), one, (0, 0, 1)))

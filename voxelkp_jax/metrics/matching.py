@@ -57,6 +57,8 @@ class Poses:
                              f"got {list(visibility.shape)}")
         if not (np.isfinite(boxes).all() and np.isfinite(keypoints).all()):
             raise ValueError("boxes and keypoints must be finite (no NaN or infinity)")
+        if np.any(boxes[:, 3:6] <= 0):
+            raise ValueError("box sizes (l, w, h) must be positive")
         if not np.isin(visibility, (0, 1, 2)).all():
             raise ValueError("visibility codes must be 0 (missing), 1 (occluded) or 2 (visible)")
         return cls(boxes, keypoints, visibility.astype(np.int8))
