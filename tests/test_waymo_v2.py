@@ -290,13 +290,20 @@ def test_converter_end_to_end(tmp_path, capsys):
     assert summary["total"]["keypoint_objects_without_box"] == 1
     assert SEG in capsys.readouterr().out
 
+    write_segment(tmp_path / "waymo", segment="z_later_segment")
     convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation", "--out",
                         str(tmp_path / "all"), "--no-keypoint-frames-only", "--segments", "1",
                         "--ego-motion-correction"])
     corrected = Dataset(tmp_path / "all")
-    assert len(corrected) == 3 and corrected.info["ego_motion_correction"]
+    assert corrected.info["segments"] == [SEG] and corrected.info["ego_motion_correction"]
+    assert corrected.frame_ids == [f"{SEG}_1000", f"{SEG}_2000", f"{SEG}_3000"]
     top_points = len(images[2000, 1, 1][1])
     assert np.abs(corrected[1].points[:top_points] - frame.points[:top_points]).max() > 0.5
+
+    convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation", "--out",
+                        str(tmp_path / "two")])
+    assert Dataset(tmp_path / "two").frame_ids[2:] == ["z_later_segment_1000",
+                                                       "z_later_segment_2000"]
 
     (tmp_path / "waymo" / "validation" / "lidar_calibration" / f"{SEG}.parquet").unlink()
     with pytest.raises(WaymoFileError, match="1 component files are missing.*lidar_calibration/"):

@@ -107,8 +107,8 @@ def write_parquet(path, columns):
     pq.write_table(pa.table(arrays), path, row_group_size=3)
 
 
-def segment_keys(n, **more):
-    return {"key.segment_context_name": ([SEG] * n, STRING), **more}
+def segment_keys(segment, n, **more):
+    return {"key.segment_context_name": ([segment] * n, STRING), **more}
 
 
 def range_images(seed):
@@ -142,10 +142,11 @@ def top_pixel_poses(ts):
     return poses
 
 
-def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxes=BOXES, hkp=HKP):
+def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxes=BOXES, hkp=HKP,
+                  segment=SEG):
     images = range_images(0)
     lidar_keys = [(ts, laser) for ts in TIMESTAMPS for laser in LASERS]
-    lidar = segment_keys(len(lidar_keys), **{
+    lidar = segment_keys(segment, len(lidar_keys), **{
         "key.frame_timestamp_micros": ([ts for ts, _ in lidar_keys], INT64),
         "key.laser_name": ([laser for _, laser in lidar_keys], INT8)})
     for ret in (1, 2):
@@ -155,7 +156,7 @@ def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxe
         lidar[f"{prefix}.shape"] = ([image.shape for image in ret_images], pa.list_(INT32))
 
     calib = "[LiDARCalibrationComponent]"
-    calibration = segment_keys(len(LASERS), **{
+    calibration = segment_keys(segment, len(LASERS), **{
         "key.laser_name": (list(LASERS), INT8),
         f"{calib}.extrinsic.transform": ([e.ravel() for e, *_ in LASERS.values()], pa.list_(F64)),
         f"{calib}.beam_inclination.min": ([v[4] for v in LASERS.values()], F64),
@@ -163,7 +164,7 @@ def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxe
         f"{calib}.beam_inclination.values": ([v[3] for v in LASERS.values()], pa.list_(F64))})
 
     box = "[LiDARBoxComponent]"
-    box_columns = segment_keys(len(boxes), **{
+    box_columns = segment_keys(segment, len(boxes), **{
         "key.frame_timestamp_micros": ([b[0] for b in boxes], INT64),
         "key.laser_object_id": ([b[1] for b in boxes], STRING),
         **{f"{box}.box.center.{a}": ([b[2][i] for b in boxes], F64) for i, a in enumerate("xyz")},
@@ -174,7 +175,7 @@ def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxe
 
     kp = "[LiDARHumanKeypointsComponent].lidar_keypoints[*]"
     locations = [hkp_locations(ts, oid, types) for ts, oid, types, _ in hkp]
-    hkp_columns = segment_keys(len(hkp), **{
+    hkp_columns = segment_keys(segment, len(hkp), **{
         "key.frame_timestamp_micros": ([h[0] for h in hkp], INT64),
         "key.laser_object_id": ([h[1] for h in hkp], STRING),
         f"{kp}.type": ([h[2] for h in hkp], pa.list_(hkp_type)),
@@ -184,13 +185,13 @@ def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxe
 
     top_height, top_width = LASERS[1][1:3]
     pose = "[LiDARPoseComponent].range_image_return1"
-    lidar_pose = segment_keys(len(TIMESTAMPS), **{
+    lidar_pose = segment_keys(segment, len(TIMESTAMPS), **{
         "key.frame_timestamp_micros": (list(TIMESTAMPS), INT64),
         "key.laser_name": ([1] * len(TIMESTAMPS), INT8),
         f"{pose}.values": ([top_pixel_poses(ts).astype(np.float32).ravel() for ts in TIMESTAMPS],
                            pa.list_(F32)),
         f"{pose}.shape": ([(top_height, top_width, 6)] * len(TIMESTAMPS), pa.list_(INT32))})
-    vehicle_pose = segment_keys(len(TIMESTAMPS), **{
+    vehicle_pose = segment_keys(segment, len(TIMESTAMPS), **{
         "key.frame_timestamp_micros": (list(TIMESTAMPS), INT64),
         "[VehiclePoseComponent].world_from_vehicle.transform": (
             [frame_pose(ts).ravel() for ts in TIMESTAMPS], pa.list_(F64))})
@@ -199,5 +200,5 @@ def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxe
                                ("lidar_box", box_columns), ("lidar_hkp", hkp_columns),
                                ("lidar_pose", lidar_pose), ("vehicle_pose", vehicle_pose)):
         columns = {k: v for k, v in columns.items() if k not in drop_columns}
-        write_parquet(root / split / component / f"{SEG}.parquet", columns)
+        write_parquet(root / split / component / f"{segment}.parquet", columns)
     return images
