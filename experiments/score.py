@@ -89,6 +89,7 @@ def table_rows(result: dict, pck_thresholds) -> list[dict]:
 
 
 def format_markdown(result: dict, rows: list[dict]) -> str:
+    """A summary line (matcher, frames, match counts) and the per-part table; NaN shows as n/a."""
     metrics = result["metrics"]
     headings = list(rows[0])
     lines = [
