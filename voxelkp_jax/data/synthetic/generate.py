@@ -24,7 +24,7 @@ class SyntheticFrame:
       record: the frame record.
       pose_kind: [M] str, pose of each labelled human ("" for other classes).
       stature: [M] float, standing height of each labelled human (0 for other classes).
-      true_keypoints: [M, 14, 3] the true joints, also where the label says missing.
+      true_keypoints: [M, 14, 3] float32, the true joints, also where the label says missing.
       points_in_box: [M] returns inside each box.
       lowest_return: [M] height above the surface of the lowest own return of each object.
       scan: the raw scan (per-return owner, primitive and beam, solved pair count).
@@ -104,6 +104,6 @@ def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None) -
         record=record,
         pose_kind=np.array([p.kind for p in people] + [""] * (m - n_people))[keep],
         stature=np.array([p.shape.stature for p in people] + [0.0] * (m - n_people))[keep],
-        true_keypoints=true_kp[keep], points_in_box=counts[keep], lowest_return=lowest[keep], scan=result,
+        true_keypoints=true_kp[keep].astype(np.float32), points_in_box=counts[keep], lowest_return=lowest[keep], scan=result,
         num_placed_humans=n_people)
 

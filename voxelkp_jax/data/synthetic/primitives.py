@@ -154,6 +154,24 @@ class Primitives:
         return np.select([kind == ELLIPSOID, kind == BOX, kind == CAPSULE], [ellipsoid, box, capsule],
                          cylinder)
 
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """[P, N] bool: whether point n [N, 3] is inside (or on) primitive p, by its implicit form."""
+        points = np.asarray(points, float)
+        rel = points[None, :, :] - self.p0[:, None, :]
+        local = np.einsum("pji,pnj->pni", self.rot, rel)
+        semi_axes = np.where(self.size > 0, self.size, 1.0)[:, None, :]
+        ellipsoid = np.sum((local / semi_axes) ** 2, axis=-1) <= 1.0
+        box = np.all(np.abs(local) <= self.size[:, None, :], axis=-1)
+        seg = self.p1 - self.p0
+        seg_len2 = np.maximum(np.sum(seg * seg, axis=-1), 1e-300)[:, None]
+        s = np.einsum("pnj,pj->pn", rel, seg) / seg_len2
+        radial = np.linalg.norm(rel - np.clip(s, 0.0, 1.0)[..., None] * seg[:, None, :], axis=-1)
+        r = self.size[:, :1]
+        capsule = radial <= r
+        cylinder = (np.linalg.norm(rel - s[..., None] * seg[:, None, :], axis=-1) <= r) & (s >= 0) & (s <= 1)
+        kind = self.kind[:, None]
+        return np.select([kind == ELLIPSOID, kind == BOX, kind == CAPSULE], [ellipsoid, box, capsule], cylinder)
+
     def centres(self) -> np.ndarray:
         """[P, 3] centre of each primitive (segment mid-points)."""
         return 0.5 * (self.p0 + self.p1)

@@ -1,0 +1,64 @@
+"""Renders one frame of a dataset to PNG: bird's-eye view of points, boxes and skeletons (ground truth
+green, predictions orange) and 3D close-ups of selected humans.
+
+    python -m experiments.show_frame --data DIR --index I [--pred FILE_OR_DIR] [--humans 0 2] --out PNG
+
+`--pred` is a prediction file (`voxelkp_jax.metrics.predictions` format) or a folder of them; the one
+whose frame id matches the frame is drawn.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from voxelkp_jax.data.frame import Dataset, FrameFileError
+from voxelkp_jax.metrics.predictions import PredictionFileError, read_prediction, read_prediction_dir
+from voxelkp_jax.viz import Skeletons, frame_figure, save_png
+
+
+def load_prediction(path: str, frame_id: str):
+    if Path(path).is_dir():
+        predictions = read_prediction_dir(path)
+        if frame_id not in predictions:
+            raise SystemExit(f"--pred {path}: no prediction for frame {frame_id!r}")
+        return predictions[frame_id]
+    prediction = read_prediction(path)
+    if prediction.frame_id != frame_id:
+        raise SystemExit(f"--pred {path}: holds frame {prediction.frame_id!r}, not {frame_id!r}")
+    return prediction
+
+
+def main(argv=None) -> Path:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", required=True, help="dataset folder (with index.json)")
+    parser.add_argument("--index", type=int, default=0, help="position of the frame in the dataset")
+    parser.add_argument("--pred", help="prediction file or folder to overlay")
+    parser.add_argument("--humans", type=int, nargs="*", help="labelled humans to close up (default: most points)")
+    parser.add_argument("--closeups", type=int, default=3, help="number of close-ups when --humans is not given")
+    parser.add_argument("--extent", type=float, help="half width of the bird's-eye view, metres")
+    parser.add_argument("--dpi", type=int, default=100)
+    parser.add_argument("--out", required=True, help="PNG file to write")
+    args = parser.parse_args(argv)
+    try:
+        dataset = Dataset(args.data)
+        if not 0 <= args.index < len(dataset):
+            raise SystemExit(f"--index {args.index}: the dataset has {len(dataset)} frames")
+        frame = dataset[args.index]
+        prediction = None if args.pred is None else Skeletons.of(load_prediction(args.pred, frame.frame_id))
+    except (FrameFileError, PredictionFileError) as e:
+        raise SystemExit(str(e))
+    try:
+        fig = frame_figure(frame, prediction, humans=args.humans, max_closeups=args.closeups,
+                           extent=args.extent)
+    except ValueError as e:
+        raise SystemExit(str(e))
+    save_png(fig, args.out, dpi=args.dpi)
+    print(f"| frame | points | labelled humans | predictions | png |\n|---|---|---|---|---|\n"
+          f"| {frame.frame_id} | {frame.num_points} | {len(Skeletons.of_frame(frame))} | "
+          f"{'-' if prediction is None else len(prediction)} | {args.out} |")
+    return Path(args.out)
+
+
+if __name__ == "__main__":
+    main()
