@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import time
 from collections.abc import Iterator
 
 from tqdm import tqdm
@@ -106,14 +107,18 @@ def main(argv=None) -> dict:
     info = {"source": "waymo_v2", "split": args.split, "segments": names, "lasers": args.lasers,
             "returns": args.returns, "keypoint_frames_only": args.keypoint_frames_only,
             "ego_motion_correction": args.ego_motion_correction}
+    start = time.perf_counter()
     write_dataset(args.out, frames(), info=info)
+    seconds = time.perf_counter() - start
 
     total = SegmentCounts()
     for counts in rows.values():
         total += counts
     print(format_table({**rows, "total": total}))
+    print(f"wrote {total.frames} frames to {args.out} in {seconds:.1f} s "
+          f"({total.frames / max(seconds, 1e-9):.2f} frames/s, read + decode + write)")
     summary = {"args": vars(args), "segments": {k: dataclasses.asdict(v) for k, v in rows.items()},
-               "total": dataclasses.asdict(total)}
+               "total": dataclasses.asdict(total), "seconds": seconds}
     if args.json:
         write_text_atomic(args.json, json.dumps(summary, indent=1))
     return summary
