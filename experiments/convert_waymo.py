@@ -2,7 +2,7 @@
 
     python -m experiments.convert_waymo --root DIR --split validation --out DIR [--segments N]
         [--no-keypoint-frames-only] [--lasers 1 2 3 4 5] [--returns 1 2] [--ego-motion-correction]
-        [--json PATH]
+        [--drop-no-label-zone] [--json PATH]
 
 Reads `{root}/{split}/{lidar,lidar_calibration,lidar_box,lidar_hkp}/{segment}.parquet`. By default
 only frames with keypoint labels are kept, as the paper trains and evaluates on them.
@@ -31,6 +31,7 @@ COLUMNS = (  # (SegmentCounts field, table heading)
     ("frames", "frames"),
     ("frames_without_keypoints_skipped", "skipped (no kp)"),
     ("points", "points"),
+    ("no_label_zone_points_dropped", "NLZ points dropped"),
     ("boxes", "boxes"),
     ("keypoint_boxes", "kp boxes"),
     ("keypoint_objects_without_box", "kp w/o box (dropped)"),
@@ -55,6 +56,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--ego-motion-correction", action="store_true",
                         help="correct the TOP lidar with its per-pixel poses (needs lidar_pose and "
                              "vehicle_pose)")
+    parser.add_argument("--drop-no-label-zone", action="store_true",
+                        help="drop the points in Waymo's no-label zones (OpenPCDet's default)")
     parser.add_argument("--json", default=None, help="also write the summary table as JSON here")
     return parser.parse_args(argv)
 
@@ -85,7 +88,8 @@ def main(argv=None) -> dict:
 
     def open_segment(name: str) -> WaymoSegment:
         return WaymoSegment(args.root, args.split, name, lasers=args.lasers, returns=args.returns,
-                            ego_motion_correction=args.ego_motion_correction)
+                            ego_motion_correction=args.ego_motion_correction,
+                            drop_no_label_zone=args.drop_no_label_zone)
 
     # A first pass checks every segment before anything is written and sizes the progress bar;
     # segments are opened one at a time, as a split has more of them than a process may open files.
@@ -106,7 +110,8 @@ def main(argv=None) -> dict:
 
     info = {"source": "waymo_v2", "split": args.split, "segments": names, "lasers": args.lasers,
             "returns": args.returns, "keypoint_frames_only": args.keypoint_frames_only,
-            "ego_motion_correction": args.ego_motion_correction}
+            "ego_motion_correction": args.ego_motion_correction,
+            "drop_no_label_zone": args.drop_no_label_zone}
     start = time.perf_counter()
     write_dataset(args.out, frames(), info=info)
     seconds = time.perf_counter() - start

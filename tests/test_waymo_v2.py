@@ -11,7 +11,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 from waymo_v2_segment import (
     BOXES, HKP, INT8, INT32, LASERS, SEG, column_azimuth, frame_pose, hkp_locations,
-    points_on_pixels, pose_matrix, project, row_major, top_pixel_poses, write_segment)
+    in_no_label_zone, points_on_pixels, pose_matrix, project, row_major, top_pixel_poses,
+    write_segment)
 
 from experiments import convert_waymo
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
@@ -31,6 +32,8 @@ def test_decode_hand_computed_pixel():
     c = np.cos(0.2) * 2
     expected = [c * np.cos(np.pi / 4), c * np.sin(np.pi / 4), 2 * np.sin(0.2), 0.5, 0.25]
     np.testing.assert_allclose(points, [expected], rtol=1e-6)
+    with pytest.raises(ValueError, match="no no-label-zone channel"):
+        range_image_to_points(image[..., :3], np.eye(4), incl, drop_no_label_zone=True)
 
 
 def test_uniform_inclinations_highest_first():
@@ -164,6 +167,21 @@ def test_segment_ego_motion_correction_of_top_lidar(tmp_path):
                         ego_motion_correction=True).num_frames() == 3
     with pytest.raises(WaymoFileError, match=r"lidar_pose/segment-123_with_camera_labels\.parquet"):
         WaymoSegment(tmp_path, "validation", SEG, ego_motion_correction=True)
+
+
+def test_no_label_zone_points_dropped_and_counted(tmp_path):
+    images = write_segment(tmp_path)
+    segment = WaymoSegment(tmp_path, "validation", SEG, lasers=(1, 3), drop_no_label_zone=True)
+    frame = next(segment.frames())
+    expected, dropped = [], 0
+    for laser in (1, 3):
+        _, points, pixels = images[1000, laser, 1]
+        expected.append(points[~in_no_label_zone(pixels)])
+        dropped += int(in_no_label_zone(pixels).sum())
+    np.testing.assert_allclose(frame.points, np.concatenate(expected), rtol=1e-6, atol=5e-5)
+    assert dropped > 0 and segment.counts.no_label_zone_points_dropped == dropped
+    assert next(WaymoSegment(tmp_path, "validation", SEG, lasers=(1, 3)).frames()).num_points == (
+        frame.num_points + dropped)
 
 
 def test_laser_and_return_subsets(tmp_path):

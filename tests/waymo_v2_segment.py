@@ -61,8 +61,13 @@ def project(points, extrinsic, inclinations, width):
     image = np.zeros((len(inclinations), width, 4), np.float32)
     image[rows, cols, 0] = distance
     image[rows, cols, 1:3] = points[:, 3:5]
-    image[rows, cols, 3] = 1.0
+    image[rows, cols, 3] = np.where(in_no_label_zone(rows * width + cols), 1.0, -1.0)
     return image, rows, cols
+
+
+def in_no_label_zone(pixels):
+    """Which pixels (flat indices) `project` marks as in a no-label zone: every fifth."""
+    return pixels % 5 == 0
 
 
 def row_major(points, rows, cols, width):

@@ -4,7 +4,8 @@ A range image is `[H, W, C]` with channels (range, intensity, elongation, no-lab
 Row `i` looks along the beam inclination `inclinations[i]` (row 0 is the highest beam), column `w`
 along the sensor azimuth `(2 (W - w - 0.5) / W - 1) pi - yaw`, where `yaw = atan2(E[1, 0], E[0, 0])`
 is the sensor's yaw in the vehicle frame; so column azimuths are fixed in the vehicle frame whatever
-way the sensor faces. Pixels with range <= 0 hold no return.
+way the sensor faces. Pixels with range <= 0 hold no return. The no-label-zone flag is -1 outside
+the zones Waymo left unlabelled (OpenPCDet, which VoxelKP builds on, drops the points inside them).
 """
 
 from __future__ import annotations
@@ -56,9 +57,20 @@ def rotate_by_euler(vectors: np.ndarray, roll: np.ndarray, pitch: np.ndarray,
     return np.stack([x, y, z], axis=-1)
 
 
+def pixels_with_return(range_image: np.ndarray, drop_no_label_zone: bool = False) -> np.ndarray:
+    """[H, W] bool: range > 0 and, with `drop_no_label_zone`, no-label-zone flag (channel 3) -1."""
+    keep = range_image[..., 0] > 0
+    if drop_no_label_zone:
+        if range_image.shape[-1] < 4:
+            raise ValueError("the range image has no no-label-zone channel (channel 3) to drop by")
+        keep &= range_image[..., 3] == -1
+    return keep
+
+
 def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
                           inclinations: np.ndarray, pixel_pose: np.ndarray | None = None,
-                          frame_pose: np.ndarray | None = None) -> np.ndarray:
+                          frame_pose: np.ndarray | None = None,
+                          drop_no_label_zone: bool = False) -> np.ndarray:
     """Decodes the returns of one range image into vehicle-frame points.
 
     Args:
@@ -70,6 +82,7 @@ def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
       frame_pose: [4, 4] world-from-vehicle pose at the frame timestamp; needed with `pixel_pose`.
         With both, every point moves from the vehicle frame of its pixel's time to the vehicle frame
         of the frame timestamp (ego-motion correction during the sweep).
+      drop_no_label_zone: also drop pixels inside no-label zones (see `pixels_with_return`).
     Returns:
       [N, 5] float32 (x, y, z, intensity, elongation) of the pixels with range > 0, in row-major
       pixel order.
@@ -95,7 +108,7 @@ def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
 
     yaw = np.arctan2(extrinsic[1, 0], extrinsic[0, 0])
     azimuth = (2.0 * (width - np.arange(width, dtype=np.float64) - 0.5) / width - 1.0) * np.pi - yaw
-    has_return = range_image[..., 0] > 0
+    has_return = pixels_with_return(range_image, drop_no_label_zone)
     rows, cols = np.nonzero(has_return)
     pixels = range_image[has_return]
     distance = pixels[:, 0].astype(np.float64)

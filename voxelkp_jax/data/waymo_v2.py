@@ -23,7 +23,8 @@ import numpy as np
 
 from voxelkp_jax.data import waymo_v2_files as files
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, FrameRecord
-from voxelkp_jax.data.waymo_range_image import beam_inclinations, range_image_to_points
+from voxelkp_jax.data.waymo_range_image import (
+    beam_inclinations, pixels_with_return, range_image_to_points)
 from voxelkp_jax.data.waymo_v2_range_rows import RangeImageRows
 from voxelkp_jax.data.waymo_v2_files import WaymoFileError, list_segments, missing_files
 from voxelkp_jax.keypoints import (
@@ -65,6 +66,7 @@ class SegmentCounts:
     frames: int = 0
     frames_without_keypoints_skipped: int = 0
     points: int = 0
+    no_label_zone_points_dropped: int = 0
     boxes: int = 0
     keypoint_boxes: int = 0
     keypoint_objects_without_box: int = 0
@@ -217,6 +219,8 @@ class WaymoSegment:
       ego_motion_correction: move the TOP lidar's points to the vehicle frame of the frame timestamp
         with its per-pixel poses, as Waymo's own decoder does; needs the `lidar_pose` and
         `vehicle_pose` components too. The other lasers have no per-pixel poses.
+      drop_no_label_zone: drop (and count) the points inside Waymo's no-label zones, as
+        OpenPCDet does by default.
     Attributes:
       timestamps: [F] int64 sorted timestamps of the frames in the `lidar` file.
       labels: `SegmentLabels` of the whole segment.
@@ -227,8 +231,9 @@ class WaymoSegment:
 
     def __init__(self, root: str | Path, split: str, segment: str,
                  lasers: Sequence[int] = ALL_LASERS, returns: Sequence[int] = (1,),
-                 ego_motion_correction: bool = False):
+                 ego_motion_correction: bool = False, drop_no_label_zone: bool = False):
         self.segment = segment
+        self.drop_no_label_zone = bool(drop_no_label_zone)
         self.lasers = tuple(int(laser) for laser in lasers)
         self.returns = tuple(int(r) for r in returns)
         for name, chosen, allowed in (("lasers", self.lasers, LASER_NAMES),
@@ -313,11 +318,14 @@ class WaymoSegment:
             raise WaymoFileError(f"{self.paths['lidar_calibration']}: laser {laser}: {e}") from e
         frame_pose = None if pixel_pose is None else self._frame_poses[frame_ts]
         try:
-            return range_image_to_points(image, calibration.extrinsic, inclinations, pixel_pose,
-                                         frame_pose)
+            points = range_image_to_points(image, calibration.extrinsic, inclinations, pixel_pose,
+                                           frame_pose, self.drop_no_label_zone)
         except ValueError as e:
             raise WaymoFileError(f"{self.paths['lidar']}: laser {laser} at timestamp {frame_ts}: "
                                  f"{e}") from e
+        self.counts.no_label_zone_points_dropped += (
+            int(np.count_nonzero(pixels_with_return(image))) - len(points))
+        return points
 
     def _record(self, frame_ts: int, points: np.ndarray) -> FrameRecord:
         labels = self.labels
