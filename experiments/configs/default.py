@@ -1,0 +1,59 @@
+"""Shared base config: the paper's VoxelKP on Waymo (SPEC sections 2 and 4). Other configs start here
+and change only what differs. The returned config is locked: a misspelt key raises instead of being
+silently added, on the command line (`--config.model.atention=box`) and in code.
+"""
+
+import ml_collections
+
+
+def data_config() -> ml_collections.ConfigDict:
+    """Voxelization (SPEC section 2): grid 1504 x 1504 x 60, sparse shape (61, 1504, 1504)."""
+    return ml_collections.ConfigDict(dict(
+        point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0),   # x0, y0, z0, x1, y1, z1 (metres)
+        voxel_size=(0.1, 0.1, 0.1),
+        max_points_per_voxel=5,
+        max_voxels=150_000,                                  # voxel capacity per frame
+    ))
+
+
+def model_config() -> ml_collections.ConfigDict:
+    """The network (SPEC section 4); every paper ablation is one of the switches marked [ablation]."""
+    return ml_collections.ConfigDict(dict(
+        stem_channels=32,                 # conv_input and conv1
+        conv2_channels=64,
+        stem_blocks=2,                    # residual blocks in conv1 and in conv2
+        stage_channels=(128, 256, 256, 256),          # conv3..conv6
+        stage_down_kernels=(5, 3, 3, 3),              # stride 2, padding kernel // 2
+        block_layout="released",          # "released", "paper", or "ssk,ssk;ssk,ssk;ssk,attn,..;.."
+        ssk=True,                         # [ablation] SSK blocks; False: plain residual blocks
+        squeeze_ratio=0.25,               # SSK Z / C: paper 0.25, released code 1/8
+        attention="box",                  # [ablation] "box", "stratified" or "none"
+        attention_heads=4,
+        box_size=(6, 6, 6),               # voxels of the stage per box axis (z, y, x)
+        stratified_window=(12, 12, 12),   # stratified attention's wider window, voxels
+        stratified_pool_stride=2,         # its far keys: mean of each 2x2x2 cell
+        hybrid=True,                      # [ablation] per-voxel MLP branch beside each stage
+        hybrid_layers=3,
+        bev="spatial",                    # [ablation] "spatial", "voxelnext" or "naive3d"
+        channel_compensation=True,        # [ablation] height encoding 256 -> compensated_channels
+        compensated_channels=384,
+        height_weights=(1.0, 2.0, 3.0),   # conv4, conv5, conv6: released 1/2/3; paper normalised
+                                          # height (r + 1) / 3 is (1/3, 2/3, 1)
+        neck_channels=384,
+        head_channels=384,
+        # Rows kept after each strided conv, the fused BEV and the neck's dilating conv. Sized from
+        # a ray-cast Waymo-like frame (experiments/bench_model.py prints the active counts).
+        capacities=dict(conv2=150_000, conv3=90_000, conv4=40_000, conv5=16_000, conv6=5_000,
+                        bev=60_000, neck=90_000),
+        bn_momentum=0.99,                 # Flax sense; PyTorch momentum 0.01
+        bn_epsilon=1e-3,
+        bn_axis_name="",                  # mapped axis for cross-device batch statistics; "" = local
+    ))
+
+
+def get_config() -> ml_collections.ConfigDict:
+    config = ml_collections.ConfigDict()
+    config.data = data_config()
+    config.model = model_config()
+    config.lock()
+    return config

@@ -1,0 +1,20 @@
+"""A VoxelKP that trains on 2 CPU cores: 25.6 m range at the paper's 0.1 m voxels (so the same 0.8 m
+head cells), a quarter of the channels, capacities for a procedural frame of that range."""
+
+from experiments.configs import default
+
+
+def get_config():
+    config = default.get_config()
+    config.data.point_range = (-25.6, -25.6, -2.0, 25.6, 25.6, 4.0)  # sparse shape (61, 512, 512)
+    config.data.max_voxels = 30_000
+    model = config.model
+    model.stem_channels = 16
+    model.conv2_channels = 16
+    model.stage_channels = (32, 64, 64, 64)
+    model.compensated_channels = 96
+    model.neck_channels = 96
+    model.head_channels = 64
+    model.capacities = dict(conv2=30_000, conv3=16_000, conv4=6_000, conv5=2_000, conv6=600,
+                            bev=8_000, neck=12_000)
+    return config

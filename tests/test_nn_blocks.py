@@ -1,0 +1,79 @@
+"""Residual and SSK blocks: SK mixing weights, padding and sample independence."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from voxelkp_jax import sparse
+from voxelkp_jax.nn.blocks import ResidualBlock, SSKBlock
+from voxelkp_jax.sparse import SparseVoxels
+
+
+def voxels(seed, n_per_sample, capacity, channels=8, shape=(6, 10, 10), batch_size=2):
+    rng = np.random.default_rng(seed)
+    coords = []
+    for b in range(batch_size):
+        flat = rng.choice(np.prod(shape), size=n_per_sample, replace=False)
+        coords.append(np.column_stack([np.full(n_per_sample, b), *np.unravel_index(flat, shape)]))
+    coords = np.concatenate(coords)
+    features = rng.normal(size=(len(coords), channels)).astype(np.float32)
+    return SparseVoxels.from_coords(coords, features, spatial_shape=shape, batch_size=batch_size,
+                                    capacity=capacity)
+
+
+def apply_ssk(x, variables=None, train=True, squeeze_ratio=0.25):
+    block = SSKBlock(squeeze_ratio)
+    n3, n5 = sparse.neighbor_table(x, 3), sparse.neighbor_table(x, 5)
+    if variables is None:
+        variables = block.init(jax.random.key(0), x, n3, n5, train=False)
+    (y, state) = block.apply(variables, x, n3, n5, train=train,
+                             mutable=["batch_stats", "intermediates"])
+    return y, state, variables
+
+
+def test_sk_branch_weights_sum_to_one_per_channel():
+    x = voxels(0, 40, 100)
+    _, state, variables = apply_ssk(x)
+    (weights,) = state["intermediates"]["sk"]["branch_weights"]
+    assert weights.shape == (2, 2, 8)
+    np.testing.assert_allclose(np.asarray(weights).sum(axis=1), 1.0, rtol=1e-6)
+    assert np.all(np.asarray(weights) > 0)
+    squeeze = variables["params"]["sk"]["squeeze"]["kernel"]
+    assert squeeze.shape == (8, 2)                    # Z = 25 % of C
+    _, _, released = apply_ssk(x, squeeze_ratio=1 / 8)
+    assert released["params"]["sk"]["squeeze"]["kernel"].shape == (8, 1)
+
+
+def test_blocks_ignore_padding_rows_and_their_order():
+    x = voxels(1, 30, 70)
+    perm = np.random.default_rng(2).permutation(70)
+    shuffled = SparseVoxels(x.features[perm], x.coords[perm], x.mask[perm], x.spatial_shape, 2)
+    padded = SparseVoxels(jnp.concatenate([shuffled.features, jnp.ones((20, 8))]),
+                          jnp.concatenate([shuffled.coords, jnp.ones((20, 4), jnp.int32)]),
+                          jnp.concatenate([shuffled.mask, jnp.zeros(20, bool)]), x.spatial_shape, 2)
+    y, _, variables = apply_ssk(x)
+    y_padded, _, _ = apply_ssk(padded, variables)
+    np.testing.assert_allclose(np.asarray(y_padded.features)[:70][np.argsort(perm)], y.features,
+                               rtol=1e-4, atol=1e-5)
+    assert np.all(np.asarray(y_padded.features)[~np.asarray(padded.mask)] == 0)
+
+    block = ResidualBlock()
+    n3 = sparse.neighbor_table(x, 3)
+    res_vars = block.init(jax.random.key(1), x, n3, train=False)
+    r, _ = block.apply(res_vars, x, n3, train=True, mutable=["batch_stats"])
+    r_padded, _ = block.apply(res_vars, padded, sparse.neighbor_table(padded, 3), train=True,
+                              mutable=["batch_stats"])
+    np.testing.assert_allclose(np.asarray(r_padded.features)[:70][np.argsort(perm)], r.features,
+                               rtol=1e-4, atol=1e-5)
+
+
+def test_sk_in_eval_mode_keeps_samples_independent():
+    x = voxels(3, 30, 60)
+    other = x.replace(features=jnp.where((x.coords[:, :1] == 1) & x.mask[:, None],
+                                         x.features * 3 + 1, x.features))
+    y, _, variables = apply_ssk(x, train=False)
+    y_other, _, _ = apply_ssk(other, variables, train=False)
+    sample0 = np.asarray(x.mask & (x.coords[:, 0] == 0))
+    np.testing.assert_allclose(np.asarray(y_other.features)[sample0],
+                               np.asarray(y.features)[sample0], rtol=1e-5, atol=1e-6)
+    assert not np.allclose(np.asarray(y_other.features)[~sample0], np.asarray(y.features)[~sample0])

@@ -1,0 +1,183 @@
+"""VoxelKP assembled from config: stem, four stages, BEV fusion, neck and heads (SPEC section 4).
+
+    variables = model.init(rng, voxels)                  # voxels: SparseVoxels, (b, z, y, x)
+    predictions = model.apply(variables, voxels)        # eval: running batch statistics
+    predictions, updates = model.apply(variables, voxels, train=True, mutable=("batch_stats",))
+
+Every ablation of the paper is a config switch (`build_model(config.model)`): spatial BEV / VoxelNeXt
+collapse / naive 3D, SSK or plain residual blocks, box / stratified / no attention, hybrid branch on or
+off, channel compensation on or off.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping, Sequence
+
+import chex
+import flax.linen as nn
+import jax.numpy as jnp
+import ml_collections
+
+from voxelkp_jax import sparse
+from voxelkp_jax.model.heads import Heads, Neck, Predictions
+from voxelkp_jax.nn.bev import BEV_MODES, BEVFusion
+from voxelkp_jax.nn.blocks import SubMBN
+from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.nn.stage import Stage
+from voxelkp_jax.sparse import SparseVoxels
+
+# Block layouts of the four stages conv3..conv6. "attn" becomes the configured attention kind (or is
+# dropped without attention); "ssk" becomes a residual block when SSK is off.
+BLOCK_LAYOUTS = {
+    # The released code (SPEC section 4): SSK everywhere, attention alternating in conv5 and conv6.
+    "released": ("ssk,ssk", "ssk,ssk", "ssk,attn,ssk,attn", "ssk,attn,ssk,attn"),
+    # The paper's text: SSK in the first two stages, attention (with residual blocks) in the last two.
+    "paper": ("ssk,ssk", "ssk,ssk", "res,attn,res,attn", "res,attn,res,attn"),
+}
+ATTENTION_KINDS = ("none", "box", "stratified")
+STAGE_NAMES = ("conv3", "conv4", "conv5", "conv6")
+NUM_FUSED = 3  # the last three stages feed the BEV fusion
+
+
+class VoxelKP(nn.Module):
+    """The network; fields mirror `config.model` (see experiments/configs/default.py).
+
+    stage_blocks: block kinds of conv3..conv6 (see `stage_blocks`); capacities: rows after each
+    strided conv ("conv2".."conv6"), of the fused tensor ("bev") and after the neck's conv ("neck").
+    """
+
+    stage_blocks: Sequence[Sequence[str]]
+    capacities: Mapping[str, int]
+    stem_channels: int = 32
+    conv2_channels: int = 64
+    stem_blocks: int = 2
+    stage_channels: Sequence[int] = (128, 256, 256, 256)
+    stage_down_kernels: Sequence[int] = (5, 3, 3, 3)
+    hybrid: bool = True
+    hybrid_layers: int = 3
+    squeeze_ratio: float = 0.25
+    attention_heads: int = 4
+    box_size: Sequence[int] = (6, 6, 6)
+    stratified_window: Sequence[int] = (12, 12, 12)
+    stratified_pool_stride: int = 2
+    bev_mode: str = "spatial"
+    bev_channels: int = 384
+    height_weights: Sequence[float] = (1.0, 2.0, 3.0)
+    neck_channels: int = 384
+    head_channels: int = 384
+    bn_momentum: float = 0.99
+    bn_epsilon: float = 1e-3
+    bn_axis_name: str | None = None
+
+    @nn.compact
+    def __call__(self, voxels: SparseVoxels, train: bool = False) -> Predictions:
+        """voxels: 3D SparseVoxels [cap, C_in] (b, z, y, x) -> Predictions on the head grid."""
+        chex.assert_rank(voxels.features, 2)
+        if voxels.num_dims != 3:
+            raise ValueError(f"VoxelKP takes 3D voxels (b, z, y, x), got spatial shape "
+                             f"{voxels.spatial_shape}")
+        norm = functools.partial(MaskedBatchNorm, momentum=self.bn_momentum,
+                                 epsilon=self.bn_epsilon, axis_name=self.bn_axis_name)
+        caps = self.capacities
+        overflow = {}
+
+        neighbors = sparse.neighbor_table(voxels, 3)
+        x = SubMBN(self.stem_channels, norm=norm, name="conv_input")(voxels, neighbors, train=train)
+        x, _ = Stage(self.stem_channels, ("res",) * self.stem_blocks, norm=norm, name="conv1")(
+            x, train=train, neighbors3=neighbors)
+        x, overflow["conv2"] = Stage(self.conv2_channels, ("res",) * self.stem_blocks,
+                                     down_kernel=5, out_capacity=caps["conv2"], norm=norm,
+                                     name="conv2")(x, train=train)
+        outputs = []
+        for name, channels, kernel, blocks in zip(STAGE_NAMES, self.stage_channels,
+                                                  self.stage_down_kernels, self.stage_blocks,
+                                                  strict=True):
+            x, overflow[name] = Stage(
+                channels, tuple(blocks), down_kernel=kernel, out_capacity=caps[name],
+                hybrid=self.hybrid, hybrid_layers=self.hybrid_layers,
+                squeeze_ratio=self.squeeze_ratio, num_heads=self.attention_heads,
+                box_size=tuple(self.box_size), window_size=tuple(self.stratified_window),
+                pool_stride=self.stratified_pool_stride, norm=norm, name=name)(x, train=train)
+            outputs.append(x)
+
+        fused, overflow["bev"] = BEVFusion(self.bev_mode, self.bev_channels,
+                                           tuple(self.height_weights), caps["bev"], norm=norm,
+                                           name="bev")(outputs[-NUM_FUSED:], train=train)
+        x, overflow["neck"], neighbors = Neck(self.neck_channels, caps["neck"], norm=norm,
+                                              name="neck")(fused, train=train)
+        heads = Heads(self.head_channels, norm=norm, name="heads")(x, neighbors, train=train)
+        return Predictions(heads=heads, coords=x.coords, mask=x.mask,
+                           overflow={k: jnp.asarray(v, jnp.int32) for k, v in overflow.items()},
+                           spatial_shape=x.spatial_shape, batch_size=x.batch_size)
+
+
+MODEL_KEYS = frozenset({
+    "stem_channels", "conv2_channels", "stem_blocks", "stage_channels", "stage_down_kernels",
+    "block_layout", "ssk", "squeeze_ratio", "attention", "attention_heads", "box_size",
+    "stratified_window", "stratified_pool_stride", "hybrid", "hybrid_layers", "bev",
+    "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
+    "head_channels", "capacities", "bn_momentum", "bn_epsilon", "bn_axis_name"})
+CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
+
+
+def stage_blocks(layout: str, *, ssk: bool, attention: str) -> tuple[tuple[str, ...], ...]:
+    """Block kinds per stage from a layout name (BLOCK_LAYOUTS) or an explicit
+    "b,b;b,b;b,b,b,b;b,b,b,b" string, with the SSK and attention switches applied."""
+    if attention not in ATTENTION_KINDS:
+        raise ValueError(f"attention must be one of {ATTENTION_KINDS}, got {attention!r}")
+    stages = BLOCK_LAYOUTS.get(layout) or tuple(layout.split(";"))
+    if len(stages) != len(STAGE_NAMES):
+        raise ValueError(f"block_layout {layout!r} must name {len(STAGE_NAMES)} stages "
+                         f"(one of {sorted(BLOCK_LAYOUTS)} or 'a,b;c,d;...')")
+    result = []
+    for stage in stages:
+        blocks = []
+        for kind in stage.split(","):
+            if kind not in ("ssk", "res", "attn"):
+                raise ValueError(f"block {kind!r} in layout {layout!r}: use ssk, res or attn")
+            if kind == "attn":
+                if attention != "none":
+                    blocks.append(attention)
+            else:
+                blocks.append("ssk" if kind == "ssk" and ssk else "res")
+        result.append(tuple(blocks))
+    return tuple(result)
+
+
+def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
+    """VoxelKP from `config.model`; unknown or missing keys and invalid choices raise ValueError."""
+    keys, cap_keys = set(config.keys()), set(config.capacities.keys())
+    if keys != MODEL_KEYS or cap_keys != CAPACITY_KEYS:
+        raise ValueError(f"config.model has unknown keys {sorted(keys - MODEL_KEYS)} / capacities "
+                         f"{sorted(cap_keys - CAPACITY_KEYS)}, missing {sorted(MODEL_KEYS - keys)} / "
+                         f"{sorted(CAPACITY_KEYS - cap_keys)}")
+    if config.bev not in BEV_MODES:
+        raise ValueError(f"model.bev must be one of {BEV_MODES}, got {config.bev!r}")
+    fused_channels = config.stage_channels[-1]
+    if len(set(config.stage_channels[-NUM_FUSED:])) != 1:
+        raise ValueError(f"the fused stages need equal channels, got {config.stage_channels}")
+    return VoxelKP(
+        stem_channels=config.stem_channels,
+        conv2_channels=config.conv2_channels,
+        stem_blocks=config.stem_blocks,
+        stage_channels=tuple(config.stage_channels),
+        stage_down_kernels=tuple(config.stage_down_kernels),
+        stage_blocks=stage_blocks(config.block_layout, ssk=config.ssk, attention=config.attention),
+        capacities=dict(config.capacities),
+        hybrid=config.hybrid,
+        hybrid_layers=config.hybrid_layers,
+        squeeze_ratio=config.squeeze_ratio,
+        attention_heads=config.attention_heads,
+        box_size=tuple(config.box_size),
+        stratified_window=tuple(config.stratified_window),
+        stratified_pool_stride=config.stratified_pool_stride,
+        bev_mode=config.bev,
+        bev_channels=config.compensated_channels if config.channel_compensation else fused_channels,
+        height_weights=tuple(config.height_weights),
+        neck_channels=config.neck_channels,
+        head_channels=config.head_channels,
+        bn_momentum=config.bn_momentum,
+        bn_epsilon=config.bn_epsilon,
+        bn_axis_name=config.bn_axis_name or None,
+    )

@@ -1,0 +1,97 @@
+"""A backbone stage: optional strided downsampling, then blocks sharing one set of neighbour tables and
+one box partition, with the hybrid MLP branch around the blocks (the downsampling conv stays outside)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from voxelkp_jax import sparse
+from voxelkp_jax.nn.attention import AttentionBlock
+from voxelkp_jax.nn.blocks import NormFactory, ResidualBlock, SSKBlock
+from voxelkp_jax.nn.conv import SparseConv
+from voxelkp_jax.nn.hybrid import PerVoxelMLP
+from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.sparse import SparseVoxels
+from voxelkp_jax.sparse.partition import box_partition, stratified_partition
+
+BLOCK_KINDS = ("res", "ssk", "box", "stratified")
+
+
+class Stage(nn.Module):
+    """Downsample (regular sparse conv, BN, ReLU) if `down_kernel`, then `blocks` in order.
+
+    Attributes:
+      features: channels of the stage.
+      blocks: block kinds in order, each one of BLOCK_KINDS.
+      down_kernel: kernel of the stride-2 downsampling conv (padding kernel // 2); 0 for none.
+      out_capacity: rows after downsampling.
+      hybrid: add a PerVoxelMLP of the blocks' input to their output.
+      squeeze_ratio: SSK squeeze Z / C.
+      num_heads, box_size: attention heads and box extent in voxels of this stage.
+      window_size, pool_stride: stratified attention's wider window and pooled cell edge.
+    """
+
+    features: int
+    blocks: Sequence[str]
+    down_kernel: int = 0
+    out_capacity: int = 0
+    hybrid: bool = False
+    hybrid_layers: int = 3
+    squeeze_ratio: float = 0.25
+    num_heads: int = 4
+    box_size: Sequence[int] = (6, 6, 6)
+    window_size: Sequence[int] = (12, 12, 12)
+    pool_stride: int = 2
+    norm: NormFactory = MaskedBatchNorm
+
+    @nn.compact
+    def __call__(self, x: SparseVoxels, *, train: bool, neighbors3: jax.Array | None = None
+                 ) -> tuple[SparseVoxels, jax.Array]:
+        """x: [cap_in, C_in] -> ([out_capacity, features], overflow int32 of the downsampling).
+
+        neighbors3: the 3x3x3 table of `x`, if the caller already has it (stages without downsampling).
+        """
+        unknown = set(self.blocks) - set(BLOCK_KINDS)
+        if unknown:
+            raise ValueError(f"unknown block kinds {sorted(unknown)}; expected {BLOCK_KINDS}")
+        overflow = jnp.zeros((), jnp.int32)
+        if self.down_kernel:
+            x, overflow = SparseConv(self.features, self.down_kernel, 2, self.down_kernel // 2,
+                                     self.out_capacity, name="down")(x)
+            x = x.replace(features=nn.relu(self.norm(name="down_bn")(x.features, x.mask,
+                                                                     train=train)))
+            neighbors3 = None
+        elif x.num_channels != self.features:
+            raise ValueError(f"a stage without downsampling keeps its {x.num_channels} channels; "
+                             f"it cannot produce {self.features}")
+
+        if neighbors3 is None:
+            neighbors3 = sparse.neighbor_table(x, 3)
+        neighbors5 = sparse.neighbor_table(x, 5) if "ssk" in self.blocks else None
+        geometry = dict(spatial_shape=x.spatial_shape, batch_size=x.batch_size,
+                        box_size=self.box_size)
+        boxes = box_partition(x.coords, x.mask, **geometry) if "box" in self.blocks else None
+        strata = (stratified_partition(x.coords, x.mask, **geometry, window_size=self.window_size,
+                                       pool_stride=self.pool_stride)
+                  if "stratified" in self.blocks else None)
+
+        y = x
+        for i, kind in enumerate(self.blocks):
+            name = f"block{i}_{kind}"
+            if kind == "res":
+                y = ResidualBlock(norm=self.norm, name=name)(y, neighbors3, train=train)
+            elif kind == "ssk":
+                y = SSKBlock(self.squeeze_ratio, norm=self.norm, name=name)(
+                    y, neighbors3, neighbors5, train=train)
+            else:
+                y = AttentionBlock(self.num_heads, stratified=kind == "stratified", name=name)(
+                    y, boxes if kind == "box" else strata)
+        if self.hybrid:
+            branch = PerVoxelMLP(self.hybrid_layers, norm=self.norm, name="mlp_branch")(x, train=train)
+            y = y.replace(features=jnp.where(y.mask[:, None], y.features + branch.features, 0))
+        self.sow("intermediates", "output", y)
+        return y, overflow
