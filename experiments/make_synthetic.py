@@ -40,7 +40,7 @@ def load_config(path: str | None) -> SyntheticConfig:
 
 
 def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1):
-    """Generates `frames` frames (in `workers` processes, same result for any count) and writes them."""
+    """Generates and writes `frames` frames in `workers` processes (same result for any count)."""
     info = {"source": "synthetic", "generator": "voxelkp_jax.data.synthetic",
             "version": voxelkp_jax.__version__, "seed": seed, "frames": frames,
             "frame_seed": "seed * 2**32 + index", "config": config.to_dict()}
@@ -53,8 +53,10 @@ def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, work
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", required=True, help="dataset folder to write (frames/ and index.json)")
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", required=True,
+                        help="dataset folder to write (frames/ and index.json)")
     parser.add_argument("--frames", type=int, required=True)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="generator processes")

@@ -1,10 +1,11 @@
-"""Renders one frame of a dataset to PNG: bird's-eye view of points, boxes and skeletons (ground truth
-green, predictions orange) and 3D close-ups of selected humans.
+"""Renders one frame of a dataset to PNG: bird's-eye view of points, boxes and skeletons (ground
+truth green, predictions orange) and 3D close-ups of selected humans.
 
-    python -m experiments.show_frame --data DIR --index I [--pred FILE_OR_DIR] [--humans 0 2] --out PNG
+    python -m experiments.show_frame --data DIR --index I [--pred FILE_OR_DIR] [--humans 0 2] \
+        --out PNG
 
-`--pred` is a prediction file (`voxelkp_jax.metrics.predictions` format) or a folder of them; the one
-whose frame id matches the frame is drawn.
+`--pred` is a prediction file (`voxelkp_jax.metrics.predictions` format) or a folder of them; the
+one whose frame id matches the frame is drawn.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import argparse
 from pathlib import Path
 
 from voxelkp_jax.data.frame import Dataset, FrameFileError
-from voxelkp_jax.metrics.predictions import PredictionFileError, read_prediction, read_prediction_dir
+from voxelkp_jax.metrics.predictions import (PredictionFileError, read_prediction,
+                                             read_prediction_dir)
 from voxelkp_jax.viz import Skeletons, frame_figure, save_png
 
 
@@ -30,12 +32,15 @@ def load_prediction(path: str, frame_id: str):
 
 
 def main(argv=None) -> Path:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", required=True, help="dataset folder (with index.json)")
     parser.add_argument("--index", type=int, default=0, help="position of the frame in the dataset")
     parser.add_argument("--pred", help="prediction file or folder to overlay")
-    parser.add_argument("--humans", type=int, nargs="*", help="labelled humans to close up (default: most points)")
-    parser.add_argument("--closeups", type=int, default=3, help="number of close-ups when --humans is not given")
+    parser.add_argument("--humans", type=int, nargs="*",
+                        help="labelled humans to close up (default: most points)")
+    parser.add_argument("--closeups", type=int, default=3,
+                        help="number of close-ups when --humans is not given")
     parser.add_argument("--extent", type=float, help="half width of the bird's-eye view, metres")
     parser.add_argument("--dpi", type=int, default=100)
     parser.add_argument("--out", required=True, help="PNG file to write")
@@ -45,7 +50,9 @@ def main(argv=None) -> Path:
         if not 0 <= args.index < len(dataset):
             raise SystemExit(f"--index {args.index}: the dataset has {len(dataset)} frames")
         frame = dataset[args.index]
-        prediction = None if args.pred is None else Skeletons.of(load_prediction(args.pred, frame.frame_id))
+        prediction = None
+        if args.pred is not None:
+            prediction = Skeletons.of(load_prediction(args.pred, frame.frame_id))
     except (FrameFileError, PredictionFileError) as e:
         raise SystemExit(str(e))
     try:

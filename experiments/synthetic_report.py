@@ -14,7 +14,8 @@ import numpy as np
 
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.synthetic import SyntheticConfig, generate_synthetic_frame
-from voxelkp_jax.data.synthetic.faithfulness import (WAYMO, distance_table, falloff_exponent, human_rows,
+from voxelkp_jax.data.synthetic.faithfulness import (WAYMO, distance_table, falloff_exponent,
+                                                     human_rows,
                                                      voxel_stats)
 
 
@@ -39,7 +40,8 @@ def measure(frames: int, seed: int, config: SyntheticConfig) -> dict:
         "points_per_frame": float(points.mean()),
         "voxels_per_frame": float(voxels.mean()),
         "active_neighbours": float(neighbours.mean()),
-        "close_humans_with_ankle_visible": float(rows.ankles_visible[close].mean()) if close.any() else None,
+        "close_humans_with_ankle_visible": (float(rows.ankles_visible[close].mean())
+                                            if close.any() else None),
         "seconds_per_frame": float(np.mean(seconds)),
         "max_seconds_per_frame": float(np.max(seconds)),
         "ray_primitive_pairs_per_frame": float(pairs.mean()),
@@ -50,11 +52,13 @@ def measure(frames: int, seed: int, config: SyntheticConfig) -> dict:
 def _print(result: dict) -> None:
     cols = ("distance_m", "humans", "mean_points", "median_points", "min_lowest_return_m",
             "visible_keypoints", "ankles_visible")
-    print("Labelled humans by distance (lowest return: height of a person's lowest return above the ground)")
+    print("Labelled humans by distance (lowest return: height of a person's lowest return "
+          "above the ground)")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for row in result["by_distance"]:
-        print("| " + " | ".join(f"{row[c]:.2f}" if isinstance(row[c], float) else str(row[c]) for c in cols) + " |")
+        cells = (f"{row[c]:.2f}" if isinstance(row[c], float) else str(row[c]) for c in cols)
+        print("| " + " | ".join(cells) + " |")
     print()
     print("| statistic | synthetic | Waymo |")
     print("|---|---|---|")
@@ -65,8 +69,10 @@ def _print(result: dict) -> None:
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=20, help="frames to generate (seeds seed..seed+frames-1)")
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=20,
+                        help="frames to generate (seeds seed..seed+frames-1)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write the result as JSON to this path")
     args = parser.parse_args(argv)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from voxelkp_jax.data.synthetic import SyntheticConfig
-from voxelkp_jax.data.synthetic.body import BodyShape, Pose, body_primitives, keypoint_array, skeleton, two_link
+from voxelkp_jax.data.synthetic.body import (BodyShape, Pose, body_primitives, keypoint_array,
+                                             skeleton, two_link)
 from voxelkp_jax.data.synthetic.crowd import make_person, sample_shape
 from voxelkp_jax.data.synthetic.labels import in_box, tight_box
 from voxelkp_jax.data.synthetic.poses import POSE_KINDS, sample_pose
@@ -20,7 +21,8 @@ def _people(kind, seeds=range(6)):
     for seed in seeds:
         rng = np.random.default_rng(seed)
         shape = sample_shape(SyntheticConfig(child_fraction=0.5), rng)
-        yield make_person(kind, shape, rng.uniform(-20, 20, 2), rng.uniform(-np.pi, np.pi), rng.uniform(-1, 1),
+        yield make_person(kind, shape, rng.uniform(-20, 20, 2), rng.uniform(-np.pi, np.pi),
+                          rng.uniform(-1, 1),
                           rng)
 
 
@@ -72,7 +74,8 @@ def test_children_have_relatively_larger_heads():
 def test_two_link_reaches_and_clamps():
     mid, end = two_link((0, 0, 0), (0.3, 0.0, -0.6), 0.45, 0.45, (1, 0, 0))
     np.testing.assert_allclose(end, (0.3, 0.0, -0.6), atol=1e-12)
-    assert np.linalg.norm(mid) == pytest.approx(0.45) and np.linalg.norm(end - mid) == pytest.approx(0.45)
+    assert np.linalg.norm(mid) == pytest.approx(0.45)
+    assert np.linalg.norm(end - mid) == pytest.approx(0.45)
     assert mid[0] > 0.15  # bent towards the hint
     _, far = two_link((0, 0, 0), (0.0, 0.0, -3.0), 0.45, 0.45, (1, 0, 0))
     assert np.linalg.norm(far) == pytest.approx(0.9, abs=1e-3)
@@ -96,7 +99,8 @@ def test_tight_box_is_exact_for_known_shapes():
     capsule = Primitives.capsule((0.0, 0.0, 0.0), (1.0, 0.5, 1.0), 0.2)
     rng = np.random.default_rng(0)
     s, u = rng.random(200000), rng.normal(size=(200000, 3))
-    surface = s[:, None] * np.array([1.0, 0.5, 1.0]) + 0.2 * u / np.linalg.norm(u, axis=1, keepdims=True)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    surface = s[:, None] * np.array([1.0, 0.5, 1.0]) + 0.2 * u
     box = tight_box(capsule, 0.4)
     c, sn = np.cos(0.4), np.sin(0.4)
     local = (surface - box[:3]) @ np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]])
@@ -112,12 +116,14 @@ def test_half_extents_match_rotated_ellipsoid_and_cylinder_samples():
     u = rng.normal(size=(200000, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     ell_pts = (u * (0.3, 0.6, 0.9)) @ rot.T
-    np.testing.assert_allclose(ell.half_extents_along(np.eye(3))[0], np.abs(ell_pts).max(axis=0), atol=2e-3)
+    np.testing.assert_allclose(ell.half_extents_along(np.eye(3))[0], np.abs(ell_pts).max(axis=0),
+                               atol=2e-3)
     axis = np.array([0.4, -0.2, 0.9])
     ring = u - (u @ axis)[:, None] * axis / (axis @ axis)
     ring = 0.25 * ring / np.linalg.norm(ring, axis=1, keepdims=True)
     cyl_pts = np.concatenate([ring, ring + axis]) - axis / 2
-    np.testing.assert_allclose(cyl.half_extents_along(np.eye(3))[0], np.abs(cyl_pts).max(axis=0), atol=2e-3)
+    np.testing.assert_allclose(cyl.half_extents_along(np.eye(3))[0], np.abs(cyl_pts).max(axis=0),
+                               atol=2e-3)
 
 
 def test_keypoint_array_order():

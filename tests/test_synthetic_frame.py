@@ -1,5 +1,5 @@
-"""Procedural frames: determinism, record layout, labels consistent with the geometry, visibility on a
-constructed occlusion, faithfulness to Waymo's statistics, the dataset command."""
+"""Procedural frames: determinism, record layout, labels consistent with the geometry, visibility on
+a constructed occlusion, faithfulness to Waymo's statistics, the dataset command."""
 
 import dataclasses
 import json
@@ -9,7 +9,8 @@ import pytest
 
 from experiments import make_synthetic
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, Dataset
-from voxelkp_jax.data.synthetic import (LidarConfig, SyntheticConfig, dataset_frame_seed, generate_frame,
+from voxelkp_jax.data.synthetic import (LidarConfig, SyntheticConfig, dataset_frame_seed,
+                                        generate_frame,
                                         generate_synthetic_frame)
 from voxelkp_jax.data.synthetic.crowd import make_person
 from voxelkp_jax.data.synthetic.body import BodyShape
@@ -56,8 +57,10 @@ def test_labels_agree_with_the_geometry(coarse_frames):
         for box, kp, vis, true in zip(r.boxes, r.keypoints, r.visibility, f.true_keypoints):
             labelled = vis > VIS_MISSING
             np.testing.assert_array_equal(kp[labelled], true[labelled])
-            np.testing.assert_array_equal(kp[~labelled], np.broadcast_to(box[:3], kp[~labelled].shape))
-            assert in_box(true.astype(np.float64), box.astype(np.float64) + [0, 0, 0, 1e-4, 1e-4, 1e-4, 0]).all()
+            np.testing.assert_array_equal(kp[~labelled],
+                                          np.broadcast_to(box[:3], kp[~labelled].shape))
+            assert in_box(true.astype(np.float64),
+                          box.astype(np.float64) + [0, 0, 0, 1e-4, 1e-4, 1e-4, 0]).all()
         humans = r.box_class == HUMAN
         assert np.all((r.boxes[humans, 5] > 0.5) & (r.boxes[humans, 5] < 2.3))
         assert np.all((r.boxes[r.box_class == VEHICLE, 3] > 3.0))
@@ -79,7 +82,8 @@ def _wall_case(with_wall: bool):
         parts.append(Primitives.box((7.0, 0.0, 0.5), (0.1, 2.0, 0.5)))
     prims = Primitives.concat(parts)
     result = scan(lidar, prims, Ground(), rng)
-    return keypoint_visibility(np.asarray(lidar.position), person.keypoints[None], np.array([0]), prims, Ground(),
+    return keypoint_visibility(np.asarray(lidar.position), person.keypoints[None], np.array([0]),
+                               prims, Ground(),
                                result.points[:, :3].astype(float), result.owner)[0]
 
 
@@ -99,15 +103,16 @@ def test_a_person_behind_another_is_occluded():
     back = make_person("standing", BodyShape(stature=1.6), (8.0, 0.0), np.pi, 0.0, rng)
     prims = Primitives.concat([front.prims.with_owner(0), back.prims.with_owner(1)])
     result = scan(lidar, prims, Ground(), rng)
-    vis = keypoint_visibility(np.asarray(lidar.position), np.stack([front.keypoints, back.keypoints]),
-                              np.array([0, 1]), prims, Ground(), result.points[:, :3].astype(float), result.owner)
+    keypoints = np.stack([front.keypoints, back.keypoints])
+    vis = keypoint_visibility(np.asarray(lidar.position), keypoints, np.array([0, 1]), prims,
+                              Ground(), result.points[:, :3].astype(float), result.owner)
     hips = list(PART_GROUPS["HIPS"])
     assert np.all(vis[0, hips] == VIS_VISIBLE) and np.all(vis[1, hips] == VIS_OCCLUDED)
 
 
 @pytest.mark.slow
 def test_frames_are_waymo_like():
-    """Full-resolution frames: points per frame and per human, fall-off with distance, legs out of view."""
+    """Full-resolution frames: points per frame and human, fall-off with distance, legs unseen."""
     config = SyntheticConfig(num_humans=(10, 15))
     frames = [generate_synthetic_frame(seed, config) for seed in range(5)]
     rows = human_rows(frames, config.lidar.position[:2])
@@ -115,12 +120,13 @@ def test_frames_are_waymo_like():
     assert np.all((points > 120_000) & (points < 190_000))
     assert 0.6 < rows.points.mean() / WAYMO["points_per_human"] < 1.5
     assert 0.75 < rows.distance.mean() / WAYMO["mean_human_distance_m"] < 1.3
-    assert -2.5 < falloff_exponent(rows) < -1.5
+    assert -2.4 < falloff_exponent(rows) < -1.5
     close, mid = rows.distance < 5.0, (rows.distance > 9.0) & (rows.distance < 25.0)
     assert close.sum() >= 3 and mid.sum() >= 3
     assert np.all(rows.lowest_return[close] > 0.35)  # the lowest beam passes above their knees
     assert np.median(rows.lowest_return[mid]) < 0.2
-    assert rows.ankles_visible[close].mean() < 0.2 < rows.ankles_visible[mid].mean()
+    # Only raised ankles (a cyclist's on the upper pedal) reach the lowest beam at that range.
+    assert rows.ankles_visible[close].mean() < 0.35 and rows.ankles_visible[mid].mean() > 0.6
     voxels, neighbours = voxel_stats(frames[0].record.points)
     assert 50_000 < voxels < 130_000 and 5.0 < neighbours < 10.0
 
@@ -164,4 +170,5 @@ def test_make_synthetic_writes_a_dataset(tmp_path):
     expected = generate_frame(dataset_frame_seed(7, 2), config)
     np.testing.assert_array_equal(ds[2].points, expected.points)
     with pytest.raises(SystemExit, match="no such file"):
-        make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1", "--config", str(tmp_path / "nope")])
+        make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1", "--config",
+                             str(tmp_path / "nope")])

@@ -8,7 +8,8 @@ import pytest
 
 from voxelkp_jax.data.synthetic import LidarConfig
 from voxelkp_jax.data.synthetic.lidar import culled_pairs, scan
-from voxelkp_jax.data.synthetic.primitives import (BOX, CAPSULE, CYLINDER, ELLIPSOID, KIND_NAMES, Primitives,
+from voxelkp_jax.data.synthetic.primitives import (BOX, CAPSULE, CYLINDER, ELLIPSOID, KIND_NAMES,
+                                                   Primitives,
                                                    rot_x, rot_z)
 from voxelkp_jax.data.synthetic.raycast import GROUND, NO_HIT, Ground, nearest_hits, surface_normals
 
@@ -78,7 +79,7 @@ def _random_primitive(kind: int, rng) -> Primitives:
 
 @pytest.mark.parametrize("kind", [ELLIPSOID, BOX, CAPSULE, CYLINDER], ids=KIND_NAMES)
 def test_closed_form_matches_marching_the_implicit_surface(kind):
-    """First inside sample along the ray (2 mm steps), refined by bisection, is the solver's distance."""
+    """The first inside sample along the ray (2 mm steps), bisected, is the solver's distance."""
     rng = np.random.default_rng(kind)
     for _ in range(3):
         prim = _random_primitive(kind, rng)
@@ -129,7 +130,8 @@ def test_noiseless_scan_returns_lie_on_the_surface():
     result = scan(config, sphere, Ground(), np.random.default_rng(0))
     on_sphere = result.owner == 3
     xyz = result.points[:, :3].astype(float)
-    np.testing.assert_allclose(np.linalg.norm(xyz[on_sphere] - (8.0, 2.0, 1.0), axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(xyz[on_sphere] - (8.0, 2.0, 1.0), axis=1), 1.0,
+                               atol=1e-5)
     np.testing.assert_allclose(xyz[~on_sphere, 2], 0.0, atol=1e-5)
     assert on_sphere.sum() > 20 and result.num_dropped == 0
     assert np.all(result.points[:, 3] >= 0) and np.all(result.points[:, 4] >= 0)
@@ -139,7 +141,8 @@ def test_noiseless_scan_returns_lie_on_the_surface():
 
 
 def test_ray_drop_and_porosity_remove_about_their_share():
-    config = LidarConfig(num_beams=32, num_azimuths=720, position=(0.0, 0.0, 2.0), drop_base=0.1, drop_far=0.0)
+    config = LidarConfig(num_beams=32, num_azimuths=720, position=(0.0, 0.0, 2.0), drop_base=0.1,
+                         drop_far=0.0)
     bush = Primitives.ellipsoid((6.0, 0.0, 1.0), (1.0, 3.0, 1.5), porosity=0.5).with_owner(1)
     result = scan(config, bush, Ground(), np.random.default_rng(0))
     hits = nearest_hits(np.asarray(config.position), config.directions(), bush, Ground())
@@ -154,7 +157,8 @@ def test_beam_layout_is_waymo_like():
     inc = np.rad2deg(config.inclinations())
     assert inc.shape == (64,) and inc[0] == pytest.approx(2.4) and inc[-1] == pytest.approx(-17.6)
     gaps = -np.diff(inc)
-    assert np.all(np.diff(gaps) > 0) and gaps[-1] / gaps[0] == pytest.approx(config.beam_spacing_ratio, rel=0.1)
+    assert np.all(np.diff(gaps) > 0)
+    assert gaps[-1] / gaps[0] == pytest.approx(config.beam_spacing_ratio, rel=0.1)
     az = config.azimuths()
     assert az.shape == (2650,) and az[0] < np.pi and np.all(np.diff(az) < 0)
     np.testing.assert_allclose(np.linalg.norm(config.directions(), axis=1), 1.0)

@@ -14,7 +14,8 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 @pytest.fixture(scope="module")
 def frame():
-    return generate_frame(3, SyntheticConfig(num_humans=(4, 6), lidar=LidarConfig(num_azimuths=500)))
+    config = SyntheticConfig(num_humans=(4, 6), lidar=LidarConfig(num_azimuths=500))
+    return generate_frame(3, config)
 
 
 def _prediction(frame, shift=0.1):
@@ -32,7 +33,8 @@ def test_box_corners_follow_the_heading():
 def test_figure_has_a_bev_and_one_closeup_per_human(frame):
     fig = frame_figure(frame, max_closeups=2)
     bev, *closeups = fig.axes
-    assert len(closeups) == 2 and all(ax.name == "3d" for ax in closeups) and bev.name == "rectilinear"
+    assert bev.name == "rectilinear" and len(closeups) == 2
+    assert all(ax.name == "3d" for ax in closeups)
     fig = frame_figure(frame, humans=[0])
     assert len(fig.axes) == 2 and "human 0" in fig.axes[1].get_title()
 
@@ -66,12 +68,14 @@ def test_show_frame_command(tmp_path, frame):
     pred = tmp_path / "pred.json"
     write_prediction(pred, _prediction(frame))
     out = tmp_path / "frame.png"
-    show_frame.main(["--data", str(tmp_path / "ds"), "--index", "0", "--pred", str(pred), "--out", str(out),
+    show_frame.main(["--data", str(tmp_path / "ds"), "--index", "0", "--pred", str(pred),
+                     "--out", str(out),
                      "--closeups", "1", "--dpi", "40"])
     assert out.read_bytes()[:8] == PNG_MAGIC
     other = tmp_path / "other.json"
-    write_prediction(other, FramePrediction("another-frame", np.zeros((0, 7)), np.zeros(0), np.zeros((0, 14, 3)),
-                                            np.zeros((0, 14), np.int8)))
+    empty = FramePrediction("another-frame", np.zeros((0, 7)), np.zeros(0), np.zeros((0, 14, 3)),
+                            np.zeros((0, 14), np.int8))
+    write_prediction(other, empty)
     with pytest.raises(SystemExit, match="another-frame"):
         show_frame.main(["--data", str(tmp_path / "ds"), "--pred", str(other), "--out", str(out)])
     with pytest.raises(SystemExit, match="frames"):

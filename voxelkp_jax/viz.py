@@ -24,7 +24,7 @@ OTHER_BOX_COLOUR = "#4575b4"
 
 @dataclasses.dataclass(frozen=True)
 class Skeletons:
-    """Humans to draw: boxes [K, 7], keypoints [K, 14, 3], visibility [K, 14] (0 missing: not drawn)."""
+    """Humans to draw: boxes [K, 7], keypoints [K, 14, 3], visibility [K, 14] (0: not drawn)."""
 
     boxes: np.ndarray
     keypoints: np.ndarray
@@ -35,7 +35,8 @@ class Skeletons:
         for name, shape in (("boxes", (k, 7)), ("keypoints", (k, NUM_KEYPOINTS, 3)),
                             ("visibility", (k, NUM_KEYPOINTS))):
             if np.shape(getattr(self, name)) != shape:
-                raise ValueError(f"Skeletons.{name} has shape {list(np.shape(getattr(self, name)))}, "
+                got = list(np.shape(getattr(self, name)))
+                raise ValueError(f"Skeletons.{name} has shape {got}, "
                                  f"expected {list(shape)}")
 
     def __len__(self) -> int:
@@ -49,21 +50,22 @@ class Skeletons:
 
     @classmethod
     def of(cls, prediction) -> "Skeletons":
-        """From anything with `boxes`, `keypoints` and `visibility` arrays (e.g. a `FramePrediction`)."""
+        """From anything with `boxes`, `keypoints` and `visibility` (e.g. a `FramePrediction`)."""
         return cls(np.asarray(prediction.boxes, float), np.asarray(prediction.keypoints, float),
                    np.asarray(prediction.visibility))
 
 
 def box_corners_bev(box: np.ndarray) -> np.ndarray:
-    """[4, 2] BEV corners of a box (cx, cy, cz, l, w, h, heading), front-left first, counter-clockwise."""
+    """[4, 2] BEV corners of a box (cx, cy, cz, l, w, h, heading), front-left first, CCW."""
     c, s = np.cos(box[6]), np.sin(box[6])
     local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * box[3:5] / 2
     return local @ np.array([[c, s], [-s, c]]) + box[:2]
 
 
 def draw_bev(ax, points: np.ndarray, boxes: np.ndarray, box_class: np.ndarray, truth: Skeletons,
-             prediction: Skeletons | None = None, extent: float | None = None, centre=(0.0, 0.0)) -> None:
-    """Bird's-eye view on `ax`: points coloured by height, boxes, and skeletons (ground truth, predictions).
+             prediction: Skeletons | None = None, extent: float | None = None,
+             centre=(0.0, 0.0)) -> None:
+    """Bird's-eye view on `ax`: points coloured by height, boxes, skeletons (truth, predictions).
 
     Args:
       points: [N, >=3]; boxes: [M, 7]; box_class: [M] (humans green, other classes blue).
@@ -110,8 +112,10 @@ def _bev_skeletons(ax, skeletons: Skeletons, colour) -> None:
             ax.plot(kp[[a, b], 0], kp[[a, b], 1], color=colour, lw=0.6)
 
 
-def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray, truth_vis: np.ndarray,
-                 pred_kp: np.ndarray | None = None, pred_vis: np.ndarray | None = None, title: str = "") -> None:
+def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray,
+                 truth_vis: np.ndarray, pred_kp: np.ndarray | None = None,
+                 pred_vis: np.ndarray | None = None,
+                 title: str = "") -> None:
     """3D view on `ax` (a 3D axes) of one human: nearby points, true and predicted skeletons.
 
     Visible keypoints are filled dots, occluded ones hollow; missing ones are not drawn.
@@ -123,7 +127,8 @@ def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray, 
     ax.scatter(points[near, 0], points[near, 1], points[near, 2], s=1.5, c="0.5", alpha=0.35,
                depthshade=False, linewidths=0)
     _box_wireframe(ax, box, TRUTH_COLOUR)
-    for kp, vis, colour in ((truth_kp, truth_vis, TRUTH_COLOUR), (pred_kp, pred_vis, PREDICTION_COLOUR)):
+    for kp, vis, colour in ((truth_kp, truth_vis, TRUTH_COLOUR),
+                            (pred_kp, pred_vis, PREDICTION_COLOUR)):
         if kp is None:
             continue
         for a, b in _bones(vis):
@@ -131,7 +136,8 @@ def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray, 
         shown = vis > 0
         visible = vis == VIS_VISIBLE
         ax.scatter(*kp[shown & visible].T, s=14, c=colour, depthshade=False)
-        ax.scatter(*kp[shown & ~visible].T, s=14, facecolors="none", edgecolors=colour, depthshade=False)
+        ax.scatter(*kp[shown & ~visible].T, s=14, facecolors="none", edgecolors=colour,
+                   depthshade=False)
     half = max(box[3], box[4], box[5]) / 2 + margin
     ax.set_xlim(box[0] - half, box[0] + half)
     ax.set_ylim(box[1] - half, box[1] + half)
@@ -145,11 +151,12 @@ def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray, 
 
 def _box_wireframe(ax, box: np.ndarray, colour) -> None:
     corners = box_corners_bev(box)
-    for z in (box[2] - box[5] / 2, box[2] + box[5] / 2):
+    bottom, top = box[2] - box[5] / 2, box[2] + box[5] / 2
+    for z in (bottom, top):
         ring = np.vstack([corners, corners[:1]])
         ax.plot(ring[:, 0], ring[:, 1], np.full(5, z), color=colour, lw=0.4, alpha=0.6)
     for x, y in corners:
-        ax.plot([x, x], [y, y], [box[2] - box[5] / 2, box[2] + box[5] / 2], color=colour, lw=0.4, alpha=0.6)
+        ax.plot([x, x], [y, y], [bottom, top], color=colour, lw=0.4, alpha=0.6)
 
 
 def frame_figure(frame: FrameRecord, prediction=None, humans=None, max_closeups: int = 3,
@@ -159,8 +166,9 @@ def frame_figure(frame: FrameRecord, prediction=None, humans=None, max_closeups:
     Args:
       frame: the frame (its labelled humans are the ground truth).
       prediction: optional predictions, anything `Skeletons.of` accepts (boxes [K, 7], keypoints
-        [K, 14, 3], visibility [K, 14]); each close-up shows the prediction nearest its box (within 1 m).
-      humans: indices into the frame's labelled humans to close up; default the ones with most points.
+        [K, 14, 3], visibility [K, 14]); each close-up shows the prediction nearest its box
+        (within 1 m).
+      humans: indices into the frame's labelled humans to close up (default: most points).
       extent, sensor_xy: BEV half width and centre.
     """
     truth = Skeletons.of_frame(frame)
@@ -177,8 +185,10 @@ def frame_figure(frame: FrameRecord, prediction=None, humans=None, max_closeups:
     bev = fig.add_subplot(grid[:, :2])
     draw_bev(bev, frame.points, frame.boxes, frame.box_class, truth, pred, extent, sensor_xy)
     legend = f"{frame.frame_id}: {frame.num_points} points, {len(truth)} labelled humans, " + \
-        ", ".join(f"{int(np.sum(frame.box_class == c))} {CLASS_NAMES[c]}" for c in np.unique(frame.box_class))
-    bev.set_title(legend + ("" if pred is None else f"; {len(pred)} predicted (orange)"), fontsize=9)
+        ", ".join(f"{int(np.sum(frame.box_class == c))} {CLASS_NAMES[c]}"
+                  for c in np.unique(frame.box_class))
+    bev.set_title(legend + ("" if pred is None else f"; {len(pred)} predicted (orange)"),
+                  fontsize=9)
     for row, h in enumerate(humans):
         ax = fig.add_subplot(grid[row, 2], projection="3d")
         box = truth.boxes[h]

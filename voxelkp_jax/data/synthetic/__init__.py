@@ -1,7 +1,8 @@
 """Procedural LiDAR humans: articulated people in street scenes, ray cast by a Waymo-like top LiDAR.
 
 NumPy only and deterministic from a seed. `generate_frame(seed, config)` returns a `FrameRecord`;
-`generate_synthetic_frame` also returns what the generator knows (true joints, pose kinds, raw scan).
+`generate_synthetic_frame` also returns what the generator knows (true joints, pose kinds, raw
+scan).
 """
 
 from voxelkp_jax.data.synthetic.config import SyntheticConfig

@@ -1,10 +1,10 @@
 """An articulated human: body proportions from stature, joint positions from a pose, solid geometry.
 
-Body frame: x forward, y left, z up, origin at the pelvis (mid-point of the hip joints). Segment lengths
-follow anthropometric ratios of stature (Drillis and Contini); children get relatively larger heads and
-shorter legs. The 14 keypoints are joint centres inside the solids: shoulders, elbows, wrists, hips,
-knees and ankles at the ends of their limb capsules, the head centre at the middle of the head
-ellipsoid (between the ears) and the nose just inside the face surface.
+Body frame: x forward, y left, z up, origin at the pelvis (mid-point of the hip joints). Segment
+lengths follow anthropometric ratios of stature (Drillis and Contini); children get relatively
+larger heads and shorter legs. The 14 keypoints are joint centres inside the solids: shoulders,
+elbows, wrists, hips, knees and ankles at the ends of their limb capsules, the head centre at the
+middle of the head ellipsoid (between the ears) and the nose just inside the face surface.
 """
 
 from __future__ import annotations
@@ -117,8 +117,8 @@ class Pose:
 
     Legs and arms swing in the sagittal plane (positive flexion brings the limb forward) and spread
     sideways by their abduction. `ankle_targets` / `wrist_targets` ([2, 3] in the body frame), when
-    given, place the ankles / wrists by two-link inverse kinematics instead (feet on pedals, hands on a
-    handlebar).
+    given, place the ankles / wrists by two-link inverse kinematics instead (feet on pedals, hands
+    on a handlebar).
     """
 
     lean: float = 0.0
@@ -143,7 +143,8 @@ def _sagittal(angle: float) -> np.ndarray:
 def two_link(root, target, l1: float, l2: float, bend) -> tuple[np.ndarray, np.ndarray]:
     """(middle joint, end joint) of a two-segment limb reaching from `root` towards `target`.
 
-    The middle joint bends towards `bend`; an unreachable target is approached along the straight line.
+    The middle joint bends towards `bend`; an unreachable target is approached along the straight
+    line.
     """
     root, target, bend = (np.asarray(v, float) for v in (root, target, bend))
     gap = target - root
@@ -188,7 +189,8 @@ def skeleton(shape: BodyShape, pose: Pose) -> dict[str, np.ndarray]:
         arm_spread = rot_x(sign * pose.shoulder_abduction[i])
         if pose.wrist_targets is None:
             elbow = shoulder + s.upper_arm * arm_spread @ _sagittal(pose.shoulder_flex[i])
-            wrist = elbow + s.forearm * arm_spread @ _sagittal(pose.shoulder_flex[i] + pose.elbow_flex[i])
+            wrist = elbow + s.forearm * arm_spread @ _sagittal(pose.shoulder_flex[i]
+                                                               + pose.elbow_flex[i])
         else:
             elbow, wrist = two_link(shoulder, pose.wrist_targets[i], s.upper_arm, s.forearm,
                                     (-0.6, sign * 0.7, -0.4))
@@ -204,42 +206,40 @@ def keypoint_array(joints: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def body_primitives(shape: BodyShape, pose: Pose, joints: dict[str, np.ndarray]) -> Primitives:
-    """The solid body (capsules and ellipsoids, plus clothing and bags) around `joints`, body frame."""
+    """The solid body around `joints` (capsules, ellipsoids, clothing, bags), in the body frame."""
     s, j = shape, joints
-    girth = s.scale * s.bulk
-    cloth = 1.0 + s.looseness
+    thick = s.scale * s.bulk * (1.0 + s.looseness)  # girth of clothed torso and limbs
     torso_rot = rot_z(pose.twist) @ rot_y(pose.lean)
     spine = j["neck"] - j["pelvis"]
     head_rot = torso_rot @ rot_y(pose.neck_pitch)
+    chin = j["head_center"] - head_rot[:, 2] * 0.6 * s.head_radii[2]
     parts = [
         Primitives.ellipsoid(j["head_center"], s.head_radii, head_rot, s.skin),
-        Primitives.capsule(j["neck"], j["head_center"] - head_rot[:, 2] * 0.6 * s.head_radii[2],
-                           0.055 * s.scale, s.skin),
-        Primitives.ellipsoid(j["pelvis"] + 0.72 * spine, np.array([0.115, 0.17, 0.19]) * girth * cloth,
-                             torso_rot, s.top),
-        Primitives.ellipsoid(j["pelvis"] + 0.38 * spine, np.array([0.11, 0.15, 0.15]) * girth * cloth,
-                             torso_rot, s.top),
-        Primitives.ellipsoid(j["pelvis"] + 0.03 * spine, np.array([0.11, 0.165, 0.12]) * girth * cloth,
-                             torso_rot, s.bottom),
+        Primitives.capsule(j["neck"], chin, 0.055 * s.scale, s.skin),
     ]
+    # Chest, abdomen and pelvis: (height up the spine, semi-axes at unit girth, reflectivity).
+    for up, radii, reflectivity in ((0.72, (0.115, 0.17, 0.19), s.top),
+                                    (0.38, (0.11, 0.15, 0.15), s.top),
+                                    (0.03, (0.11, 0.165, 0.12), s.bottom)):
+        parts.append(Primitives.ellipsoid(j["pelvis"] + up * spine, np.array(radii) * thick,
+                                          torso_rot, reflectivity))
+    # Limb segments: (from joint, to joint, radius at unit girth, clothed, reflectivity).
+    segments = (("shoulder", "elbow", 0.045, True, s.top), ("elbow", "wrist", 0.037, True, s.top),
+                ("wrist", "hand", 0.028, False, s.skin), ("hip", "knee", 0.075, True, s.bottom),
+                ("knee", "ankle", 0.052, True, s.bottom), ("heel", "toe", 0.035, False, 0.12))
     for side in SIDES:
-        parts += [
-            Primitives.capsule(j[f"{side}_shoulder"], j[f"{side}_elbow"], 0.045 * girth * cloth, s.top),
-            Primitives.capsule(j[f"{side}_elbow"], j[f"{side}_wrist"], 0.037 * girth * cloth, s.top),
-            Primitives.capsule(j[f"{side}_wrist"], j[f"{side}_hand"], 0.028 * s.scale, s.skin),
-            Primitives.capsule(j[f"{side}_hip"], j[f"{side}_knee"], 0.075 * girth * cloth, s.bottom),
-            Primitives.capsule(j[f"{side}_knee"], j[f"{side}_ankle"], 0.052 * girth * cloth, s.bottom),
-            Primitives.capsule(j[f"{side}_heel"], j[f"{side}_toe"], 0.035 * s.scale, 0.12),
-        ]
+        for a, b, radius, clothed, reflectivity in segments:
+            girth = thick if clothed else s.scale
+            parts.append(Primitives.capsule(j[f"{side}_{a}"], j[f"{side}_{b}"], radius * girth,
+                                            reflectivity))
     if s.coat:
-        knees = 0.5 * (j["left_knee"] + j["right_knee"])
-        hem = j["pelvis"] + 1.15 * (knees - j["pelvis"])
-        centre = 0.5 * (j["pelvis"] + 0.15 * spine + hem)
-        half = 0.5 * np.linalg.norm(hem - j["pelvis"] - 0.15 * spine) + 0.02
-        axis_rot = _aligned(hem - j["pelvis"] - 0.15 * spine, torso_rot)
-        parts.append(Primitives.ellipsoid(centre, np.array([0.16, 0.21, half]) * np.array(
-            [girth * cloth, girth * cloth, 1.0]), axis_rot, s.bottom))
-    parts += _bag(s, j, torso_rot, spine, girth * cloth)
+        top = j["pelvis"] + 0.15 * spine
+        hem = j["pelvis"] + 1.15 * (0.5 * (j["left_knee"] + j["right_knee"]) - j["pelvis"])
+        half_length = 0.5 * np.linalg.norm(hem - top) + 0.02
+        radii = (0.16 * thick, 0.21 * thick, half_length)
+        parts.append(Primitives.ellipsoid(0.5 * (top + hem), radii, _aligned(hem - top, torso_rot),
+                                          s.bottom))
+    parts += _bag(s, j, torso_rot, spine, thick)
     return Primitives.concat(parts)
 
 

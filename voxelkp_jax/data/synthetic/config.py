@@ -17,7 +17,7 @@ class SyntheticConfig:
 
     Attributes:
       num_humans: (min, max) people placed per frame, inclusive.
-      human_distance: (min, max) horizontal distance of a person from the sensor, metres; distances are
+      human_distance: (min, max) horizontal distance of a person from the sensor, metres;
         log-uniform, which puts the mean near Waymo's 14.5 m for labelled humans.
       group_probability: chance that a person joins the previous one's group (close by, so they
         occlude each other).
@@ -27,7 +27,8 @@ class SyntheticConfig:
       curbs, buildings, vehicles, poles, vegetation: scene clutter toggles.
       missing_keypoint_rate: chance that a labelled keypoint is left unlabelled (visibility 0).
       min_points_for_box: objects with fewer returns inside their box get no label at all.
-      min_points_for_keypoints: people with fewer returns inside their box get a box but no keypoints.
+      min_points_for_keypoints: people with fewer returns inside their box get a box but no
+      keypoints.
       depth_tolerance, near_radius: visibility test parameters (see `labels.keypoint_visibility`).
       lidar: the sensor (its `max_range` is the frame's range).
     """
@@ -53,12 +54,14 @@ class SyntheticConfig:
     def __post_init__(self):
         lo, hi = self.num_humans
         if not 0 <= lo <= hi:
-            raise ValueError(f"num_humans must be (min, max) with 0 <= min <= max, got {self.num_humans}")
+            raise ValueError(f"num_humans must be (min, max) with 0 <= min <= max, "
+                             f"got {self.num_humans}")
         d_lo, d_hi = self.human_distance
         if not 0 < d_lo <= d_hi:
             raise ValueError(f"human_distance must be (min, max) with 0 < min <= max, got "
                              f"{self.human_distance}")
-        if not all(w >= 0 for _, w in self.pose_weights) or sum(w for _, w in self.pose_weights) <= 0:
+        weights = [w for _, w in self.pose_weights]
+        if min(weights, default=-1) < 0 or sum(weights) <= 0:
             raise ValueError("pose_weights need non-negative weights with a positive sum")
         for name in ("group_probability", "child_fraction", "missing_keypoint_rate"):
             if not 0.0 <= getattr(self, name) <= 1.0:

@@ -42,13 +42,15 @@ def sample_shape(config: SyntheticConfig, rng: np.random.Generator) -> BodyShape
     stature = rng.uniform(1.0, 1.45) if child else float(np.clip(rng.normal(1.71, 0.09), 1.5, 2.0))
     return BodyShape(stature=stature, bulk=float(np.clip(rng.normal(1.0, 0.1), 0.8, 1.35)),
                      looseness=rng.uniform(0.0, 0.3) if rng.random() < 0.4 else 0.0,
-                     coat=bool(rng.random() < 0.15), bag=str(rng.choice(_BAGS, p=(0.55, 0.2, 0.15, 0.1))),
-                     skin=rng.uniform(0.2, 0.5), top=rng.uniform(0.05, 0.7), bottom=rng.uniform(0.05, 0.5))
+                     coat=bool(rng.random() < 0.15),
+                     bag=str(rng.choice(_BAGS, p=(0.55, 0.2, 0.15, 0.1))),
+                     skin=rng.uniform(0.2, 0.5), top=rng.uniform(0.05, 0.7),
+                     bottom=rng.uniform(0.05, 0.5))
 
 
 def make_person(kind: str, shape: BodyShape, xy, heading: float, surface_z: float,
                 rng: np.random.Generator) -> Person:
-    """Poses `shape`, turns it to `heading` and stands it with its lowest point on `surface_z` at `xy`."""
+    """Poses `shape`, turns it to `heading`, stands its lowest point on `surface_z` at `xy`."""
     posed = sample_pose(kind, shape, rng)
     joints = skeleton(shape, posed.pose)
     body = Primitives.concat([body_primitives(shape, posed.pose, joints), posed.carried])
@@ -58,7 +60,8 @@ def make_person(kind: str, shape: BodyShape, xy, heading: float, surface_z: floa
     shift = np.array([xy[0], xy[1], surface_z - lowest + lift])
     rot = rot_z(heading)
     body = body.transformed(rot, shift)
-    return Person(kind=kind, shape=shape, prims=body, scene_props=posed.scene.transformed(rot, shift),
+    return Person(kind=kind, shape=shape, prims=body,
+                  scene_props=posed.scene.transformed(rot, shift),
                   keypoints=keypoint_array(joints) @ rot.T + shift, box=tight_box(body, heading))
 
 
@@ -70,14 +73,15 @@ def _footprint(person: Person) -> tuple:
 
 def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.random.Generator,
                  tries: int = 200) -> list[Person]:
-    """Places between `num_humans` people at log-uniform distances; some join the previous person's group.
+    """Places `num_humans` people at log-uniform distances; some join the previous one's group.
 
     A person that finds no free walkable spot in `tries` attempts is left out.
     """
     kinds, weights = zip(*config.pose_weights)
     unknown = set(kinds) - set(POSE_KINDS)
     if unknown:
-        raise ValueError(f"unknown pose kinds {sorted(unknown)} in pose_weights; choose from {POSE_KINDS}")
+        raise ValueError(f"unknown pose kinds {sorted(unknown)} in pose_weights; "
+                         f"choose from {POSE_KINDS}")
     p = np.asarray(weights, float) / np.sum(weights)
     lo, hi = config.num_humans
     d_lo, d_hi = config.human_distance
@@ -92,7 +96,8 @@ def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.ran
                 xy = leader.box[:2] + rng.uniform(0.7, 1.6) * _unit(rng.uniform(0, 2 * np.pi))
                 heading = leader.box[6] + rng.normal(0, 0.3)
             else:
-                xy = _spot_at_distance(street, sensor_xy, np.exp(rng.uniform(np.log(d_lo), np.log(d_hi))), rng)
+                xy = _spot_at_distance(street, sensor_xy,
+                                       np.exp(rng.uniform(np.log(d_lo), np.log(d_hi))), rng)
                 along_street = kind in _MOVING and rng.random() < 0.75
                 heading = (rng.choice([0.0, np.pi]) + rng.normal(0, 0.25)) if along_street \
                     else rng.uniform(-np.pi, np.pi)
@@ -110,7 +115,7 @@ def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.ran
 
 
 def _spot_at_distance(street: Street, sensor_xy, distance: float, rng) -> np.ndarray:
-    """A point `distance` from the sensor on the walkable strip (so far people are not rejected more)."""
+    """A point `distance` from the sensor on the walkable strip (so far spots are not rarer)."""
     lo, hi = street.walkable_y
     lo, hi = max(lo - sensor_xy[1], -distance), min(hi - sensor_xy[1], distance)
     dy = rng.uniform(lo, hi) if lo < hi else rng.uniform(-distance, distance)

@@ -1,10 +1,10 @@
 """How Waymo-like the procedural frames are: the statistics the faithfulness test and report check.
 
-Waymo reference figures (Waymo Open Dataset keypoint labels, top LiDAR): about 384 points per labelled
-human at a mean distance of 14.5 m; points on a person fall off about as 1/d^2 beyond 8 m; the legs of
-a person closer than about 7 m are below the lowest beam (-17.6 degrees from 2.2 m); about 150k points
-per full-range frame, and on the SPEC's ray-cast frame about 91k non-empty 0.1 m voxels with 7.6 active
-3x3x3 neighbours each.
+Waymo reference figures (Waymo Open Dataset keypoint labels, top LiDAR): about 384 points per
+labelled human at a mean distance of 14.5 m; points on a person fall off about as 1/d^2 beyond 8 m;
+the legs of a person closer than about 7 m are below the lowest beam (-17.6 degrees from 2.2 m);
+about 150k points per full-range frame, and on the SPEC's ray-cast frame about 91k non-empty 0.1 m
+voxels with 7.6 active 3x3x3 neighbours each.
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ class HumanRows:
 
     distance: [H] horizontal distance from the sensor (m); points: [H] returns in the box;
     lowest_return: [H] height of the lowest own return above the surface (m);
-    visible_fraction: [H] share of labelled keypoints marked visible; ankles_visible: [H] whether either
-    ankle is marked visible; kind: [H] pose kind.
+    visible_fraction: [H] share of labelled keypoints marked visible; ankles_visible: [H] whether
+    either ankle is marked visible; kind: [H] pose kind.
     """
 
     distance: np.ndarray
@@ -50,7 +50,8 @@ class HumanRows:
 
 
 def human_rows(frames: list[SyntheticFrame], sensor_xy) -> HumanRows:
-    cols: dict[str, list] = {k: [] for k in ("distance", "points", "lowest_return", "visible_fraction",
+    cols: dict[str, list] = {k: [] for k in ("distance", "points", "lowest_return",
+                                             "visible_fraction",
                                          "ankles_visible", "kind")}
     for f in frames:
         r = f.record
@@ -59,15 +60,16 @@ def human_rows(frames: list[SyntheticFrame], sensor_xy) -> HumanRows:
         cols["points"].append(f.points_in_box[sel])
         cols["lowest_return"].append(f.lowest_return[sel])
         vis = r.visibility[sel]
-        cols["visible_fraction"].append((vis == VIS_VISIBLE).sum(1) / np.maximum((vis > 0).sum(1), 1))
+        labelled = np.maximum((vis > 0).sum(1), 1)
+        cols["visible_fraction"].append((vis == VIS_VISIBLE).sum(1) / labelled)
         cols["ankles_visible"].append((vis[:, list(ANKLES)] == VIS_VISIBLE).any(axis=1))
         cols["kind"].append(f.pose_kind[sel])
     return HumanRows(**{k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()})
 
 
 def distance_table(rows: HumanRows, bins=DISTANCE_BINS) -> list[dict]:
-    """Per distance bin: humans, mean and median points, mean distance, lowest own return (m above the
-    surface), share of labelled keypoints that are visible."""
+    """Per distance bin: humans, mean and median points, mean distance, lowest own return (m above
+    the surface), share of labelled keypoints that are visible."""
     table = []
     for lo, hi in zip(bins[:-1], bins[1:]):
         sel = (rows.distance >= lo) & (rows.distance < hi)
@@ -88,12 +90,14 @@ def falloff_exponent(rows: HumanRows, min_distance: float = 8.0) -> float:
     """Least-squares slope of log(points) against log(distance) for humans beyond `min_distance`."""
     sel = (rows.distance >= min_distance) & (rows.points > 0)
     if sel.sum() < 3:
-        raise ValueError(f"need at least 3 labelled humans beyond {min_distance} m to fit the fall-off")
+        raise ValueError(f"need at least 3 labelled humans beyond {min_distance} m "
+                         "to fit the fall-off")
     return float(np.polyfit(np.log(rows.distance[sel]), np.log(rows.points[sel]), 1)[0])
 
 
-def voxel_stats(points: np.ndarray, point_range=POINT_RANGE, voxel_size: float = VOXEL_SIZE) -> tuple[int, float]:
-    """(non-empty voxels, mean active sites in each voxel's 3x3x3 neighbourhood, itself included)."""
+def voxel_stats(points: np.ndarray, point_range=POINT_RANGE,
+                voxel_size: float = VOXEL_SIZE) -> tuple[int, float]:
+    """(non-empty voxels, mean active sites in a voxel's 3x3x3 neighbourhood, itself included)."""
     lo, hi = np.asarray(point_range[:3]), np.asarray(point_range[3:])
     shape = np.round((hi - lo) / voxel_size).astype(np.int64)
     idx = np.floor((points[:, :3] - lo) / voxel_size).astype(np.int64)
@@ -110,5 +114,5 @@ def voxel_stats(points: np.ndarray, point_range=POINT_RANGE, voxel_size: float =
 
 
 def _voxel_key(v: np.ndarray, span: np.ndarray) -> np.ndarray:
-    """Linear keys of [K, 3] (x, y, z) cells, with one spare cell per side so offsets never alias."""
+    """Linear keys of [K, 3] (x, y, z) cells, one spare cell per side so offsets never alias."""
     return ((v[:, 2] + 1) * span[1] + v[:, 1] + 1) * span[0] + v[:, 0] + 1

@@ -1,4 +1,4 @@
-"""Ground footprints (oriented rectangles) of placed objects, so new objects do not overlap old ones."""
+"""Ground footprints (oriented rectangles) of placed objects, so new ones do not overlap them."""
 
 from __future__ import annotations
 
@@ -26,14 +26,14 @@ class Footprints:
         self._corners.append(_corners(np.asarray(rect, float)))
 
     def overlaps(self, rect, margin: float = 0.0) -> bool:
-        """Whether rectangle `rect` (cx, cy, l, w, heading), grown by `margin`, touches any stored one."""
+        """Whether `rect` (cx, cy, l, w, heading), grown by `margin`, touches a stored one."""
         if not self._corners:
             return False
         rect = np.asarray(rect, float) + (0, 0, 2 * margin, 2 * margin, 0)
         new = _corners(rect)
         old = np.stack(self._corners)  # [R, 4, 2]
-        edges = np.concatenate([old[:, [1, 3]] - old[:, [0, 0]],
-                                np.broadcast_to(new[[1, 3]] - new[[0, 0]], (len(old), 2, 2))], axis=1)
+        new_edges = np.broadcast_to(new[[1, 3]] - new[[0, 0]], (len(old), 2, 2))
+        edges = np.concatenate([old[:, [1, 3]] - old[:, [0, 0]], new_edges], axis=1)
         normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)  # [R, 4, 2]
         proj_old = np.einsum("rcd,rad->rac", old, normals)
         proj_new = np.einsum("cd,rad->rac", new, normals)

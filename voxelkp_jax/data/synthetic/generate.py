@@ -46,14 +46,15 @@ def frame_id_of(seed: int) -> str:
 
 
 def dataset_frame_seed(dataset_seed: int, index: int) -> int:
-    """The seed of frame `index` of the dataset made with `dataset_seed`: datasets never share frames."""
+    """The seed of frame `index` of the dataset made with `dataset_seed` (never shared)."""
     if not 0 <= index < 2 ** 32 or dataset_seed < 0:
-        raise ValueError(f"need dataset_seed >= 0 and 0 <= index < 2**32, got {dataset_seed}, {index}")
+        raise ValueError(f"need dataset_seed >= 0 and 0 <= index < 2**32, "
+                         f"got {dataset_seed}, {index}")
     return dataset_seed * 2 ** 32 + index
 
 
 def generate_frame(seed: int, config: SyntheticConfig | None = None) -> FrameRecord:
-    """A Waymo-like LiDAR frame with labelled humans and vehicles, the same for the same seed and config."""
+    """A Waymo-like LiDAR frame with labelled humans and vehicles; same seed, same frame."""
     return generate_synthetic_frame(seed, config).record
 
 
@@ -68,7 +69,8 @@ def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None) -
     street = build_street(config, layout_rng)
     people = place_people(street, config, sensor[:2], people_rng)
 
-    objects = [(HUMAN, p.prims, p.box) for p in people] + [(VEHICLE, v.prims, v.box) for v in street.vehicles]
+    objects = [(HUMAN, p.prims, p.box) for p in people]
+    objects += [(VEHICLE, v.prims, v.box) for v in street.vehicles]
     prims = Primitives.concat(street.background + [p.scene_props for p in people]
                               + [obj.with_owner(i) for i, (_, obj, _) in enumerate(objects)])
     result = scan(config.lidar, prims, street.ground, sensor_rng)
@@ -84,11 +86,13 @@ def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None) -
     true_kp = np.repeat(boxes[:, None, :3], NUM_KEYPOINTS, axis=1)
     true_kp[:n_people] = np.array([p.keypoints for p in people]).reshape(n_people, NUM_KEYPOINTS, 3)
     visibility = np.full((m, NUM_KEYPOINTS), VIS_MISSING, np.int8)
-    visibility[:n_people] = keypoint_visibility(sensor, true_kp[:n_people], np.arange(n_people), prims,
-                                                street.ground, xyz, result.owner, config.depth_tolerance,
+    visibility[:n_people] = keypoint_visibility(sensor, true_kp[:n_people], np.arange(n_people),
+                                                prims, street.ground, xyz, result.owner,
+                                                config.depth_tolerance,
                                                 config.near_radius)
     labelled = (box_class == HUMAN) & (counts >= config.min_points_for_keypoints)
-    missing = ~labelled[:, None] | (label_rng.random((m, NUM_KEYPOINTS)) < config.missing_keypoint_rate)
+    dropped = label_rng.random((m, NUM_KEYPOINTS)) < config.missing_keypoint_rate
+    missing = ~labelled[:, None] | dropped
     visibility[missing] = VIS_MISSING
     keypoints = np.where(missing[..., None], boxes[:, None, :3], true_kp)
 
@@ -104,6 +108,7 @@ def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None) -
         record=record,
         pose_kind=np.array([p.kind for p in people] + [""] * (m - n_people))[keep],
         stature=np.array([p.shape.stature for p in people] + [0.0] * (m - n_people))[keep],
-        true_keypoints=true_kp[keep].astype(np.float32), points_in_box=counts[keep], lowest_return=lowest[keep], scan=result,
+        true_keypoints=true_kp[keep].astype(np.float32), points_in_box=counts[keep],
+        lowest_return=lowest[keep], scan=result,
         num_placed_humans=n_people)
 

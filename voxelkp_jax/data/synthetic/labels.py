@@ -16,7 +16,8 @@ def heading_axes(heading: float) -> np.ndarray:
 
 
 def tight_box(prims: Primitives, heading: float) -> np.ndarray:
-    """[7] (cx, cy, cz, l, w, h, heading): the smallest box with this heading around all of `prims`."""
+    """[7] (cx, cy, cz, l, w, h, heading): the smallest box with this heading around all of
+    `prims`."""
     if not len(prims):
         raise ValueError("tight_box needs at least one primitive")
     axes = heading_axes(heading)
@@ -33,7 +34,9 @@ def in_box(xyz: np.ndarray, box: np.ndarray) -> np.ndarray:
     c, s = np.cos(box[6]), np.sin(box[6])
     forward = rel[:, 0] * c + rel[:, 1] * s
     left = -rel[:, 0] * s + rel[:, 1] * c
-    return (np.abs(forward) <= box[3] / 2) & (np.abs(left) <= box[4] / 2) & (np.abs(rel[:, 2]) <= box[5] / 2)
+    up = rel[:, 2]
+    half = box[3:6] / 2
+    return (np.abs(forward) <= half[0]) & (np.abs(left) <= half[1]) & (np.abs(up) <= half[2])
 
 
 def count_points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -51,7 +54,8 @@ def count_points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return counts
 
 
-def keypoint_visibility(origin: np.ndarray, keypoints: np.ndarray, owners: np.ndarray, prims: Primitives,
+def keypoint_visibility(origin: np.ndarray, keypoints: np.ndarray, owners: np.ndarray,
+                        prims: Primitives,
                         ground: Ground | None, points_xyz: np.ndarray, point_owner: np.ndarray,
                         depth_tolerance: float = 0.15, near_radius: float = 0.25) -> np.ndarray:
     """[M, 14] int8 visibility, VIS_VISIBLE or VIS_OCCLUDED, of each person's true joints.

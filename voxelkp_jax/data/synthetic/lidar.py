@@ -1,9 +1,9 @@
 """A spinning multi-beam LiDAR like Waymo's top sensor, ray cast against a primitive scene.
 
 Rays form a range image: rows are beams (inclination, highest first), columns are azimuth steps, in
-Waymo's column order (azimuth falls from +pi). Culling makes a full scan cheap: each primitive's bounding
-sphere covers a rectangle of rows and columns (exact bounds on the cone of directions that can meet the
-sphere), and only those (ray, primitive) pairs are solved.
+Waymo's column order (azimuth falls from +pi). Culling makes a full scan cheap: conservative bounds
+on the directions that can meet a primitive (from its bounding sphere and its bounding box) cover a
+rectangle of rows and columns, and only those (ray, primitive) pairs are solved.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ from voxelkp_jax.data.synthetic.raycast import GROUND, Ground, Hits, nearest_hit
 class LidarConfig:
     """Sensor parameters (defaults: Waymo TOP-like).
 
-    `beam_spacing_ratio` is the bottom beam gap over the top beam gap: beams are denser near the horizon.
-    Range noise is Gaussian along the ray; a return is dropped with probability
+    `beam_spacing_ratio` is the bottom beam gap over the top beam gap: beams are denser near the
+    horizon. Range noise is Gaussian along the ray; a return is dropped with probability
     `drop_base + drop_far * (range / max_range)^2`. Returns from porous primitives (foliage) come
     from an exponentially distributed depth (mean `foliage_depth`) inside the surface.
     """
@@ -31,7 +31,7 @@ class LidarConfig:
     num_azimuths: int = 2650
     max_inclination_deg: float = 2.4
     min_inclination_deg: float = -17.6
-    beam_spacing_ratio: float = 4.0
+    beam_spacing_ratio: float = 3.0
     max_range: float = 75.0
     position: tuple[float, float, float] = (1.43, 0.0, 2.184)
     range_noise: float = 0.02
@@ -63,7 +63,8 @@ class LidarConfig:
     def directions(self) -> np.ndarray:
         """[num_beams * num_azimuths, 3] unit ray directions, row-major (beam, azimuth)."""
         inc, az = self.inclinations()[:, None], self.azimuths()[None, :]
-        d = np.stack(np.broadcast_arrays(np.cos(inc) * np.cos(az), np.cos(inc) * np.sin(az), np.sin(inc)),
+        d = np.stack(np.broadcast_arrays(np.cos(inc) * np.cos(az), np.cos(inc) * np.sin(az),
+                                         np.sin(inc)),
                      axis=-1)
         return d.reshape(-1, 3)
 
@@ -78,12 +79,13 @@ def _wrap(angle):
 
 
 def direction_bounds(origin: np.ndarray, prims: Primitives):
-    """Per primitive, (elevation low, elevation high, azimuth centre, azimuth half width) in radians.
+    """Per primitive, (elevation low, elevation high, azimuth centre, azimuth half width) in
+    radians.
 
     Two conservative bounds are combined: the bounding sphere (its cone: elevation centre +-
-    asin(rho / D), azimuth centre +- asin(rho / D_horizontal)) and the axis-aligned bounding box (azimuth
-    span of its footprint corners; elevation from its z range over its nearest and farthest horizontal
-    distance), which is far tighter for long flat things such as sidewalks and walls.
+    asin(rho / D), azimuth centre +- asin(rho / D_horizontal)) and the axis-aligned bounding box
+    (azimuth span of its footprint corners; elevation from its z range over its nearest and farthest
+    horizontal distance), which is far tighter for long flat things such as sidewalks and walls.
     """
     centre, rho = prims.bounding_spheres()
     rel = centre - origin
@@ -97,7 +99,8 @@ def direction_bounds(origin: np.ndarray, prims: Primitives):
     half = prims.half_extents_along(np.eye(3))
     lo, hi = centre - half - origin, centre + half - origin
     corners = np.stack([np.stack([lo[:, 0], lo[:, 1]], -1), np.stack([lo[:, 0], hi[:, 1]], -1),
-                        np.stack([hi[:, 0], lo[:, 1]], -1), np.stack([hi[:, 0], hi[:, 1]], -1)], axis=1)
+                        np.stack([hi[:, 0], lo[:, 1]], -1), np.stack([hi[:, 0], hi[:, 1]], -1)],
+                        axis=1)
     contains = (lo[:, 0] <= 0) & (hi[:, 0] >= 0) & (lo[:, 1] <= 0) & (hi[:, 1] >= 0)
     offsets = _wrap(np.arctan2(corners[..., 1], corners[..., 0]) - az_c[:, None])
     box_c = az_c + 0.5 * (offsets.max(axis=1) + offsets.min(axis=1))
@@ -114,9 +117,11 @@ def direction_bounds(origin: np.ndarray, prims: Primitives):
 
 
 def culled_pairs(config: LidarConfig, prims: Primitives) -> tuple[np.ndarray, np.ndarray]:
-    """(ray [K], primitive [K]) pairs: every beam/column direction inside a primitive's direction bounds.
+    """(ray [K], primitive [K]) pairs: every beam/column direction inside a primitive's direction
+    bounds.
 
-    The bounds (`direction_bounds`) are conservative, so no ray that can hit a primitive is left out.
+    The bounds (`direction_bounds`) are conservative, so no ray that can hit a primitive is left
+    out.
     """
     el_lo, el_hi, az, half_az = direction_bounds(np.asarray(config.position, float), prims)
     inc_ascending = config.inclinations()[::-1]
@@ -177,7 +182,8 @@ def scan(config: LidarConfig, prims: Primitives, ground: Ground | None,
     cos_inc = np.abs(np.sum(surface_normals(true_xyz, index, prims, ground) * dirs[keep], axis=-1))
     measured = hits.distance[keep] + rng.normal(0.0, config.range_noise, keep.size)
     porous = prims.porosity[np.maximum(index, 0)] > 0
-    measured += np.where((index >= 0) & porous, rng.exponential(config.foliage_depth, keep.size), 0.0)
+    measured += np.where((index >= 0) & porous, rng.exponential(config.foliage_depth, keep.size),
+                         0.0)
     xyz = origin + measured[:, None] * dirs[keep]
 
     on_prim = index >= 0
@@ -188,7 +194,8 @@ def scan(config: LidarConfig, prims: Primitives, ground: Ground | None,
     elongation = np.clip(0.04 * (1.0 / np.maximum(cos_inc, 0.05) - 1.0), 0.0, 1.5) + \
         np.abs(rng.normal(0.0, 0.01, keep.size))
     owner = np.where(on_prim, prims.owner[np.maximum(index, 0)], BACKGROUND).astype(np.int32)
-    points = np.concatenate([xyz, intensity[:, None], elongation[:, None]], axis=1).astype(np.float32)
+    points = np.concatenate([xyz, intensity[:, None], elongation[:, None]],
+                            axis=1).astype(np.float32)
     return Scan(points=points, owner=owner, primitive=np.where(on_prim, index, GROUND),
                 beam=(keep // config.num_azimuths).astype(np.int32), num_pairs=int(pair_ray.size),
                 num_dropped=int(dropped.sum()))

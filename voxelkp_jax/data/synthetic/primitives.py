@@ -1,8 +1,8 @@
 """Solid primitives the procedural scenes are built from, held as one table of NumPy arrays.
 
-Every primitive is one row: its kind, two points, an orientation, a size, the label slot it belongs to and
-its surface properties. One table (rather than one per kind) keeps moving, joining and culling trivial;
-the ray caster splits it by kind.
+Every primitive is one row: its kind, two points, an orientation, a size, the label slot it belongs
+to and its surface properties. One table (rather than one per kind) keeps moving, joining and
+culling trivial; the ray caster splits it by kind.
 
   ELLIPSOID: centre `p0`, axes = columns of `rot`, semi-axes `size`.
   BOX:       centre `p0`, axes = columns of `rot`, half extents `size`.
@@ -82,8 +82,8 @@ class Primitives:
     @classmethod
     def _one(cls, kind, p0, p1, rot, size, reflectivity, porosity) -> "Primitives":
         if reflectivity < 0 or not 0 <= porosity < 1:
-            raise ValueError(f"reflectivity must be >= 0 and porosity in [0, 1), got {reflectivity}, "
-                             f"{porosity}")
+            raise ValueError("reflectivity must be >= 0 and porosity in [0, 1), "
+                             f"got {reflectivity}, {porosity}")
         return cls(np.array([kind], np.int8), np.asarray(p0, float).reshape(1, 3),
                    np.asarray(p1, float).reshape(1, 3), np.asarray(rot, float).reshape(1, 3, 3),
                    np.asarray(size, float).reshape(1, 3), np.array([BACKGROUND], np.int32),
@@ -151,11 +151,12 @@ class Primitives:
         capsule = spread + radius
         cylinder = spread + radius * np.sqrt(np.clip(1.0 - u ** 2, 0.0, 1.0))
         kind = self.kind[:, None]
-        return np.select([kind == ELLIPSOID, kind == BOX, kind == CAPSULE], [ellipsoid, box, capsule],
+        return np.select([kind == ELLIPSOID, kind == BOX, kind == CAPSULE],
+                         [ellipsoid, box, capsule],
                          cylinder)
 
     def contains(self, points: np.ndarray) -> np.ndarray:
-        """[P, N] bool: whether point n [N, 3] is inside (or on) primitive p, by its implicit form."""
+        """[P, N] bool: whether point n [N, 3] is inside (or on) primitive p (implicit form)."""
         points = np.asarray(points, float)
         rel = points[None, :, :] - self.p0[:, None, :]
         local = np.einsum("pji,pnj->pni", self.rot, rel)
@@ -168,9 +169,11 @@ class Primitives:
         radial = np.linalg.norm(rel - np.clip(s, 0.0, 1.0)[..., None] * seg[:, None, :], axis=-1)
         r = self.size[:, :1]
         capsule = radial <= r
-        cylinder = (np.linalg.norm(rel - s[..., None] * seg[:, None, :], axis=-1) <= r) & (s >= 0) & (s <= 1)
+        axis_dist = np.linalg.norm(rel - s[..., None] * seg[:, None, :], axis=-1)
+        cylinder = (axis_dist <= r) & (s >= 0) & (s <= 1)
         kind = self.kind[:, None]
-        return np.select([kind == ELLIPSOID, kind == BOX, kind == CAPSULE], [ellipsoid, box, capsule], cylinder)
+        return np.select([kind == ELLIPSOID, kind == BOX, kind == CAPSULE],
+                         [ellipsoid, box, capsule], cylinder)
 
     def centres(self) -> np.ndarray:
         """[P, 3] centre of each primitive (segment mid-points)."""

@@ -1,9 +1,9 @@
 """Exact ray-primitive intersection, vectorised over (ray, primitive) pairs, and nearest-hit search.
 
-All rays start at one origin (the sensor). A caller supplies which pairs to test (every pair for a few
-rays, or the culled pairs of a whole scan); each pair's first hit distance is solved in closed form and
-the nearest over a ray's pairs wins, which is what makes occlusion true. The ground is the plane
-`z = g0 + gx x + gy y`, tested against every ray.
+All rays start at one origin (the sensor). A caller supplies which pairs to test (every pair for a
+few rays, or the culled pairs of a whole scan); each pair's first hit distance is solved in closed
+form and the nearest over a ray's pairs wins, which is what makes occlusion true. The ground is the
+plane `z = g0 + gx x + gy y`, tested against every ray.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def _dot(a, b):
 
 
 def _apply(mat, v):
-    """mat @ v for [K, 3, 3] matrices and [K, 3] vectors, without a batched matmul of tiny matrices."""
+    """mat @ v for [K, 3, 3] matrices and [K, 3] vectors (no batched matmul of tiny matrices)."""
     return mat[:, :, 0] * v[:, :1] + mat[:, :, 1] * v[:, 1:2] + mat[:, :, 2] * v[:, 2:]
 
 
@@ -136,7 +136,8 @@ def pair_distances(origin: np.ndarray, dirs: np.ndarray, prims: Primitives, pair
       prims: the P primitives.
       pair_ray, pair_prim: [K] int, the pairs.
     Returns:
-      [K] float64 distance along the ray to the first surface hit in front of the origin, inf if none.
+      [K] float64 distance along the ray to the first surface hit in front of the origin, inf if
+      none.
     """
     t = np.full(pair_ray.shape[0], np.inf)
     pair_kind = prims.kind[pair_prim]
@@ -149,11 +150,12 @@ def pair_distances(origin: np.ndarray, dirs: np.ndarray, prims: Primitives, pair
 
 
 def _take(prims: Primitives, idx: np.ndarray) -> Primitives:
-    return Primitives(**{f.name: getattr(prims, f.name)[idx] for f in dataclasses.fields(Primitives)})
+    return Primitives(**{f.name: getattr(prims, f.name)[idx]
+                         for f in dataclasses.fields(Primitives)})
 
 
 def ground_distances(origin: np.ndarray, dirs: np.ndarray, ground: Ground | None) -> np.ndarray:
-    """[R] distance along each ray to the ground plane (inf when it points away or there is none)."""
+    """[R] distance along each ray to the ground plane (inf if it points away or there is none)."""
     if ground is None:
         return np.full(dirs.shape[0], np.inf)
     rise = dirs[:, 2] - ground.slope_x * dirs[:, 0] - ground.slope_y * dirs[:, 1]
@@ -165,13 +167,14 @@ def ground_distances(origin: np.ndarray, dirs: np.ndarray, ground: Ground | None
 
 @dataclasses.dataclass(frozen=True)
 class Hits:
-    """Nearest hit per ray: `distance` [R] (inf for none) and `index` [R] (primitive, GROUND, NO_HIT)."""
+    """Nearest hit per ray: `distance` [R] (inf: none), `index` [R] (primitive, GROUND, NO_HIT)."""
 
     distance: np.ndarray
     index: np.ndarray
 
 
-def nearest_hits(origin, dirs, prims: Primitives, ground: Ground | None, pair_ray=None, pair_prim=None,
+def nearest_hits(origin, dirs, prims: Primitives, ground: Ground | None,
+                 pair_ray=None, pair_prim=None,
                  rng: np.random.Generator | None = None) -> Hits:
     """The nearest surface along each ray over the ground and the given (ray, primitive) pairs.
 
@@ -216,7 +219,8 @@ def surface_normals(points: np.ndarray, index: np.ndarray, prims: Primitives,
                 n_local = local / p.size ** 2
             else:
                 scaled = np.abs(local) / p.size
-                n_local = np.where(scaled == scaled.max(axis=-1, keepdims=True), np.sign(local), 0.0)
+                on_face = scaled == scaled.max(axis=-1, keepdims=True)
+                n_local = np.where(on_face, np.sign(local), 0.0)
             n = _apply(p.rot, n_local)
         else:
             ba = p.p1 - p.p0
