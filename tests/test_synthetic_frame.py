@@ -18,7 +18,7 @@ from voxelkp_jax.data.synthetic.faithfulness import WAYMO, falloff_exponent, hum
 from voxelkp_jax.data.synthetic.labels import in_box, keypoint_visibility
 from voxelkp_jax.data.synthetic.lidar import scan
 from voxelkp_jax.data.synthetic.primitives import Primitives
-from voxelkp_jax.data.synthetic.raycast import Ground
+from voxelkp_jax.data.synthetic.raycast import GROUND, Ground
 from voxelkp_jax.keypoints import PART_GROUPS, VIS_MISSING, VIS_OCCLUDED, VIS_VISIBLE
 
 COARSE = SyntheticConfig(lidar=LidarConfig(num_azimuths=600))
@@ -172,3 +172,11 @@ def test_make_synthetic_writes_a_dataset(tmp_path):
     with pytest.raises(SystemExit, match="no such file"):
         make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1", "--config",
                              str(tmp_path / "nope")])
+
+
+def test_an_empty_street_gives_ground_only():
+    bare = dataclasses.replace(COARSE, num_humans=(0, 0), curbs=False, buildings=False, vehicles=False,
+                               poles=False, vegetation=False)
+    frame = generate_synthetic_frame(5, bare)
+    assert frame.record.num_boxes == 0 and frame.record.num_points > 10000
+    assert np.all(frame.scan.primitive == GROUND)

@@ -144,6 +144,12 @@ def culled_pairs(config: LidarConfig, prims: Primitives) -> tuple[np.ndarray, np
     return row * nw + col, prim
 
 
+def _per_hit(values: np.ndarray, index: np.ndarray, ground_value) -> np.ndarray:
+    """values[index] per return, `ground_value` where the return is from the ground (index GROUND)."""
+    padded = np.append(values, np.asarray(ground_value, values.dtype))
+    return padded[np.where(index == GROUND, len(values), index)]
+
+
 @dataclasses.dataclass(frozen=True)
 class Scan:
     """The returns of one scan.
@@ -181,21 +187,19 @@ def scan(config: LidarConfig, prims: Primitives, ground: Ground | None,
     true_xyz = origin + hits.distance[keep, None] * dirs[keep]
     cos_inc = np.abs(np.sum(surface_normals(true_xyz, index, prims, ground) * dirs[keep], axis=-1))
     measured = hits.distance[keep] + rng.normal(0.0, config.range_noise, keep.size)
-    porous = prims.porosity[np.maximum(index, 0)] > 0
-    measured += np.where((index >= 0) & porous, rng.exponential(config.foliage_depth, keep.size),
-                         0.0)
+    porous = _per_hit(prims.porosity, index, 0.0) > 0
+    measured += np.where(porous, rng.exponential(config.foliage_depth, keep.size), 0.0)
     xyz = origin + measured[:, None] * dirs[keep]
 
-    on_prim = index >= 0
-    reflect = np.where(on_prim, prims.reflectivity[np.maximum(index, 0)],
-                       ground.reflectivity if ground is not None else 0.0)
+    ground_reflectivity = ground.reflectivity if ground is not None else 0.0
+    reflect = _per_hit(prims.reflectivity, index, ground_reflectivity)
     intensity = reflect * (0.25 + 0.75 * cos_inc) * rng.lognormal(0.0, 0.15, keep.size)
     # Pulses stretch on surfaces seen at a grazing angle.
     elongation = np.clip(0.04 * (1.0 / np.maximum(cos_inc, 0.05) - 1.0), 0.0, 1.5) + \
         np.abs(rng.normal(0.0, 0.01, keep.size))
-    owner = np.where(on_prim, prims.owner[np.maximum(index, 0)], BACKGROUND).astype(np.int32)
-    points = np.concatenate([xyz, intensity[:, None], elongation[:, None]],
-                            axis=1).astype(np.float32)
-    return Scan(points=points, owner=owner, primitive=np.where(on_prim, index, GROUND),
+    owner = _per_hit(prims.owner, index, BACKGROUND).astype(np.int32)
+    features = np.stack([intensity, elongation], axis=1)
+    points = np.concatenate([xyz, features], axis=1).astype(np.float32)
+    return Scan(points=points, owner=owner, primitive=index,
                 beam=(keep // config.num_azimuths).astype(np.int32), num_pairs=int(pair_ray.size),
                 num_dropped=int(dropped.sum()))

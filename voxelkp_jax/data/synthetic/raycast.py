@@ -209,7 +209,8 @@ def surface_normals(points: np.ndarray, index: np.ndarray, prims: Primitives,
     if ground is not None:
         normals[index == GROUND] = ground.normal
     for kind in (ELLIPSOID, BOX, CAPSULE, CYLINDER):
-        sel = np.flatnonzero((index >= 0) & (prims.kind[np.maximum(index, 0)] == kind))
+        kinds = np.append(prims.kind, -1)[np.where(index >= 0, index, len(prims))]
+        sel = np.flatnonzero(kinds == kind)
         if not sel.size:
             continue
         p, q = _take(prims, index[sel]), points[sel]
