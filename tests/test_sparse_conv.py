@@ -11,6 +11,9 @@ from voxelkp_jax import sparse
 from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites
 
 SHAPE_3D, SHAPE_2D = (9, 10, 11), (12, 13)
+subm_conv = jax.jit(sparse.subm_conv, static_argnames="dilation")
+sparse_conv = jax.jit(sparse.sparse_conv, static_argnames=("stride", "padding", "dilation",
+                                                           "out_capacity"))
 
 
 def _weight(seed, kernel, c_in, c_out):
@@ -34,20 +37,21 @@ def test_subm_conv_matches_dense_conv_at_active_sites(shape, kernel, dilation):
     x = _inputs(shape)
     weight, bias = _weight(1, kernel, 3, 4), jnp.arange(4.0)
     dil = sparse.neighbors.as_tuple(dilation, len(shape), "dilation")
-    out = sparse.subm_conv(x, weight, bias, dilation=dilation)
+    out = subm_conv(x, weight, bias, dilation=dilation)
     dense = dense_conv(x, x.features, weight, stride=(1,) * len(shape),
                        padding=[k // 2 * d for k, d in zip(kernel, dil)], dilation=dil)
     expected = np.where(x.mask[:, None], read_sites(dense, x.coords) + bias, 0)
     np.testing.assert_allclose(out.features, expected, rtol=1e-5, atol=1e-5)
-    assert out.coords is x.coords and out.mask is x.mask
+    np.testing.assert_array_equal(out.coords, x.coords)
+    np.testing.assert_array_equal(out.mask, x.mask)
 
 
 def test_subm_conv_reuses_a_precomputed_neighbor_table():
     x = _inputs(SHAPE_3D)
     weight = _weight(2, (3, 3, 3), 3, 5)
     table = sparse.neighbor_table(x, 3)
-    np.testing.assert_array_equal(sparse.subm_conv(x, weight, neighbors=table).features,
-                                  sparse.subm_conv(x, weight).features)
+    np.testing.assert_array_equal(subm_conv(x, weight, neighbors=table).features,
+                                  subm_conv(x, weight).features)
 
 
 SPARSE_CASES = [
@@ -57,7 +61,7 @@ SPARSE_CASES = [
 ]
 
 
-def _as3(v, n):
+def _per_axis(v, n):
     return sparse.neighbors.as_tuple(v, n, "arg")
 
 
@@ -65,11 +69,11 @@ def _as3(v, n):
 def test_sparse_conv_matches_dense_conv_and_its_active_set(shape, kernel, stride, padding, dilation):
     x = _inputs(shape)
     weight, bias = _weight(3, kernel, 3, 4), jnp.full((4,), 0.5)
-    geometry = dict(stride=_as3(stride, len(shape)), padding=_as3(padding, len(shape)),
-                    dilation=_as3(dilation, len(shape)))
+    geometry = dict(stride=_per_axis(stride, len(shape)), padding=_per_axis(padding, len(shape)),
+                    dilation=_per_axis(dilation, len(shape)))
     dense = dense_conv(x, x.features, weight, **geometry)
     every_site = 2 * int(np.prod(dense.shape[1:-1]))
-    out, overflow = sparse.sparse_conv(x, weight, **geometry, out_capacity=every_site, bias=bias)
+    out, overflow = sparse_conv(x, weight, **geometry, out_capacity=every_site, bias=bias)
     assert out.spatial_shape == dense.shape[1:-1]
     assert int(overflow) == 0
 
@@ -85,7 +89,7 @@ def test_sparse_conv_matches_dense_conv_and_its_active_set(shape, kernel, stride
 
 def test_height_collapse_puts_every_output_on_z_zero():
     x = _inputs((8, 6, 7))
-    out, _ = sparse.sparse_conv(x, _weight(4, (8, 1, 1), 3, 2), stride=1, padding=0, out_capacity=200)
+    out, _ = sparse_conv(x, _weight(4, (8, 1, 1), 3, 2), stride=1, padding=0, out_capacity=200)
     assert out.spatial_shape == (1, 6, 7)
     assert not out.coords[:, 1].any()
 
@@ -93,9 +97,9 @@ def test_height_collapse_puts_every_output_on_z_zero():
 def test_sparse_conv_counts_overflow_and_keeps_the_first_sorted_sites():
     x = _inputs(SHAPE_3D)
     weight = _weight(5, (3, 3, 3), 3, 4)
-    full, _ = sparse.sparse_conv(x, weight, stride=2, padding=1, out_capacity=600)
+    full, _ = sparse_conv(x, weight, stride=2, padding=1, out_capacity=600)
     n = int(full.mask.sum())
-    cut, overflow = sparse.sparse_conv(x, weight, stride=2, padding=1, out_capacity=n - 7)
+    cut, overflow = sparse_conv(x, weight, stride=2, padding=1, out_capacity=n - 7)
     assert int(overflow) == 7
     np.testing.assert_array_equal(cut.coords, full.coords[:n - 7])
     np.testing.assert_allclose(cut.features, full.features[:n - 7], rtol=1e-6)
@@ -130,8 +134,8 @@ def test_gradients_match_the_dense_reference(kind):
         rows = 300
     sparse_loss, dense_loss = _loss_pair(
         x, make_sparse, lambda f, w: dense_conv(x, f, w, **geometry), rows)
-    got = jax.grad(sparse_loss, argnums=(0, 1))(x.features, weight)
-    want = jax.grad(dense_loss, argnums=(0, 1))(x.features, weight)
+    got = jax.jit(jax.grad(sparse_loss, argnums=(0, 1)))(x.features, weight)
+    want = jax.jit(jax.grad(dense_loss, argnums=(0, 1)))(x.features, weight)
     np.testing.assert_allclose(got[0] * x.mask[:, None], want[0], rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(got[1], want[1], rtol=1e-4, atol=1e-4)
 

@@ -8,31 +8,11 @@ from collections.abc import Sequence
 import chex
 import jax
 import jax.numpy as jnp
-from jax import lax
 
+from voxelkp_jax.sparse.gather_matmul import gather_matmul
 from voxelkp_jax.sparse.neighbors import (as_tuple, kernel_map, neighbor_table, output_shape,
                                           strided_output_sites)
 from voxelkp_jax.sparse.tensor import SparseVoxels
-
-
-def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array) -> jax.Array:
-    """`out[q] = sum_r weight[r]^T features[kmap[q, r]]`, skipping `kmap == cap`.
-
-    Args:
-      features: [cap, C_in].
-      kmap: [M, K] int32 rows of `features`, `cap` for none.
-      weight: [K, C_in, C_out].
-    Returns:
-      [M, C_out].
-    """
-    padded = jnp.concatenate([features, jnp.zeros((1, features.shape[1]), features.dtype)])
-
-    def add_tap(out, tap):
-        rows, w = tap
-        return out + padded[rows] @ w, None
-
-    out = jnp.zeros((kmap.shape[0], weight.shape[-1]), jnp.result_type(features, weight))
-    return lax.scan(add_tap, out, (kmap.T, weight))[0]
 
 
 def _check_weight(x: SparseVoxels, weight: jax.Array) -> tuple[int, ...]:
@@ -68,7 +48,8 @@ def subm_conv(x: SparseVoxels, weight: jax.Array, bias: jax.Array | None = None,
         neighbors = neighbor_table(x, kernel, dilation)
     taps = neighbors.shape[-1]
     chex.assert_shape(neighbors, (x.capacity, math.prod(kernel)))
-    out = gather_matmul(x.features, neighbors, weight.reshape(taps, *weight.shape[-2:]))
+    out = gather_matmul(x.features, neighbors, weight.reshape(taps, *weight.shape[-2:]),
+                        identity_tap=taps // 2)
     return x.replace(features=_finish(out, bias, x.mask))
 
 
