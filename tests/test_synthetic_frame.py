@@ -110,7 +110,6 @@ def test_a_person_behind_another_is_occluded():
     assert np.all(vis[0, hips] == VIS_VISIBLE) and np.all(vis[1, hips] == VIS_OCCLUDED)
 
 
-@pytest.mark.slow
 def test_frames_are_waymo_like():
     """Full-resolution frames: points per frame and human, fall-off with distance, legs unseen."""
     config = SyntheticConfig(num_humans=(10, 15))
@@ -175,8 +174,8 @@ def test_make_synthetic_writes_a_dataset(tmp_path):
 
 
 def test_an_empty_street_gives_ground_only():
-    bare = dataclasses.replace(COARSE, num_humans=(0, 0), curbs=False, buildings=False, vehicles=False,
-                               poles=False, vegetation=False)
+    bare = dataclasses.replace(COARSE, num_humans=(0, 0), curbs=False, buildings=False,
+                               vehicles=False, poles=False, vegetation=False)
     frame = generate_synthetic_frame(5, bare)
     assert frame.record.num_boxes == 0 and frame.record.num_points > 10000
     assert np.all(frame.scan.primitive == GROUND)

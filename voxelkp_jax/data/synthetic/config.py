@@ -17,8 +17,10 @@ class SyntheticConfig:
 
     Attributes:
       num_humans: (min, max) people placed per frame, inclusive.
-      human_distance: (min, max) horizontal distance of a person from the sensor, metres;
-        log-uniform, which puts the mean near Waymo's 14.5 m for labelled humans.
+      human_distance: (min, max) horizontal distance of a person from the sensor, metres.
+      distance_skew: distances are `min * (max / min) ** (u ** distance_skew)`, u ~ U[0, 1]: 1 is
+        log-uniform, larger values favour near people; 1.3 puts the mean distance of labelled
+        humans near Waymo's 14.5 m.
       group_probability: chance that a person joins the previous one's group (close by, so they
         occlude each other).
       pose_weights: (pose kind, weight) pairs.
@@ -35,6 +37,7 @@ class SyntheticConfig:
 
     num_humans: tuple[int, int] = (1, 15)
     human_distance: tuple[float, float] = (3.0, 50.0)
+    distance_skew: float = 1.3
     group_probability: float = 0.3
     pose_weights: tuple[tuple[str, float], ...] = DEFAULT_POSE_WEIGHTS
     child_fraction: float = 0.12
@@ -60,6 +63,8 @@ class SyntheticConfig:
         if not 0 < d_lo <= d_hi:
             raise ValueError(f"human_distance must be (min, max) with 0 < min <= max, got "
                              f"{self.human_distance}")
+        if self.distance_skew <= 0:
+            raise ValueError(f"distance_skew must be positive, got {self.distance_skew}")
         weights = [w for _, w in self.pose_weights]
         if min(weights, default=-1) < 0 or sum(weights) <= 0:
             raise ValueError("pose_weights need non-negative weights with a positive sum")

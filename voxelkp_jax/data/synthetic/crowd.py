@@ -73,7 +73,7 @@ def _footprint(person: Person) -> tuple:
 
 def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.random.Generator,
                  tries: int = 200) -> list[Person]:
-    """Places `num_humans` people at log-uniform distances; some join the previous one's group.
+    """Places `num_humans` people at skewed log-uniform distances, some in groups.
 
     A person that finds no free walkable spot in `tries` attempts is left out.
     """
@@ -96,8 +96,8 @@ def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.ran
                 xy = leader.box[:2] + rng.uniform(0.7, 1.6) * _unit(rng.uniform(0, 2 * np.pi))
                 heading = leader.box[6] + rng.normal(0, 0.3)
             else:
-                xy = _spot_at_distance(street, sensor_xy,
-                                       np.exp(rng.uniform(np.log(d_lo), np.log(d_hi))), rng)
+                distance = d_lo * (d_hi / d_lo) ** (rng.random() ** config.distance_skew)
+                xy = _spot_at_distance(street, sensor_xy, distance, rng)
                 along_street = kind in _MOVING and rng.random() < 0.75
                 heading = (rng.choice([0.0, np.pi]) + rng.normal(0, 0.25)) if along_street \
                     else rng.uniform(-np.pi, np.pi)

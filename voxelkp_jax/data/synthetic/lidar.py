@@ -145,7 +145,7 @@ def culled_pairs(config: LidarConfig, prims: Primitives) -> tuple[np.ndarray, np
 
 
 def _per_hit(values: np.ndarray, index: np.ndarray, ground_value) -> np.ndarray:
-    """values[index] per return, `ground_value` where the return is from the ground (index GROUND)."""
+    """values[index] per return; `ground_value` for ground returns (index GROUND)."""
     padded = np.append(values, np.asarray(ground_value, values.dtype))
     return padded[np.where(index == GROUND, len(values), index)]
 

@@ -246,11 +246,12 @@ def _vehicles(street: Street, rng) -> None:
     lanes = np.arange(right + 1.75, left - 1.0, 3.5)
     parking = (right + 1.1, left - 1.1)
     for y_parked in parking:
+        occupancy = rng.uniform(0.2, 0.7) if rng.random() < 0.75 else 0.0  # or no parking here
         x = -EXTENT + rng.uniform(0, 5)
         while x < EXTENT:
             kind = rng.choice(list(VEHICLE_TYPES), p=(0.6, 0.25, 0.1, 0.05))
             size = np.array([rng.uniform(*r) for r in VEHICLE_TYPES[kind]])
-            if rng.random() < 0.7 and not street.crosses(x, x + size[0]):
+            if rng.random() < occupancy and not street.crosses(x, x + size[0]):
                 _place_vehicle(street, kind, size, (x + size[0] / 2, y_parked + rng.normal(0, 0.1)),
                                rng.choice([0.0, np.pi]) + rng.normal(0, 0.03), rng)
             x += size[0] + rng.uniform(0.8, 4.0)
