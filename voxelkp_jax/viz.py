@@ -124,7 +124,9 @@ def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray,
     reach = np.hypot(box[3], box[4]) / 2 + margin
     near = (np.abs(points[:, 0] - box[0]) < reach) & (np.abs(points[:, 1] - box[1]) < reach) & \
         (np.abs(points[:, 2] - box[2]) < box[5] / 2 + margin)
-    ax.scatter(points[near, 0], points[near, 1], points[near, 2], s=1.5, c="0.5", alpha=0.35,
+    # Sparse (far) people get bigger dots so that their few returns stay visible.
+    size = float(np.clip(1500.0 / max(int(near.sum()), 1), 1.5, 10.0))
+    ax.scatter(points[near, 0], points[near, 1], points[near, 2], s=size, c="0.4", alpha=0.5,
                depthshade=False, linewidths=0)
     _box_wireframe(ax, box, TRUTH_COLOUR)
     for kp, vis, colour in ((truth_kp, truth_vis, TRUTH_COLOUR),
