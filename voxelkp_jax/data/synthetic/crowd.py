@@ -101,8 +101,8 @@ def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.ran
                 along_street = kind in _MOVING and rng.random() < 0.75
                 heading = (rng.choice([0.0, np.pi]) + rng.normal(0, 0.25)) if along_street \
                     else rng.uniform(-np.pi, np.pi)
-            distance = np.linalg.norm(xy - np.asarray(sensor_xy))
-            if not d_lo <= distance <= d_hi or not street.is_walkable(*xy):
+            gap = np.linalg.norm(xy - np.asarray(sensor_xy))
+            if not d_lo <= gap <= d_hi or not street.is_walkable(*xy):
                 continue
             person = make_person(kind, shape, xy, heading, street.surface_z(*xy), rng)
             footprint = _footprint(person)

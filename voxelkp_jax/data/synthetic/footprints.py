@@ -19,9 +19,6 @@ class Footprints:
     def __init__(self):
         self._corners: list[np.ndarray] = []
 
-    def __len__(self) -> int:
-        return len(self._corners)
-
     def add(self, rect) -> None:
         self._corners.append(_corners(np.asarray(rect, float)))
 

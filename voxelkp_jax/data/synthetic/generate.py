@@ -22,8 +22,8 @@ class SyntheticFrame:
 
     Attributes:
       record: the frame record.
-      pose_kind: [M] str, pose of each labelled human ("" for other classes).
-      stature: [M] float, standing height of each labelled human (0 for other classes).
+      pose_kind: [M] str, pose of each human box ("" for other classes).
+      stature: [M] float, standing height of each human box (0 for other classes).
       true_keypoints: [M, 14, 3] float32, the true joints, also where the label says missing.
       points_in_box: [M] returns inside each box.
       lowest_return: [M] height above the surface of the lowest own return of each object.
@@ -88,8 +88,7 @@ def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None) -
     visibility = np.full((m, NUM_KEYPOINTS), VIS_MISSING, np.int8)
     visibility[:n_people] = keypoint_visibility(sensor, true_kp[:n_people], np.arange(n_people),
                                                 prims, street.ground, xyz, result.owner,
-                                                config.depth_tolerance,
-                                                config.near_radius)
+                                                config.depth_tolerance, config.near_radius)
     labelled = (box_class == HUMAN) & (counts >= config.min_points_for_keypoints)
     dropped = label_rng.random((m, NUM_KEYPOINTS)) < config.missing_keypoint_rate
     missing = ~labelled[:, None] | dropped

@@ -178,11 +178,11 @@ def scan(config: LidarConfig, prims: Primitives, ground: Ground | None,
     dirs = config.directions()
     pair_ray, pair_prim = culled_pairs(config, prims)
     hits: Hits = nearest_hits(origin, dirs, prims, ground, pair_ray, pair_prim, rng=rng)
-    rng_range = hits.distance <= config.max_range
+    in_range = hits.distance <= config.max_range
     drop_p = config.drop_base + config.drop_far * (np.minimum(hits.distance, config.max_range)
                                                    / config.max_range) ** 2
-    dropped = rng_range & (rng.random(dirs.shape[0]) < drop_p)
-    keep = np.flatnonzero(rng_range & ~dropped)
+    dropped = in_range & (rng.random(dirs.shape[0]) < drop_p)
+    keep = np.flatnonzero(in_range & ~dropped)
     index = hits.index[keep]
     true_xyz = origin + hits.distance[keep, None] * dirs[keep]
     cos_inc = np.abs(np.sum(surface_normals(true_xyz, index, prims, ground) * dirs[keep], axis=-1))

@@ -38,15 +38,6 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def frame_along(axis: np.ndarray) -> np.ndarray:
-    """A rotation whose third column is the unit vector along `axis` [3]."""
-    z = np.asarray(axis, float) / np.linalg.norm(axis)
-    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
-
-
 @dataclasses.dataclass(frozen=True)
 class Primitives:
     """A table of P primitives.
