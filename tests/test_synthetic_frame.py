@@ -179,3 +179,13 @@ def test_an_empty_street_gives_ground_only():
     frame = generate_synthetic_frame(5, bare)
     assert frame.record.num_boxes == 0 and frame.record.num_points > 10000
     assert np.all(frame.scan.primitive == GROUND)
+
+
+def test_worker_processes_write_the_same_dataset(tmp_path):
+    config = SyntheticConfig(num_humans=(1, 2), lidar=LidarConfig(num_azimuths=200))
+    serial = make_synthetic.make_dataset(str(tmp_path / "one"), 3, 4, config, workers=1)
+    parallel = make_synthetic.make_dataset(str(tmp_path / "two"), 3, 4, config, workers=2)
+    assert serial.frame_ids == parallel.frame_ids and serial.info == parallel.info
+    for a, b in zip(serial, parallel):
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.keypoints, b.keypoints)
