@@ -30,7 +30,7 @@ def measure(frames: int, seed: int, config: SyntheticConfig) -> dict:
         generated.append(frame)
     rows = human_rows(generated, config.lidar.position[:2])
     points, voxels, neighbours, pairs = np.array(per_frame, float).T
-    close = rows.distance < 6.5
+    close = rows.distance < 5.0  # the lowest beam passes above their knees
     summary = {
         "frames": frames,
         "labelled_humans": int(rows.points.size),
@@ -40,8 +40,8 @@ def measure(frames: int, seed: int, config: SyntheticConfig) -> dict:
         "points_per_frame": float(points.mean()),
         "voxels_per_frame": float(voxels.mean()),
         "active_neighbours": float(neighbours.mean()),
-        "close_humans_with_ankle_visible": (float(rows.ankles_visible[close].mean())
-                                            if close.any() else None),
+        "ankle_visible_share_within_5m": (float(rows.ankles_visible[close].mean())
+                                          if close.any() else None),
         "seconds_per_frame": float(np.mean(seconds)),
         "max_seconds_per_frame": float(np.max(seconds)),
         "ray_primitive_pairs_per_frame": float(pairs.mean()),
