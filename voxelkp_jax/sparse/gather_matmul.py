@@ -46,13 +46,17 @@ class _Schedule(NamedTuple):
 def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int) -> _Schedule:
     m = kmap.shape[0]
     length = -(-m // chunk) * chunk
-    active = kmap[:, list(taps)] < num_inputs                                      # [M, T]
-    position = jnp.cumsum(active, axis=0, dtype=jnp.int32) - 1
-    flat = jnp.where(active, jnp.arange(len(taps), dtype=jnp.int32) * length + position,
-                     len(taps) * length)
-    out_rows = jnp.full((len(taps) * length,), m, jnp.int32).at[flat.reshape(-1)].set(
-        jnp.repeat(jnp.arange(m, dtype=jnp.int32), len(taps)), mode="drop")
-    chunks = -(-jnp.sum(active, axis=0, dtype=jnp.int32) // chunk)
+    active = kmap[:, list(taps)].T < num_inputs                                    # [T, M]
+    # associative_scan: XLA CPU's cumsum lowering is about twice as slow here
+    position = lax.associative_scan(jnp.add, active.astype(jnp.int32), axis=1) - 1
+    # inactive pairs go to one in-bounds trash slot (out-of-bounds drops make the scatter slower)
+    trash = len(taps) * length
+    flat = jnp.where(active, jnp.arange(len(taps), dtype=jnp.int32)[:, None] * length + position,
+                     trash)
+    rows = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), active.shape)
+    out_rows = jnp.full((trash + 1,), m, jnp.int32).at[flat.reshape(-1)].set(
+        rows.reshape(-1), mode="promise_in_bounds")[:trash]
+    chunks = -(-(position[:, -1] + 1) // chunk)
     return _Schedule(kmap, out_rows, jnp.cumsum(chunks), chunks)
 
 
@@ -63,7 +67,7 @@ def _chunk(schedule: _Schedule, i: jax.Array, taps: tuple[int, ...], chunk: int)
     scatters drop them.
     """
     tap = jnp.searchsorted(schedule.chunk_end, i, side="right").astype(jnp.int32)
-    m, num_taps = schedule.kmap.shape
+    num_taps = schedule.kmap.shape[1]
     start = tap * (schedule.out_rows.shape[0] // len(taps)) + (
         i - schedule.chunk_end[tap] + schedule.chunks[tap]) * chunk
     out_rows = lax.dynamic_slice(schedule.out_rows, (start,), (chunk,))

@@ -51,6 +51,32 @@ def sort_by_keys(hi: jax.Array, lo: jax.Array) -> tuple[jax.Array, jax.Array, ja
     return lax.sort((hi, lo, jnp.arange(hi.shape[0], dtype=jnp.int32)), num_keys=2)
 
 
+def sort_keys(hi: jax.Array, lo: jax.Array, spatial_shape: Sequence[int], batch_size: int
+              ) -> tuple[jax.Array, jax.Array]:
+    """Sorts keys [n] without their source order: (sorted hi, sorted lo).
+
+    XLA sorts a single int32 operand several times faster than a lexicographic pair (0.12 s against
+    0.63 s for 2.4M keys on 2 CPU cores), so when B * prod(spatial_shape) fits int32 the pair is
+    packed into one key for the sort.
+    """
+    width = spatial_shape[-1]
+    if batch_size * int(np.prod(spatial_shape, dtype=np.int64)) >= INVALID_KEY:
+        return lax.sort((hi, lo), num_keys=2)
+    packed = lax.sort(jnp.where(hi == INVALID_KEY, INVALID_KEY, hi * width + lo))
+    valid = packed != INVALID_KEY
+    return (jnp.where(valid, packed // width, INVALID_KEY),
+            jnp.where(valid, packed % width, INVALID_KEY))
+
+
+def unpack_hi(hi: jax.Array, spatial_shape: Sequence[int]) -> jax.Array:
+    """Inverse of `pack_hi` on valid keys: [...] -> [..., D] (batch, all axes but the last)."""
+    columns = []
+    for size in reversed(spatial_shape[:-1]):
+        columns.append(hi % size)
+        hi = hi // size
+    return jnp.stack([hi, *reversed(columns)], axis=-1)
+
+
 def lower_bound(sorted_hi: jax.Array, sorted_lo: jax.Array, hi: jax.Array, lo: jax.Array) -> jax.Array:
     """Number of sorted keys [n] strictly less than each query (hi, lo) [...]; int32 in [0, n]."""
     n = sorted_hi.shape[0]

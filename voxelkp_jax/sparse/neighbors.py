@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from voxelkp_jax.sparse.keys import lower_bound, pack_hi, pack_keys, sort_by_keys, unique_slots
+from voxelkp_jax.sparse.keys import (lower_bound, pack_hi, pack_keys, sort_by_keys, sort_keys,
+                                     unique_slots, unpack_hi)
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
 
@@ -100,7 +101,7 @@ def strided_output_sites(x: SparseVoxels, *, kernel_size, stride, padding, dilat
 
     Per axis an input coordinate c reaches the outputs `(c + p) // s - j` for
     `j < (k - 1) * d // s + 1` that satisfy the tap equation; their product over axes lists every
-    candidate, which is then sorted and de-duplicated.
+    candidate, which is then sorted (keys only, see `sort_keys`) and de-duplicated.
 
     Returns:
       coords: [out_capacity, 1 + D] int32, sorted by (b, z, y, x), zero on padding rows.
@@ -117,10 +118,11 @@ def strided_output_sites(x: SparseVoxels, *, kernel_size, stride, padding, dilat
         (q >= 0) & (q < np.array(out_shape)) & (offset % dilation == 0)
         & (offset // dilation < kernel), axis=-1)
     batch = jnp.broadcast_to(x.coords[:, None, 0], valid.shape)
-    sorted_hi, sorted_lo, order = sort_by_keys(
-        *(k.reshape(-1) for k in pack_keys(batch, q, valid, out_shape, x.batch_size)))
+    sorted_hi, sorted_lo = sort_keys(
+        *(k.reshape(-1) for k in pack_keys(batch, q, valid, out_shape, x.batch_size)),
+        out_shape, x.batch_size)
     slot, is_first, num_unique = unique_slots(sorted_hi, sorted_lo, out_capacity)
-    rows = jnp.concatenate([batch[..., None], q], -1).reshape(-1, 1 + len(out_shape))[order]
+    rows = jnp.concatenate([unpack_hi(sorted_hi, out_shape), sorted_lo[:, None]], axis=1)
     coords = jnp.zeros((out_capacity, rows.shape[1]), jnp.int32).at[
         jnp.where(is_first, slot, out_capacity)].set(rows, mode="drop")
     mask = jnp.arange(out_capacity) < num_unique

@@ -1,0 +1,48 @@
+"""Two-level voxel keys: sorting (packed fast path and pair fallback) and binary search."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from voxelkp_jax.sparse import keys
+
+
+def _random_keys(seed, n, shape, batch_size):
+    rng = np.random.default_rng(seed)
+    coords = np.column_stack([rng.integers(0, s, n) for s in (batch_size, *shape)]).astype(np.int32)
+    valid = rng.uniform(size=n) < 0.8
+    hi, lo = keys.pack_keys(jnp.asarray(coords[:, 0]), jnp.asarray(coords[:, 1:]), jnp.asarray(valid),
+                            shape, batch_size)
+    return coords, valid, hi, lo
+
+
+@pytest.mark.parametrize("shape,batch_size", [((5, 6, 7), 3), ((61, 1504, 1504), 20)])
+def test_sort_keys_orders_rows_by_batch_then_axes(shape, batch_size):
+    # the second case does not fit one packed int32 and takes the pair sort
+    coords, valid, hi, lo = _random_keys(0, 500, shape, batch_size)
+    sorted_hi, sorted_lo = keys.sort_keys(hi, lo, shape, batch_size)
+    want = coords[valid][np.lexsort(coords[valid].T[::-1])]
+    n = len(want)
+    np.testing.assert_array_equal(keys.unpack_hi(sorted_hi[:n], shape), want[:, :-1])
+    np.testing.assert_array_equal(sorted_lo[:n], want[:, -1])
+    assert (np.asarray(sorted_hi[n:]) == keys.INVALID_KEY).all()
+    by_order = keys.sort_by_keys(hi, lo)
+    np.testing.assert_array_equal(by_order[0], sorted_hi)
+    np.testing.assert_array_equal(by_order[1], sorted_lo)
+
+
+def test_lower_bound_counts_smaller_keys():
+    _, _, hi, lo = _random_keys(1, 300, (4, 5, 6), 2)
+    sorted_hi, sorted_lo, _ = keys.sort_by_keys(hi, lo)
+    _, _, query_hi, query_lo = _random_keys(2, 200, (4, 5, 6), 2)
+    got = keys.lower_bound(sorted_hi, sorted_lo, query_hi, query_lo)
+    pairs = list(zip(np.asarray(sorted_hi).tolist(), np.asarray(sorted_lo).tolist()))
+    want = [sum(p < (h, l) for p in pairs) for h, l in zip(np.asarray(query_hi).tolist(),
+                                                           np.asarray(query_lo).tolist())]
+    np.testing.assert_array_equal(got, want)
+
+
+def test_grids_too_large_for_int32_keys_are_rejected():
+    with pytest.raises(ValueError, match="too large"):
+        keys.pack_hi(jnp.zeros(1, jnp.int32), jnp.zeros((1, 2), jnp.int32), jnp.ones(1, bool),
+                     (3000, 3000, 10), 300)
