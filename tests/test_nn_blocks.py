@@ -22,12 +22,18 @@ def voxels(seed, n_per_sample, capacity, channels=8, shape=(6, 10, 10), batch_si
 
 
 def apply_ssk(x, variables=None, train=True, squeeze_ratio=0.25):
+    """(output, mutated state, variables) of an SSK block, jitted (eager dispatch is far slower)."""
     block = SSKBlock(squeeze_ratio)
-    n3, n5 = sparse.neighbor_table(x, 3), sparse.neighbor_table(x, 5)
-    if variables is None:
-        variables = block.init(jax.random.key(0), x, n3, n5, train=False)
-    (y, state) = block.apply(variables, x, n3, n5, train=train,
-                             mutable=["batch_stats", "intermediates"])
+
+    @jax.jit
+    def run(variables, x):
+        n3, n5 = sparse.neighbor_table(x, 3), sparse.neighbor_table(x, 5)
+        if variables is None:
+            variables = block.init(jax.random.key(0), x, n3, n5, train=False)
+        return block.apply(variables, x, n3, n5, train=train,
+                           mutable=["batch_stats", "intermediates"]), variables
+
+    (y, state), variables = run(variables, x)
     return y, state, variables
 
 
@@ -58,11 +64,10 @@ def test_blocks_ignore_padding_rows_and_their_order():
     assert np.all(np.asarray(y_padded.features)[~np.asarray(padded.mask)] == 0)
 
     block = ResidualBlock()
-    n3 = sparse.neighbor_table(x, 3)
-    res_vars = block.init(jax.random.key(1), x, n3, train=False)
-    r, _ = block.apply(res_vars, x, n3, train=True, mutable=["batch_stats"])
-    r_padded, _ = block.apply(res_vars, padded, sparse.neighbor_table(padded, 3), train=True,
-                              mutable=["batch_stats"])
+    res_vars = block.init(jax.random.key(1), x, sparse.neighbor_table(x, 3), train=False)
+    run = jax.jit(lambda x: block.apply(res_vars, x, sparse.neighbor_table(x, 3), train=True,
+                                        mutable=["batch_stats"])[0])
+    r, r_padded = run(x), run(padded)
     np.testing.assert_allclose(np.asarray(r_padded.features)[:70][np.argsort(perm)], r.features,
                                rtol=1e-4, atol=1e-5)
 

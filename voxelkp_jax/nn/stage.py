@@ -79,19 +79,48 @@ class Stage(nn.Module):
                                        pool_stride=self.pool_stride)
                   if "stratified" in self.blocks else None)
 
-        y = x
-        for i, kind in enumerate(self.blocks):
-            name = f"block{i}_{kind}"
-            if kind == "res":
-                y = ResidualBlock(norm=self.norm, name=name)(y, neighbors3, train=train)
-            elif kind == "ssk":
-                y = SSKBlock(self.squeeze_ratio, norm=self.norm, name=name)(
-                    y, neighbors3, neighbors5, train=train)
-            else:
-                y = AttentionBlock(self.num_heads, stratified=kind == "stratified", name=name)(
-                    y, boxes if kind == "box" else strata)
+        unit, repeats = repeating_unit(tuple(self.blocks))
+        # Repeats of the same blocks run as one scanned body: XLA compiles each distinct block once.
+        scanned = nn.scan(BlockGroup, variable_axes={"params": 0, "batch_stats": 0,
+                                                     "intermediates": 0},
+                          split_rngs={"params": True}, in_axes=nn.broadcast, length=repeats)
+        y, _ = scanned(unit, train, self.squeeze_ratio, self.num_heads, self.norm, name="blocks")(
+            x, (neighbors3, neighbors5, boxes, strata))
         if self.hybrid:
             branch = PerVoxelMLP(self.hybrid_layers, norm=self.norm, name="mlp_branch")(x, train=train)
             y = y.replace(features=jnp.where(y.mask[:, None], y.features + branch.features, 0))
         self.sow("intermediates", "output", y)
         return y, overflow
+
+
+def repeating_unit(blocks: tuple[str, ...]) -> tuple[tuple[str, ...], int]:
+    """The shortest unit whose repeats make up `blocks`, and the repeat count."""
+    for period in range(1, len(blocks) + 1):
+        if len(blocks) % period == 0 and blocks == blocks[:period] * (len(blocks) // period):
+            return blocks[:period], len(blocks) // period
+    return blocks, 1
+
+
+class BlockGroup(nn.Module):
+    """One pass over `unit`, the scanned body of a stage: (x, shared tables) -> (x, None)."""
+
+    unit: tuple[str, ...]
+    train: bool
+    squeeze_ratio: float
+    num_heads: int
+    norm: NormFactory
+
+    @nn.compact
+    def __call__(self, x: SparseVoxels, shared) -> tuple[SparseVoxels, None]:
+        neighbors3, neighbors5, boxes, strata = shared
+        for i, kind in enumerate(self.unit):
+            name = f"block{i}_{kind}"
+            if kind == "res":
+                x = ResidualBlock(norm=self.norm, name=name)(x, neighbors3, train=self.train)
+            elif kind == "ssk":
+                x = SSKBlock(self.squeeze_ratio, norm=self.norm, name=name)(
+                    x, neighbors3, neighbors5, train=self.train)
+            else:
+                x = AttentionBlock(self.num_heads, stratified=kind == "stratified", name=name)(
+                    x, boxes if kind == "box" else strata)
+        return x, None

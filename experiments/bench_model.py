@@ -1,0 +1,145 @@
+"""Model benchmark: parameters per component, compile and step times, peak memory, active voxels.
+
+    python -m experiments.bench_model --config=experiments/configs/voxelkp_waymo.py [--json PATH]
+    python -m experiments.bench_model --config=experiments/configs/synthetic_demo.py \
+        --config.model.attention=stratified
+
+The input is a procedural Waymo-like frame (`voxelkp_jax.data.synthetic.generate_frame`, about 160k
+points at full range), voxelized with the config's `data` settings and repeated `--batch` times.
+Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs in train mode
+(batch statistics updated). Times are medians over `--repeats` runs after compilation.
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import app, flags
+from ml_collections import config_flags
+
+from voxelkp_jax import sparse
+from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.data.synthetic import generate_frame
+from voxelkp_jax.model.voxelkp import STAGE_NAMES, build_model
+
+_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
+                                          "model config file")
+_JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
+_BATCH = flags.DEFINE_integer("batch", 1, "frames per batch")
+_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement")
+_SEED = flags.DEFINE_integer("seed", 0, "procedural frame seed")
+_BACKWARD = flags.DEFINE_boolean("backward", True, "also measure forward+backward")
+
+COMPONENTS = {"stem": ("conv_input", "conv1", "conv2"), **{s: (s,) for s in STAGE_NAMES},
+              "bev": ("bev",), "neck": ("neck",), "heads": ("heads",)}
+
+
+def input_voxels(config, batch: int, seed: int) -> tuple[sparse.SparseVoxels, dict]:
+    """A procedural frame voxelized `batch` times (one frame per sample) and its voxelization counts."""
+    points = generate_frame(seed).points
+    data = config.data
+    voxels, stats = sparse.voxelize_batch(
+        np.broadcast_to(points, (batch, *points.shape)), np.ones((batch, len(points)), bool),
+        point_range=data.point_range, voxel_size=data.voxel_size,
+        max_points_per_voxel=data.max_points_per_voxel, capacity=data.max_voxels)
+    counts = {k: int(np.asarray(v)[0]) for k, v in vars(stats).items()}
+    return voxels, {"points": len(points), **counts}
+
+
+def parameter_counts(params) -> dict[str, int]:
+    counts = {name: sum(int(np.prod(leaf.shape)) for part in parts if part in params
+                        for leaf in jax.tree.leaves(params[part]))
+              for name, parts in COMPONENTS.items()}
+    counts["total"] = sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(params))
+    return counts
+
+
+def timed(fn, *args, repeats: int) -> tuple[float, float, object]:
+    """(compile seconds, median run seconds, last result) of a jitted function."""
+    start = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - start
+    runs = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - start)
+    return compile_s, float(np.median(runs)), result
+
+
+def peak_memory() -> tuple[float, str]:
+    """(peak bytes, source): the device allocator's peak when it reports one, else host peak RSS."""
+    stats = jax.devices()[0].memory_stats() or {}
+    if "peak_bytes_in_use" in stats:
+        return float(stats["peak_bytes_in_use"]), f"{jax.devices()[0].platform} peak_bytes_in_use"
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0, "host peak RSS (process)"
+
+
+def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) -> dict:
+    model = build_model(config.model)
+    voxels, voxel_counts = input_voxels(config, batch, seed)
+    variables = jax.jit(model.init)(jax.random.key(0), voxels)
+
+    def forward(variables, voxels):
+        predictions, state = model.apply(variables, voxels, mutable=["intermediates"])
+        active = {name: jnp.sum(out[0].mask) for name, out in
+                  ((n, state["intermediates"][n]["output"]) for n in ("conv1", "conv2", *STAGE_NAMES))}
+        return predictions, {**active, "head_grid": jnp.sum(predictions.mask)}
+
+    def loss(params, batch_stats, voxels):
+        predictions, _ = model.apply({"params": params, "batch_stats": batch_stats}, voxels,
+                                     train=True, mutable=["batch_stats"])
+        return sum(jnp.mean(h) for h in predictions.heads.values())
+
+    result = {"device": str(jax.devices()[0].device_kind), "batch": batch,
+              "input": voxel_counts, "parameters": parameter_counts(variables["params"])}
+    compile_s, run_s, (predictions, active) = timed(forward, variables, voxels, repeats=repeats)
+    result.update(forward_compile_s=compile_s, forward_s=run_s,
+                  active_voxels={k: int(v) for k, v in active.items()},
+                  capacities={"input": voxels.capacity, **dict(config.model.capacities)},
+                  overflow={k: int(v) for k, v in predictions.overflow.items()})
+    if backward:
+        compile_s, run_s, _ = timed(jax.grad(loss), variables["params"], variables["batch_stats"],
+                                    voxels, repeats=repeats)
+        result.update(train_compile_s=compile_s, forward_backward_s=run_s)
+    result["peak_memory_bytes"], result["peak_memory_source"] = peak_memory()
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = [f"device {result['device']}, batch {result['batch']}, input "
+             f"{result['input']['voxels_kept']} voxels from {result['input']['points']} points", "",
+             "| component | parameters |", "|---|---|"]
+    lines += [f"| {k} | {v:,} |" for k, v in result["parameters"].items()]
+    lines += ["", "| tensor | active | capacity | overflow |", "|---|---|---|---|"]
+    for name, active in result["active_voxels"].items():
+        cap_name = {"conv1": "input", "head_grid": "neck"}.get(name, name)
+        lines.append(f"| {name} | {active:,} | {result['capacities'].get(cap_name, '')} | "
+                     f"{result['overflow'].get(cap_name, '')} |")
+    lines += ["", "| measurement | value |", "|---|---|",
+              f"| forward compile | {result['forward_compile_s']:.1f} s |",
+              f"| forward | {result['forward_s']:.3f} s |"]
+    if "train_compile_s" in result:
+        lines += [f"| forward+backward compile | {result['train_compile_s']:.1f} s |",
+                  f"| forward+backward | {result['forward_backward_s']:.3f} s |"]
+    lines.append(f"| peak memory ({result['peak_memory_source']}) | "
+                 f"{result['peak_memory_bytes'] / 2 ** 30:.2f} GiB |")
+    return "\n".join(lines)
+
+
+def main(argv):
+    del argv
+    result = benchmark(_CONFIG.value, batch=_BATCH.value, repeats=_REPEATS.value, seed=_SEED.value,
+                       backward=_BACKWARD.value)
+    print(format_table(result))
+    if _JSON.value:
+        write_text_atomic(_JSON.value, json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    app.run(main)

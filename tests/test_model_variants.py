@@ -1,0 +1,113 @@
+"""Every ablation variant builds, runs, and has gradients for all its parameters; no retracing."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments.configs import default
+from voxelkp_jax.model.heads import HEAD_WIDTHS
+from voxelkp_jax.model.voxelkp import build_model
+from voxelkp_jax.sparse import SparseVoxels
+
+SHAPE = (17, 64, 64)   # conv2..conv6: 9x32x32, 5x16x16, 3x8x8, 2x4x4, 1x2x2; head grid 8x8
+CAPACITY = 300
+
+# The rows of SPEC section 10 (and the layouts of section 4), as overrides of the full model.
+VARIANTS = {
+    "voxelnext_baseline": dict(ssk=False, attention="none", hybrid=False, bev="voxelnext"),
+    "spatial_bev": dict(ssk=False, attention="none", hybrid=False),
+    "spatial_bev_ssk": dict(attention="none", hybrid=False),
+    "spatial_bev_ssk_box": dict(hybrid=False),
+    "full": dict(),
+    "no_channel_compensation": dict(channel_compensation=False),
+    "naive3d": dict(bev="naive3d"),
+    "no_attention": dict(attention="none"),
+    "stratified_attention": dict(attention="stratified", stratified_window=(4, 4, 4)),
+}
+
+
+def tiny_config(**overrides):
+    model = default.get_config().model
+    model.update(dict(
+        stem_channels=4, conv2_channels=8, stem_blocks=1, stage_channels=(8, 8, 8, 8),
+        block_layout="ssk;ssk;ssk,attn;ssk,attn", attention_heads=2, box_size=(2, 2, 2),
+        compensated_channels=12, neck_channels=12, head_channels=8,
+        capacities=dict(conv2=700, conv3=500, conv4=200, conv5=100, conv6=50, bev=100,
+                        neck=150)))
+    model.update(overrides)
+    return model
+
+
+def clustered_voxels(seed, per_sample, batch_size=2):
+    """Surface-like patches: random walks on the grid, so neighbourhoods and boxes are populated."""
+    rng = np.random.default_rng(seed)
+    coords = []
+    for b in range(batch_size):
+        walk = np.cumsum(rng.integers(-1, 2, size=(4 * per_sample, 3)), axis=0) + np.array(SHAPE) // 2
+        walk = np.unique(np.clip(walk, 0, np.array(SHAPE) - 1), axis=0)[:per_sample]
+        coords.append(np.column_stack([np.full(len(walk), b), walk]))
+    coords = np.concatenate(coords)
+    features = rng.normal(size=(len(coords), 5)).astype(np.float32)
+    return SparseVoxels.from_coords(coords, features, spatial_shape=SHAPE, batch_size=batch_size,
+                                    capacity=CAPACITY)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_variant_runs_with_gradients_for_every_parameter(variant):
+    model = build_model(tiny_config(**VARIANTS[variant]))
+    first, second = clustered_voxels(0, 110), clustered_voxels(1, 70)
+    # Random parameters instead of compiling `init` a second time (the initialisation has its own
+    # test); batch statistics start as Flax's do.
+    shapes = jax.eval_shape(model.init, jax.random.key(0), first)
+    leaves, treedef = jax.tree.flatten(shapes["params"])
+    keys = jax.random.split(jax.random.key(0), len(leaves))
+    variables = {
+        "params": treedef.unflatten([0.3 * jax.random.normal(k, leaf.shape, leaf.dtype)
+                                     for k, leaf in zip(keys, leaves)]),
+        "batch_stats": jax.tree_util.tree_map_with_path(
+            lambda path, leaf: jnp.full(leaf.shape, "var" in jax.tree_util.keystr(path), leaf.dtype),
+            shapes["batch_stats"])}
+    probes = {name: jax.random.normal(jax.random.key(i), (150, width))
+              for i, (name, width) in enumerate(sorted(HEAD_WIDTHS.items()))}
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def loss_and_grad(params, batch_stats, voxels):
+        def loss(params):
+            predictions, _ = model.apply({"params": params, "batch_stats": batch_stats}, voxels,
+                                         train=True, mutable=["batch_stats"])
+            return sum(jnp.sum(predictions.heads[n] * probes[n]) for n in probes), predictions
+        return jax.value_and_grad(loss, has_aux=True)(params)
+
+    chex.clear_trace_counter()
+    (value, predictions), grads = loss_and_grad(variables["params"], variables["batch_stats"], first)
+    assert np.isfinite(value)
+    assert all(int(v) == 0 for v in predictions.overflow.values()), predictions.overflow
+    assert int(predictions.mask.sum()) > 0
+    for name, width in HEAD_WIDTHS.items():
+        assert predictions.heads[name].shape == (150, width)
+    zero = [jax.tree_util.keystr(path) for path, g in jax.tree_util.tree_leaves_with_path(grads)
+            if not np.any(np.asarray(g) != 0) or not np.all(np.isfinite(np.asarray(g)))]
+    assert not zero, f"parameters without a (finite) gradient: {zero}"
+
+    # A batch with fewer valid voxels reuses the compiled step (assert_max_traces would raise).
+    (value2, _), _ = loss_and_grad(variables["params"], variables["batch_stats"], second)
+    assert np.isfinite(value2) and value2 != value
+
+
+def test_heads_start_from_the_released_initialisation():
+    model = build_model(tiny_config())
+    params = jax.jit(model.init)(jax.random.key(0), clustered_voxels(0, 50))["params"]
+    heads = params["heads"]
+    assert np.all(np.asarray(heads["hm"]["out"]["bias"]) == np.float32(-2.19))
+    for name in HEAD_WIDTHS:
+        if name != "hm":
+            assert np.all(np.asarray(heads[name]["out"]["bias"]) == 0)
+            assert np.all(np.asarray(heads[name]["conv"]["bias"]) == 0)
+    # Kaiming normal: std sqrt(2 / fan_in) over the 3x3 conv's 9 * 12 inputs.
+    stacked = np.concatenate([np.asarray(heads[n]["conv"]["kernel"]).ravel()
+                              for n in HEAD_WIDTHS if n != "hm"])
+    np.testing.assert_allclose(stacked.std(), np.sqrt(2 / (9 * 12)), rtol=0.1)
