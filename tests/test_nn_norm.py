@@ -32,3 +32,20 @@ def test_empty_input_keeps_statistics_finite():
     out, updates = bn.apply(variables, features, mask, train=True, mutable=["batch_stats"])
     assert np.all(np.asarray(out) == 0)
     assert all(np.all(np.isfinite(v)) for v in jax.tree.leaves(updates))
+
+
+def test_axis_name_averages_statistics_across_devices():
+    assert jax.device_count() >= 2
+    rng = np.random.default_rng(1)
+    features = rng.normal(size=(2, 8, 3)).astype(np.float32) + np.array([[[0.0]], [[4.0]]])
+    mask = np.ones((2, 8), bool)
+    bn = MaskedBatchNorm(axis_name="devices")
+    variables = bn.init(jax.random.key(0), features[0], mask[0], train=False)
+    step = jax.pmap(lambda f, m: bn.apply(variables, f, m, train=True, mutable=["batch_stats"]),
+                    axis_name="devices", devices=jax.devices()[:2])
+    out, updates = step(features, mask)
+    flat = features.reshape(16, 3)
+    expected = (flat - flat.mean(0)) / np.sqrt(flat.var(0) + 1e-3)
+    np.testing.assert_allclose(np.asarray(out).reshape(16, 3), expected, rtol=1e-4, atol=1e-4)
+    means = np.asarray(updates["batch_stats"]["BatchNorm_0"]["mean"])
+    np.testing.assert_allclose(means[0], means[1])

@@ -14,7 +14,10 @@ BN_EPSILON = 1e-3
 class MaskedBatchNorm(nn.Module):
     """BatchNorm whose statistics come from valid rows only; padding rows stay zero.
 
-    With `axis_name` the statistics are averaged across that mapped axis (pmap / shard_map devices).
+    With `axis_name` the statistics are averaged across that mapped axis (pmap / shard_map devices);
+    Flax averages the per-device masked moments with equal weight, so devices holding very different
+    numbers of valid rows are not weighted by their counts. Under plain `jit` sharding no axis name is
+    needed: the masked mean over the global array is exact.
     """
 
     momentum: float = BN_MOMENTUM

@@ -24,6 +24,10 @@ BLOCK_KINDS = ("res", "ssk", "box", "stratified")
 class Stage(nn.Module):
     """Downsample (regular sparse conv, BN, ReLU) if `down_kernel`, then `blocks` in order.
 
+    The blocks run as `repeats` passes of their shortest repeating unit under `nn.scan` (released
+    conv5: 2 x (SSK, attention)), so their parameters sit under `blocks/block{i}_{kind}` with a
+    leading axis of length `repeats`.
+
     Attributes:
       features: channels of the stage.
       blocks: block kinds in order, each one of BLOCK_KINDS.
