@@ -17,7 +17,8 @@ sparse_conv = jax.jit(sparse.sparse_conv, static_argnames=("stride", "padding", 
 
 
 def _weight(seed, kernel, c_in, c_out):
-    return jax.random.normal(jax.random.key(seed), (*kernel, c_in, c_out)) / np.sqrt(np.prod(kernel))
+    scale = np.sqrt(np.prod(kernel))
+    return jax.random.normal(jax.random.key(seed), (*kernel, c_in, c_out)) / scale
 
 
 def _inputs(shape, seed=0, num_active=60, capacity=250, channels=3):
@@ -56,7 +57,8 @@ def test_subm_conv_reuses_a_precomputed_neighbor_table():
 
 SPARSE_CASES = [
     (SHAPE_3D, (3, 3, 3), 2, 1, 1), (SHAPE_3D, (5, 5, 5), 2, 2, 1), (SHAPE_3D, (3, 3, 3), 1, 0, 1),
-    (SHAPE_3D, (2, 2, 2), 2, 0, 1), (SHAPE_3D, (3, 3, 3), 2, 1, 2), (SHAPE_3D, (3, 1, 3), (1, 2, 3), 1, 1),
+    (SHAPE_3D, (2, 2, 2), 2, 0, 1), (SHAPE_3D, (3, 3, 3), 2, 1, 2),
+    (SHAPE_3D, (3, 1, 3), (1, 2, 3), 1, 1),
     ((4, 10, 11), (4, 1, 1), 1, 0, 1), (SHAPE_2D, (3, 3), 1, 1, 1), (SHAPE_2D, (3, 3), 2, 1, 1),
 ]
 
@@ -66,7 +68,8 @@ def _per_axis(v, n):
 
 
 @pytest.mark.parametrize("shape,kernel,stride,padding,dilation", SPARSE_CASES)
-def test_sparse_conv_matches_dense_conv_and_its_active_set(shape, kernel, stride, padding, dilation):
+def test_sparse_conv_matches_dense_conv_and_its_active_set(shape, kernel, stride, padding,
+                                                           dilation):
     x = _inputs(shape)
     weight, bias = _weight(3, kernel, 3, 4), jnp.full((4,), 0.5)
     geometry = dict(stride=_per_axis(stride, len(shape)), padding=_per_axis(padding, len(shape)),
@@ -77,8 +80,9 @@ def test_sparse_conv_matches_dense_conv_and_its_active_set(shape, kernel, stride
     assert out.spatial_shape == dense.shape[1:-1]
     assert int(overflow) == 0
 
-    occupancy = dense_conv(x, jnp.ones((x.capacity, 1)), jnp.ones((*kernel, 1, 1)), **geometry)[..., 0]
-    expected_sites = np.argwhere(np.asarray(occupancy) > 0.5)        # row-major = sorted (b, z, y, x)
+    ones = jnp.ones((x.capacity, 1))
+    occupancy = dense_conv(x, ones, jnp.ones((*kernel, 1, 1)), **geometry)[..., 0]
+    expected_sites = np.argwhere(np.asarray(occupancy) > 0.5)   # row-major = sorted (b, z, y, x)
     n = int(out.mask.sum())
     assert not out.mask[n:].any(), "valid rows come first"
     np.testing.assert_array_equal(out.coords[:n], expected_sites)
@@ -129,7 +133,8 @@ def test_gradients_match_the_dense_reference(kind):
         geometry = dict(stride=(1,) * 3, padding=(2,) * 3, dilation=(2,) * 3)
         rows = x.capacity
     else:
-        make_sparse = lambda v, w: sparse.sparse_conv(v, w, stride=2, padding=1, out_capacity=300)[0]
+        make_sparse = lambda v, w: sparse.sparse_conv(v, w, stride=2, padding=1,
+                                                      out_capacity=300)[0]
         geometry = dict(stride=(2,) * 3, padding=(1,) * 3, dilation=(1,) * 3)
         rows = 300
     sparse_loss, dense_loss = _loss_pair(

@@ -11,8 +11,8 @@ def _random_keys(seed, n, shape, batch_size):
     rng = np.random.default_rng(seed)
     coords = np.column_stack([rng.integers(0, s, n) for s in (batch_size, *shape)]).astype(np.int32)
     valid = rng.uniform(size=n) < 0.8
-    hi, lo = keys.pack_keys(jnp.asarray(coords[:, 0]), jnp.asarray(coords[:, 1:]), jnp.asarray(valid),
-                            shape, batch_size)
+    hi, lo = keys.pack_keys(jnp.asarray(coords[:, 0]), jnp.asarray(coords[:, 1:]),
+                            jnp.asarray(valid), shape, batch_size)
     return coords, valid, hi, lo
 
 

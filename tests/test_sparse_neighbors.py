@@ -23,10 +23,12 @@ def _brute_force(x, kernel, dilation):
 
 
 @pytest.mark.parametrize("shape,kernel,dilation", [
-    ((9, 10, 11), (3, 3, 3), (1, 1, 1)), ((9, 10, 11), (5, 3, 5), (1, 2, 2)), ((17, 19), (3, 3), (2, 1)),
+    ((9, 10, 11), (3, 3, 3), (1, 1, 1)), ((9, 10, 11), (5, 3, 5), (1, 2, 2)),
+    ((17, 19), (3, 3), (2, 1)),
 ])
 def test_neighbor_table_matches_brute_force(shape, kernel, dilation):
-    x = random_voxels(0, spatial_shape=shape, batch_size=2, num_active=300, capacity=700, channels=1)
+    x = random_voxels(0, spatial_shape=shape, batch_size=2, num_active=300, capacity=700,
+                      channels=1)
     np.testing.assert_array_equal(jax.jit(sparse.neighbor_table, static_argnums=(1, 2))(
         x, kernel, dilation), _brute_force(x, kernel, dilation))
 
@@ -38,8 +40,9 @@ def test_neighbor_table_on_the_waymo_grid_with_more_samples_than_one_int32_key_a
     blobs = (centres[:, None] + rng.integers(-2, 3, size=(40, 12, 3))).reshape(-1, 3)
     coords = np.unique(np.column_stack([rng.integers(0, 20, len(blobs)), blobs]), axis=0)
     coords = coords[rng.permutation(len(coords))]
-    x = sparse.SparseVoxels.from_coords(coords, np.ones((len(coords), 1)), spatial_shape=WAYMO_SHAPE,
-                                        batch_size=20, capacity=len(coords) + 17)
+    x = sparse.SparseVoxels.from_coords(coords, np.ones((len(coords), 1)),
+                                        spatial_shape=WAYMO_SHAPE, batch_size=20,
+                                        capacity=len(coords) + 17)
     table = jax.jit(sparse.neighbor_table, static_argnums=1)(x, 3)
     np.testing.assert_array_equal(table, _brute_force(x, (3, 3, 3), (1, 1, 1)))
     assert (np.asarray(table) < x.capacity).sum() > len(coords), "the blobs have neighbours"

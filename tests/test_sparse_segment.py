@@ -11,7 +11,8 @@ from voxelkp_jax.sparse.testing import random_voxels
 
 
 def test_per_sample_mean_ignores_padding_rows():
-    x = random_voxels(0, spatial_shape=(4, 5, 6), batch_size=3, num_active=7, capacity=40, channels=2)
+    x = random_voxels(0, spatial_shape=(4, 5, 6), batch_size=3, num_active=7, capacity=40,
+                      channels=2)
     coords, mask, features = map(np.asarray, (x.coords, x.mask, x.features))
     want = [features[mask & (coords[:, 0] == b)].mean(0) for b in range(3)]
     np.testing.assert_allclose(sparse.per_sample_mean(x), want, rtol=1e-6)
@@ -22,7 +23,8 @@ def test_segment_softmax_normalises_each_segment_over_valid_rows():
     logits = rng.normal(size=(30, 2)).astype(np.float32) * 5
     ids = rng.integers(0, 6, 30)
     mask = rng.uniform(size=30) < 0.7
-    got = np.asarray(sparse.segment_softmax(jnp.asarray(logits), jnp.asarray(ids), 8, jnp.asarray(mask)))
+    got = np.asarray(sparse.segment_softmax(jnp.asarray(logits), jnp.asarray(ids), 8,
+                                            jnp.asarray(mask)))
     want = np.zeros_like(logits)
     for s in range(6):
         rows = mask & (ids == s)
@@ -58,7 +60,8 @@ def test_bev_collapse_sums_rows_sharing_a_bev_site():
                            channels=3)
     per_row = jnp.asarray(np.random.default_rng(4).uniform(size=50), jnp.float32)
     args = dict(scales=(1, 2), offsets=(0, 1), weights=(2.0, per_row))
-    out, overflow = sparse.bev_collapse([fine, coarse], **args, spatial_shape=(10, 10), out_capacity=300)
+    out, overflow = sparse.bev_collapse([fine, coarse], **args, spatial_shape=(10, 10),
+                                        out_capacity=300)
     sites, sums, dropped = _collapse_reference([fine, coarse], *args.values(), (10, 10))
     n = len(sites)
     assert int(overflow) == dropped == 0 and out.spatial_shape == (10, 10)
@@ -68,7 +71,8 @@ def test_bev_collapse_sums_rows_sharing_a_bev_site():
 
 
 def test_bev_collapse_counts_rows_outside_the_grid_and_sites_over_capacity():
-    x = random_voxels(5, spatial_shape=(2, 6, 6), batch_size=1, num_active=30, capacity=40, channels=1)
+    x = random_voxels(5, spatial_shape=(2, 6, 6), batch_size=1, num_active=30, capacity=40,
+                      channels=1)
     sites, _, dropped = _collapse_reference([x], (2,), (1,), (1.0,), (8, 8))
     assert dropped > 0
     out, overflow = sparse.bev_collapse([x], scales=(2,), offsets=(1,), spatial_shape=(8, 8),

@@ -46,7 +46,8 @@ def _reference(points, mask, ranks, capacity):
 
 
 def _check(voxels, stats, points, mask, ranks, capacity, frame=0):
-    zyx, features, counts, dropped_points, dropped_voxels = _reference(points, mask, ranks, capacity)
+    zyx, features, counts, dropped_points, dropped_voxels = _reference(points, mask, ranks,
+                                                                        capacity)
     n = len(zyx)
     rows = slice(frame * capacity, frame * capacity + n)
     np.testing.assert_array_equal(voxels.mask[frame * capacity:(frame + 1) * capacity],

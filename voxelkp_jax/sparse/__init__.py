@@ -1,5 +1,6 @@
-"""Pure-JAX sparse voxel operators (the spconv replacement): padded fixed-capacity voxels, keys sorted
-and searched instead of hash tables or dense grids, convolution as gathers over kernel maps."""
+"""Pure-JAX sparse voxel operators (the spconv replacement): padded fixed-capacity voxels, keys
+sorted and searched instead of hash tables or dense grids, convolution as gathers over kernel
+maps."""
 
 from voxelkp_jax.sparse.conv import sparse_conv, subm_conv
 from voxelkp_jax.sparse.neighbors import neighbor_table, output_shape
@@ -8,7 +9,7 @@ from voxelkp_jax.sparse.tensor import SparseVoxels, concatenate, to_dense
 from voxelkp_jax.sparse.voxelize import VoxelizeStats, sparse_shape, voxelize, voxelize_batch
 
 __all__ = [
-    "SparseVoxels", "VoxelizeStats", "bev_collapse", "concatenate", "neighbor_table", "output_shape",
-    "per_sample_mean", "segment_softmax", "sparse_conv", "sparse_shape", "subm_conv", "to_dense",
-    "voxelize", "voxelize_batch",
+    "SparseVoxels", "VoxelizeStats", "bev_collapse", "concatenate", "neighbor_table",
+    "output_shape", "per_sample_mean", "segment_softmax", "sparse_conv", "sparse_shape",
+    "subm_conv", "to_dense", "voxelize", "voxelize_batch",
 ]

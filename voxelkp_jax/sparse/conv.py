@@ -31,7 +31,8 @@ def _finish(features: jax.Array, bias: jax.Array | None, mask: jax.Array) -> jax
 
 
 def subm_conv(x: SparseVoxels, weight: jax.Array, bias: jax.Array | None = None, *,
-              dilation: int | Sequence[int] = 1, neighbors: jax.Array | None = None) -> SparseVoxels:
+              dilation: int | Sequence[int] = 1, neighbors: jax.Array | None = None
+              ) -> SparseVoxels:
     """Submanifold conv: output sites = input sites (same rows), value = cross-correlation.
 
     Args:
@@ -59,8 +60,8 @@ def sparse_conv(x: SparseVoxels, weight: jax.Array, *, stride: int | Sequence[in
     """Regular sparse conv with spconv's output-site rule.
 
     Output extent per axis `(in + 2p - d(k - 1) - 1) // s + 1`; output `q` is active iff an active
-    input `h = q*s - p + r*d` exists (same sample) for some tap r; its value is the dense strided conv
-    of the zero-filled grid at q.
+    input `h = q*s - p + r*d` exists (same sample) for some tap r; its value is the dense strided
+    conv of the zero-filled grid at q.
 
     Args:
       x: [cap, C_in] voxels.

@@ -3,13 +3,13 @@
 A kernel map [M, K] holds for every output row and tap the input row it reads (or the sentinel N).
 On LiDAR frames only about a quarter of the 27 taps of a 3x3x3 kernel find a neighbour, so a dense
 per-tap gather + matmul over all M rows wastes most of its work. Instead each tap's active pairs are
-compacted and cut into fixed-size chunks of `chunk` pairs that all belong to one tap; a loop runs over
-the chunks that exist (a data-dependent trip count, static shapes): gather the chunk's input rows,
-multiply by that tap's weight, scatter-add into its output rows. Each tap can hold every row, so no
-pair can be lost. The backward pass is the same loop with the roles of input and output swapped, plus
-a per-chunk weight-gradient product, written as a custom VJP because loops with a data-dependent trip
-count are not reverse-differentiable. A tap known to map every valid row to itself (the centre of a
-submanifold kernel) is a plain matmul.
+compacted and cut into fixed-size chunks of `chunk` pairs that all belong to one tap; a loop runs
+over the chunks that exist (a data-dependent trip count, static shapes): gather the chunk's input
+rows, multiply by that tap's weight, scatter-add into its output rows. Each tap can hold every row,
+so no pair can be lost. The backward pass is the same loop with the roles of input and output
+swapped, plus a per-chunk weight-gradient product, written as a custom VJP because loops with a
+data-dependent trip count are not reverse-differentiable. A tap known to map every valid row to
+itself (the centre of a submanifold kernel) is a plain matmul.
 """
 
 from __future__ import annotations
@@ -31,16 +31,18 @@ class _Schedule(NamedTuple):
 
     Attributes:
       kmap: [M, K] int32, the kernel map.
-      out_rows: [T * L] int32; tap t's output rows (ascending) fill [t * L, t * L + count_t), M after;
-        L = M rounded up to the chunk size.
-      chunk_end: [T] int32, inclusive cumulative chunk count over taps; chunk_end[-1] chunks in all.
-      chunks: [T] int32 chunks per tap.
+      out_rows: [T * L] int32; tap t's output rows (ascending) fill [t * L, t * L + count_t), M
+        after; L = M rounded up to the chunk size.
+      chunk_tap, chunk_start: [T * L / chunk] int32, for chunk i < num_chunks its tap (index into
+        `taps`) and its first position in `out_rows`.
+      num_chunks: int32 scalar, the chunks that hold pairs.
     """
 
     kmap: jax.Array
     out_rows: jax.Array
-    chunk_end: jax.Array
-    chunks: jax.Array
+    chunk_tap: jax.Array
+    chunk_start: jax.Array
+    num_chunks: jax.Array
 
 
 def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int) -> _Schedule:
@@ -56,21 +58,23 @@ def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: in
     rows = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), active.shape)
     out_rows = jnp.full((trash + 1,), m, jnp.int32).at[flat.reshape(-1)].set(
         rows.reshape(-1), mode="promise_in_bounds")[:trash]
-    chunks = -(-(position[:, -1] + 1) // chunk)
-    return _Schedule(kmap, out_rows, jnp.cumsum(chunks), chunks)
+    chunks = -(-(position[:, -1] + 1) // chunk)                                    # [T]
+    chunk_end = jnp.cumsum(chunks)
+    index = jnp.arange(trash // chunk, dtype=jnp.int32)
+    tap = jnp.minimum(jnp.searchsorted(chunk_end, index, side="right"), len(taps) - 1)
+    start = tap * length + (index - (chunk_end - chunks)[tap]) * chunk
+    return _Schedule(kmap, out_rows, tap.astype(jnp.int32), start.astype(jnp.int32), chunk_end[-1])
 
 
 def _chunk(schedule: _Schedule, i: jax.Array, taps: tuple[int, ...], chunk: int):
-    """Chunk i: (tap position in `taps`, output rows [chunk], input rows [chunk]).
+    """Chunk i: (tap index into `taps`, output rows [chunk], input rows [chunk]).
 
     Padding pairs have output row M and input row `_NO_ROW`; gathers fill them with zeros and
     scatters drop them.
     """
-    tap = jnp.searchsorted(schedule.chunk_end, i, side="right").astype(jnp.int32)
+    tap = schedule.chunk_tap[i]
+    out_rows = lax.dynamic_slice(schedule.out_rows, (schedule.chunk_start[i],), (chunk,))
     num_taps = schedule.kmap.shape[1]
-    start = tap * (schedule.out_rows.shape[0] // len(taps)) + (
-        i - schedule.chunk_end[tap] + schedule.chunks[tap]) * chunk
-    out_rows = lax.dynamic_slice(schedule.out_rows, (start,), (chunk,))
     in_rows = schedule.kmap.reshape(-1).at[out_rows * num_taps + jnp.array(taps)[tap]].get(
         mode="fill", fill_value=_NO_ROW)
     return tap, out_rows, in_rows
@@ -90,7 +94,7 @@ def _forward(features, weight, schedule, taps, identity_tap, num_outputs, chunk)
         tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
         return out.at[out_rows].add(_gather(features, in_rows) @ tap_weights[tap], mode="drop")
 
-    return lax.fori_loop(0, schedule.chunk_end[-1], add_chunk, out)
+    return lax.fori_loop(0, schedule.num_chunks, add_chunk, out)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
@@ -121,7 +125,8 @@ def _conv_bwd(taps, identity_tap, num_outputs, chunk, residuals, grad_out):
         d_weight = d_weight.at[tap_index[tap]].add(_gather(features, in_rows).T @ g)
         return d_features, d_weight
 
-    d_features, d_weight = lax.fori_loop(0, schedule.chunk_end[-1], add_chunk, (d_features, d_weight))
+    d_features, d_weight = lax.fori_loop(0, schedule.num_chunks, add_chunk,
+                                         (d_features, d_weight))
     return d_features, d_weight, None
 
 
@@ -136,7 +141,8 @@ def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
       features: [N, C_in].
       kmap: [M, K] int32 rows of `features`, N where there is none.
       weight: [K, C_in, C_out].
-      identity_tap: a tap with `kmap[q, tap]` = q or N for every q (requires M = N), done as a matmul.
+      identity_tap: a tap with `kmap[q, tap]` = q or N for every q (requires M = N), done as a
+        matmul.
       chunk: pairs per chunk (static): larger chunks mean fewer loop steps but more padding per tap.
     Returns:
       [M, C_out]; differentiable w.r.t. features and weight.

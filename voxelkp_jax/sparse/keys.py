@@ -1,10 +1,10 @@
 """Voxel keys: (b, z, y, x) order, sorting and binary search without int64.
 
 A coordinate row packs into two int32 keys, `hi` = linear index of (b, all axes but the last) and
-`lo` = the last axis, compared lexicographically. A single packed int32 would overflow on the Waymo grid
-(61 x 1504 x 1504) at 16 samples; the pair only when B * 61 * 1504 reaches 2^31 (23,000 samples),
-which `pack_keys` checks statically.
-Invalid rows get `INVALID_KEY` in both halves, so they sort after every valid row.
+`lo` = the last axis, compared lexicographically. A single packed int32 would overflow on the Waymo
+grid (61 x 1504 x 1504) at 16 samples; the pair only when B * 61 * 1504 reaches 2^31 (23,000
+samples), which `pack_keys` checks statically. Invalid rows get `INVALID_KEY` in both halves, so
+they sort after every valid row.
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ def pack_hi(batch: jax.Array, leading: jax.Array, valid: jax.Array, spatial_shap
 
     Args:
       batch: [...] int32 batch index.
-      leading: [..., D - 1] int32 coordinates on all axes but the last, inside the grid where `valid`.
+      leading: [..., D - 1] int32 coordinates on all axes but the last, inside the grid where
+        `valid`.
       valid: [...] bool.
     """
     extent = int(np.prod(spatial_shape[:-1], dtype=np.int64))
@@ -47,7 +48,7 @@ def pack_keys(batch: jax.Array, coords: jax.Array, valid: jax.Array, spatial_sha
 
 
 def sort_by_keys(hi: jax.Array, lo: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Sorts [n] keys; returns (sorted hi, sorted lo, order) with `order` [n] int32 the source rows."""
+    """Sorts [n] keys: (sorted hi, sorted lo, order), `order` [n] int32 the source rows."""
     return lax.sort((hi, lo, jnp.arange(hi.shape[0], dtype=jnp.int32)), num_keys=2)
 
 
@@ -77,7 +78,8 @@ def unpack_hi(hi: jax.Array, spatial_shape: Sequence[int]) -> jax.Array:
     return jnp.stack([hi, *reversed(columns)], axis=-1)
 
 
-def lower_bound(sorted_hi: jax.Array, sorted_lo: jax.Array, hi: jax.Array, lo: jax.Array) -> jax.Array:
+def lower_bound(sorted_hi: jax.Array, sorted_lo: jax.Array, hi: jax.Array, lo: jax.Array
+                ) -> jax.Array:
     """Number of sorted keys [n] strictly less than each query (hi, lo) [...]; int32 in [0, n]."""
     n = sorted_hi.shape[0]
     levels = max(n.bit_length(), 1)
@@ -94,7 +96,7 @@ def lower_bound(sorted_hi: jax.Array, sorted_lo: jax.Array, hi: jax.Array, lo: j
 
 def unique_slots(sorted_hi: jax.Array, sorted_lo: jax.Array, capacity: int
                  ) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Assigns each sorted row the output row of its distinct key, keeping the first `capacity` keys.
+    """Gives each sorted row the output row of its distinct key, keeping the first `capacity` keys.
 
     Args:
       sorted_hi, sorted_lo: [n] int32 keys in sorted order (invalid rows last).

@@ -1,11 +1,11 @@
 """Kernel maps: for every output site and kernel tap, the input row it reads (no dense grid).
 
-The input's keys are sorted once. For each output site and each tap of the leading axes (z, y) one binary
-search finds the first input row at or after the window's start on the last axis (x); the kernel's
-x-window then spans at most `(k - 1) * d + 1` consecutive sorted rows, which are read and matched to
-taps. So a 3x3x3 table costs 9 searches per site, not 27, and a 1504 x 1504 x 61 grid costs no more
-than a small one. Taps are numbered row-major over the kernel axes (last fastest), matching
-`weight.reshape(K, C_in, C_out)`.
+The input's keys are sorted once. For each output site and each tap of the leading axes (z, y) one
+binary search finds the first input row at or after the window's start on the last axis (x); the
+kernel's x-window then spans at most `(k - 1) * d + 1` consecutive sorted rows, which are read and
+matched to taps. So a 3x3x3 table costs 9 searches per site, not 27, and a 1504 x 1504 x 61 grid
+costs no more than a small one. Taps are numbered row-major over the kernel axes (last fastest),
+matching `weight.reshape(K, C_in, C_out)`.
 """
 
 from __future__ import annotations
@@ -41,11 +41,12 @@ def kernel_map(x: SparseVoxels, out_coords: jax.Array, out_mask: jax.Array, *,
       out_mask: [M] bool, valid output sites.
       kernel_size, stride, padding, dilation: per-axis ints (D entries each).
     Returns:
-      [M, K] int32, K = prod(kernel_size), row of `x` or `cap` where the input site is empty, outside
-      the grid, or the output site is invalid.
+      [M, K] int32, K = prod(kernel_size), row of `x` or `cap` where the input site is empty,
+      outside the grid, or the output site is invalid.
     """
     cap, dims = x.capacity, x.num_dims
-    kernel, stride, padding, dilation = (np.array(v) for v in (kernel_size, stride, padding, dilation))
+    kernel, stride, padding, dilation = (np.array(v) for v in
+                                         (kernel_size, stride, padding, dilation))
     sorted_hi, sorted_lo, order = sort_by_keys(
         *pack_keys(x.coords[:, 0], x.coords[:, 1:], x.mask, x.spatial_shape, x.batch_size))
 
@@ -69,8 +70,8 @@ def kernel_map(x: SparseVoxels, out_coords: jax.Array, out_mask: jax.Array, *,
     return jnp.where(row < 0, cap, row).reshape(out_coords.shape[0], -1)
 
 
-def neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int], dilation: int | Sequence[int] = 1
-                   ) -> jax.Array:
+def neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int],
+                   dilation: int | Sequence[int] = 1) -> jax.Array:
     """Submanifold neighbours: [cap, K] int32, entry (q, r) = row at `q + (r - k // 2) * dilation`.
 
     `cap` marks an empty neighbour (or an invalid row q). Compute once per stage and pass to every
@@ -81,7 +82,8 @@ def neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int], dilation: 
         raise ValueError(f"submanifold kernels must be odd, got {kernel}")
     dilation = as_tuple(dilation, x.num_dims, "dilation")
     return kernel_map(x, x.coords, x.mask, kernel_size=kernel, stride=(1,) * x.num_dims,
-                      padding=tuple(k // 2 * d for k, d in zip(kernel, dilation)), dilation=dilation)
+                      padding=tuple(k // 2 * d for k, d in zip(kernel, dilation)),
+                      dilation=dilation)
 
 
 def output_shape(spatial_shape, kernel_size, stride, padding, dilation) -> tuple[int, ...]:
@@ -108,7 +110,8 @@ def strided_output_sites(x: SparseVoxels, *, kernel_size, stride, padding, dilat
       mask: [out_capacity] bool.
       overflow: int32 scalar, active output sites that did not fit `out_capacity`.
     """
-    kernel, stride, padding, dilation = (np.array(v) for v in (kernel_size, stride, padding, dilation))
+    kernel, stride, padding, dilation = (np.array(v) for v in
+                                         (kernel_size, stride, padding, dilation))
     reach = (kernel - 1) * dilation // stride + 1
     steps = np.array(list(itertools.product(*(range(j) for j in reach))), np.int32)  # [J, D]
     shifted = x.coords[:, None, 1:] + padding                                       # [cap, 1, D]

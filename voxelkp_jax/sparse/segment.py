@@ -48,8 +48,9 @@ def bev_collapse(xs: Sequence[SparseVoxels], *, scales: Sequence[int], offsets: 
                  out_capacity: int) -> tuple[SparseVoxels, jax.Array]:
     """Projects 3D voxels onto one 2D grid and sums features that land on the same (b, y, x).
 
-    Input i's row at (b, z, y, x) goes to (b, y * scales[i] + offsets[i], x * scales[i] + offsets[i])
-    with features times `weights[i]` (a scalar or per-row [cap_i]; default 1).
+    Input i's row at (b, z, y, x) goes to
+    (b, y * scales[i] + offsets[i], x * scales[i] + offsets[i]) with features times `weights[i]`
+    (a scalar or per-row [cap_i]; default 1).
 
     Args:
       xs: 3D voxels with equal channels and batch size.

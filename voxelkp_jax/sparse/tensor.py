@@ -1,8 +1,8 @@
 """`SparseVoxels`: a batch of sparse voxel grids held as fixed-capacity padded arrays.
 
 Rows are voxels. Valid rows have `mask` True; padding rows have `mask` False, zero features and zero
-coordinates, and no operator ever reads them into a valid row. Capacity (the number of rows) is static,
-so the number of valid voxels can change from step to step without recompiling.
+coordinates, and no operator ever reads them into a valid row. Capacity (the number of rows) is
+static, so the number of valid voxels can change from step to step without recompiling.
 """
 
 from __future__ import annotations

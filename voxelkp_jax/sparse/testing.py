@@ -26,7 +26,8 @@ def random_voxels(seed: int, *, spatial_shape: Sequence[int], batch_size: int, n
     coords = []
     for b in range(batch_size):
         linear = rng.choice(int(np.prod(spatial_shape)), size=num_active, replace=False)
-        coords.append(np.column_stack([np.full(num_active, b), *np.unravel_index(linear, spatial_shape)]))
+        sites = np.unravel_index(linear, spatial_shape)
+        coords.append(np.column_stack([np.full(num_active, b), *sites]))
     coords = np.concatenate(coords)
     rows = rng.permutation(capacity)[:len(coords)]
     all_coords = rng.integers(0, 3, size=(capacity, 1 + len(spatial_shape)))
@@ -34,13 +35,13 @@ def random_voxels(seed: int, *, spatial_shape: Sequence[int], batch_size: int, n
     mask = np.zeros(capacity, bool)
     mask[rows] = True
     features = rng.normal(size=(capacity, channels)).astype(np.float32)
-    return SparseVoxels(jnp.asarray(features), jnp.asarray(all_coords, jnp.int32), jnp.asarray(mask),
-                        spatial_shape, batch_size)
+    return SparseVoxels(jnp.asarray(features), jnp.asarray(all_coords, jnp.int32),
+                        jnp.asarray(mask), spatial_shape, batch_size)
 
 
 def dense_conv(x: SparseVoxels, features: jax.Array, weight: jax.Array, *, stride: Sequence[int],
                padding: Sequence[int], dilation: Sequence[int]) -> jax.Array:
-    """`lax.conv_general_dilated` on the zero-filled grid of (x with `features`): [B, *out, C_out]."""
+    """`lax.conv_general_dilated` on the zero-filled grid of x with `features`: [B, *out, C_out]."""
     dims = {2: "NHWC", 3: "NDHWC"}[x.num_dims]
     kernel_dims = dims[1:-1] + "IO"
     dense = to_dense(x.replace(features=features))

@@ -2,9 +2,9 @@
 
 Which points and voxels survive the limits is decided by a seeded random permutation of the points
 (`jax.random.permutation(jax.random.key(seed), N)`, the point's "rank"): a voxel keeps its
-`max_points_per_voxel` lowest-ranked points, and when there are more voxels than `capacity` the voxels
-whose lowest point rank is smallest are kept (the seeded counterpart of spconv's first-come order).
-Every masked point is counted exactly once in `VoxelizeStats`.
+`max_points_per_voxel` lowest-ranked points, and when there are more voxels than `capacity` the
+voxels whose lowest point rank is smallest are kept (the seeded counterpart of spconv's first-come
+order). Every masked point is counted exactly once in `VoxelizeStats`.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def grid_shape(point_range: Sequence[float], voxel_size: Sequence[float]) -> tup
 
 
 def sparse_shape(point_range: Sequence[float], voxel_size: Sequence[float]) -> tuple[int, int, int]:
-    """(z, y, x) extent of the voxel tensor: the grid plus one z plane, as spconv backbones expect."""
+    """(z, y, x) extent of the voxel tensor: the grid plus one z plane, as spconv backbones want."""
     gx, gy, gz = grid_shape(point_range, voxel_size)
     return gz + 1, gy, gx
 
@@ -99,7 +99,8 @@ def _voxelize_frame(points, point_mask, key, *, point_range, voxel_size, max_poi
     raw = points[source]
     channels = jnp.concatenate([raw[:, :3], jnp.tanh(raw[:, 3:4]), raw[:, 4:]], axis=1)
     channels = jnp.where(kept[:, None], channels, 0)
-    total = jnp.zeros((capacity, POINT_CHANNELS), points.dtype).at[point_slot].add(channels, mode="drop")
+    total = jnp.zeros((capacity, POINT_CHANNELS), points.dtype).at[point_slot].add(
+        channels, mode="drop")
     count = jnp.zeros((capacity,), points.dtype).at[point_slot].add(1, mode="drop")
     zyx = jnp.zeros((capacity, 3), jnp.int32).at[jnp.where(kept_voxel, slot, capacity)].set(
         index[source][:, ::-1], mode="drop")
@@ -147,8 +148,9 @@ def voxelize(points, point_mask, *, point_range: Sequence[float], voxel_size: Se
       capacity: rows of the result.
       seed: decides which points / voxels survive the limits.
     Returns:
-      (SparseVoxels with features [capacity, 5] = mean of the kept points, coords (0, z, y, x) sorted,
-       spatial_shape `sparse_shape(point_range, voxel_size)`, batch_size 1; VoxelizeStats of scalars).
+      (SparseVoxels with features [capacity, 5] = mean of the kept points, coords (0, z, y, x)
+       sorted, spatial_shape `sparse_shape(point_range, voxel_size)`, batch_size 1;
+       VoxelizeStats of scalars).
     Raises:
       ValueError: on a wrong shape, or (outside jit) a masked point with a NaN or infinite value;
       inside jit such points are dropped and counted in `points_nonfinite`.
@@ -182,7 +184,8 @@ def voxelize_batch(points, point_mask, *, point_range: Sequence[float], voxel_si
         p, m, k, point_range=tuple(point_range), voxel_size=tuple(voxel_size),
         max_points_per_voxel=max_points_per_voxel, capacity=capacity)
     features, zyx, mask, stats = jax.vmap(voxelize_one)(points, point_mask, keys)
-    batch = jnp.broadcast_to(jnp.arange(frames, dtype=jnp.int32)[:, None, None], (frames, capacity, 1))
+    batch = jnp.broadcast_to(jnp.arange(frames, dtype=jnp.int32)[:, None, None],
+                             (frames, capacity, 1))
     coords = jnp.concatenate([batch, zyx], axis=-1).reshape(frames * capacity, 4)
     return SparseVoxels(features.reshape(frames * capacity, POINT_CHANNELS), coords,
                         mask.reshape(-1), sparse_shape(point_range, voxel_size), frames), stats
