@@ -6,7 +6,8 @@
 
 The input is a procedural Waymo-like frame (`voxelkp_jax.data.synthetic.generate_frame`, about 160k
 points at full range), voxelized with the config's `data` settings and repeated `--batch` times.
-Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs in train mode
+Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs in train
+mode
 (batch statistics updated). Times are medians over `--repeats` runs after compilation.
 """
 
@@ -40,7 +41,8 @@ COMPONENTS = {"stem": ("conv_input", "conv1", "conv2"), **{s: (s,) for s in STAG
 
 
 def input_voxels(config, batch: int, seed: int) -> tuple[sparse.SparseVoxels, dict]:
-    """A procedural frame voxelized `batch` times (one frame per sample) and its voxelization counts."""
+    """A procedural frame voxelized `batch` times (one frame per sample) and its voxelization
+    counts."""
     points = generate_frame(seed).points
     data = config.data
     voxels, stats = sparse.voxelize_batch(
@@ -59,11 +61,12 @@ def parameter_counts(params) -> dict[str, int]:
     return counts
 
 
-def timed(fn, *args, repeats: int) -> tuple[float, float, object]:
-    """(compile seconds, median run seconds, last result) of a jitted function."""
-    start = time.perf_counter()
+def timed(fn, *args, repeats: int) -> tuple[tuple[float, float], float, object]:
+    """((compile wall, compile process-CPU seconds), median run seconds, last result) of a jitted
+    function. The CPU time is the steadier figure on a machine shared with other jobs."""
+    start, start_cpu = time.perf_counter(), time.process_time()
     compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - start
+    compile_s = (time.perf_counter() - start, time.process_time() - start_cpu)
     runs = []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -88,7 +91,8 @@ def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) ->
     def forward(variables, voxels):
         predictions, state = model.apply(variables, voxels, mutable=["intermediates"])
         active = {name: jnp.sum(out[0].mask) for name, out in
-                  ((n, state["intermediates"][n]["output"]) for n in ("conv1", "conv2", *STAGE_NAMES))}
+                  ((n, state["intermediates"][n]["output"])
+                   for n in ("conv1", "conv2", *STAGE_NAMES))}
         return predictions, {**active, "head_grid": jnp.sum(predictions.mask)}
 
     def loss(params, batch_stats, voxels):
@@ -99,21 +103,24 @@ def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) ->
     result = {"device": str(jax.devices()[0].device_kind), "batch": batch,
               "input": voxel_counts, "parameters": parameter_counts(variables["params"])}
     compile_s, run_s, (predictions, active) = timed(forward, variables, voxels, repeats=repeats)
-    result.update(forward_compile_s=compile_s, forward_s=run_s,
-                  active_voxels={k: int(v) for k, v in active.items()},
+    result.update(forward_compile_s=compile_s[0], forward_compile_cpu_s=compile_s[1],
+                  forward_s=run_s, active_voxels={k: int(v) for k, v in active.items()},
                   capacities={"input": voxels.capacity, **dict(config.model.capacities)},
                   overflow={k: int(v) for k, v in predictions.overflow.items()})
     if backward:
         compile_s, run_s, _ = timed(jax.grad(loss), variables["params"], variables["batch_stats"],
                                     voxels, repeats=repeats)
-        result.update(train_compile_s=compile_s, forward_backward_s=run_s)
+        result.update(train_compile_s=compile_s[0], train_compile_cpu_s=compile_s[1],
+                      forward_backward_s=run_s)
     result["peak_memory_bytes"], result["peak_memory_source"] = peak_memory()
     return result
 
 
 def format_table(result: dict) -> str:
     lines = [f"device {result['device']}, batch {result['batch']}, input "
-             f"{result['input']['voxels_kept']} voxels from {result['input']['points']} points", "",
+             f"{result['input']['voxels_kept']} voxels "
+             f"({result['input']['voxels_dropped']} dropped "
+             f"over capacity) from {result['input']['points']} points", "",
              "| component | parameters |", "|---|---|"]
     lines += [f"| {k} | {v:,} |" for k, v in result["parameters"].items()]
     lines += ["", "| tensor | active | capacity | overflow |", "|---|---|---|---|"]
@@ -122,10 +129,13 @@ def format_table(result: dict) -> str:
         lines.append(f"| {name} | {active:,} | {result['capacities'].get(cap_name, '')} | "
                      f"{result['overflow'].get(cap_name, '')} |")
     lines += ["", "| measurement | value |", "|---|---|",
-              f"| forward compile | {result['forward_compile_s']:.1f} s |",
+              f"| forward compile (wall / process CPU) | {result['forward_compile_s']:.1f} s / "
+              f"{result['forward_compile_cpu_s']:.1f} s |",
               f"| forward | {result['forward_s']:.3f} s |"]
     if "train_compile_s" in result:
-        lines += [f"| forward+backward compile | {result['train_compile_s']:.1f} s |",
+        lines += [f"| forward+backward compile (wall / process CPU) | "
+                  f"{result['train_compile_s']:.1f}"
+                  f" s / {result['train_compile_cpu_s']:.1f} s |",
                   f"| forward+backward | {result['forward_backward_s']:.3f} s |"]
     lines.append(f"| peak memory ({result['peak_memory_source']}) | "
                  f"{result['peak_memory_bytes'] / 2 ** 30:.2f} GiB |")

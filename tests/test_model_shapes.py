@@ -1,4 +1,5 @@
-"""Every number of SPEC section 4 on the built paper model, by shape-only evaluation at Waymo scale."""
+"""Every number of SPEC section 4 on the built paper model, by shape-only evaluation at Waymo
+scale."""
 
 import functools
 
@@ -20,7 +21,8 @@ def paper_model():
     config = voxelkp_waymo.get_config()
     spatial_shape = sparse.sparse_shape(config.data.point_range, config.data.voxel_size)
     voxels = sparse.SparseVoxels(
-        jax.ShapeDtypeStruct((CAPACITY, 5), np.float32), jax.ShapeDtypeStruct((CAPACITY, 4), np.int32),
+        jax.ShapeDtypeStruct((CAPACITY, 5), np.float32),
+        jax.ShapeDtypeStruct((CAPACITY, 4), np.int32),
         jax.ShapeDtypeStruct((CAPACITY,), bool), spatial_shape, 1)
     model = build_model(config.model)
     variables = jax.eval_shape(model.init, jax.random.key(0), voxels)
@@ -121,7 +123,8 @@ def test_bev_height_encoding_neck_and_heads():
         assert predictions.heads[name].shape[1] == width
     assert {k: v for k, v in HEAD_WIDTHS.items()} == {
         "hm": 1, "dim": 3, "rot": 2, "iou": 1, "loc_x": 15, "loc_y": 15, "loc_z": 15, "vis": 14}
-    assert predictions.coords.shape[1] == 3 and predictions.mask.shape == predictions.coords.shape[:1]
+    assert predictions.coords.shape[1] == 3
+    assert predictions.mask.shape == predictions.coords.shape[:1]
     assert set(predictions.overflow) == {"conv2", "conv3", "conv4", "conv5", "conv6", "bev", "neck"}
 
 

@@ -45,7 +45,8 @@ def clustered_voxels(seed, per_sample, batch_size=2):
     rng = np.random.default_rng(seed)
     coords = []
     for b in range(batch_size):
-        walk = np.cumsum(rng.integers(-1, 2, size=(4 * per_sample, 3)), axis=0) + np.array(SHAPE) // 2
+        steps = rng.integers(-1, 2, size=(4 * per_sample, 3))
+        walk = np.cumsum(steps, axis=0) + np.array(SHAPE) // 2
         walk = np.unique(np.clip(walk, 0, np.array(SHAPE) - 1), axis=0)[:per_sample]
         coords.append(np.column_stack([np.full(len(walk), b), walk]))
     coords = np.concatenate(coords)
@@ -68,7 +69,8 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
         "params": treedef.unflatten([0.3 * jax.random.normal(k, leaf.shape, leaf.dtype)
                                      for k, leaf in zip(keys, leaves)]),
         "batch_stats": jax.tree_util.tree_map_with_path(
-            lambda path, leaf: jnp.full(leaf.shape, "var" in jax.tree_util.keystr(path), leaf.dtype),
+            lambda path, leaf: jnp.full(leaf.shape, "var" in jax.tree_util.keystr(path),
+                                        leaf.dtype),
             shapes["batch_stats"])}
     probes = {name: jax.random.normal(jax.random.key(i), (150, width))
               for i, (name, width) in enumerate(sorted(HEAD_WIDTHS.items()))}
@@ -83,7 +85,8 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
         return jax.value_and_grad(loss, has_aux=True)(params)
 
     chex.clear_trace_counter()
-    (value, predictions), grads = loss_and_grad(variables["params"], variables["batch_stats"], first)
+    params, batch_stats = variables["params"], variables["batch_stats"]
+    (value, predictions), grads = loss_and_grad(params, batch_stats, first)
     assert np.isfinite(value)
     assert all(int(v) == 0 for v in predictions.overflow.values()), predictions.overflow
     assert int(predictions.mask.sum()) > 0
@@ -94,7 +97,7 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
     assert not zero, f"parameters without a (finite) gradient: {zero}"
 
     # A batch with fewer valid voxels reuses the compiled step (assert_max_traces would raise).
-    (value2, _), _ = loss_and_grad(variables["params"], variables["batch_stats"], second)
+    (value2, _), _ = loss_and_grad(params, batch_stats, second)
     assert np.isfinite(value2) and value2 != value
 
 

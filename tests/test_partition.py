@@ -50,14 +50,16 @@ def test_box_partition_does_not_depend_on_row_order_or_padding():
     rng = np.random.default_rng(1)
     shape = (4, 20, 20)
     coords, mask = random_voxels(rng, 80, shape, 2, 100)
-    base = partition.box_partition(coords, mask, spatial_shape=shape, batch_size=2, box_size=(6,) * 3)
+    base = partition.box_partition(coords, mask, spatial_shape=shape, batch_size=2,
+                                   box_size=(6,) * 3)
     perm = rng.permutation(100)
     padded_coords = np.concatenate([coords[perm], np.zeros((30, 4), np.int32)])
     padded_mask = np.concatenate([mask[perm], np.zeros(30, bool)])
     other = partition.box_partition(padded_coords, padded_mask, spatial_shape=shape, batch_size=2,
                                     box_size=(6,) * 3)
     np.testing.assert_array_equal(np.asarray(other.box_ids)[:100], np.asarray(base.box_ids)[perm])
-    old_row_of_new = np.concatenate([perm, np.full(31, 100)])  # new row -> old row, sentinel -> sentinel
+    # new row -> old row, and new sentinel (130) -> old sentinel (100)
+    old_row_of_new = np.concatenate([perm, np.full(31, 100)])
     np.testing.assert_array_equal(old_row_of_new[np.asarray(other.table)], base.table)
 
 
@@ -81,7 +83,8 @@ def test_stratified_partition_pools_cells_and_nests_boxes_in_windows():
         members = window_table[window_of_box[box_ids[row]]]
         window_cells = {cell_of_id[m] for m in members if m < part.num_pooled}
         same_window = {k for k in expected if k[0] == c[0]
-                       and all(k[1 + a] // (2, 4, 4)[a] == c[1 + a] // (4, 8, 8)[a] for a in range(3))}
+                       and all(k[1 + a] // (2, 4, 4)[a] == c[1 + a] // (4, 8, 8)[a]
+                               for a in range(3))}
         assert window_cells == same_window
 
 

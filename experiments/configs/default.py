@@ -1,6 +1,6 @@
-"""Shared base config: the paper's VoxelKP on Waymo (SPEC sections 2 and 4). Other configs start here
-and change only what differs. The returned config is locked: a misspelt key raises instead of being
-silently added, on the command line (`--config.model.atention=box`) and in code.
+"""Shared base config: the paper's VoxelKP on Waymo (SPEC sections 2 and 4). Other configs start
+here and change only what differs. The returned config is locked: a misspelt key raises instead of
+being silently added, on the command line (`--config.model.atention=box`) and in code.
 """
 
 import ml_collections
@@ -17,7 +17,8 @@ def data_config() -> ml_collections.ConfigDict:
 
 
 def model_config() -> ml_collections.ConfigDict:
-    """The network (SPEC section 4); every paper ablation is one of the switches marked [ablation]."""
+    """The network (SPEC section 4); every paper ablation is one of the switches marked
+    [ablation]."""
     return ml_collections.ConfigDict(dict(
         stem_channels=32,                 # conv_input and conv1
         conv2_channels=64,
@@ -47,7 +48,7 @@ def model_config() -> ml_collections.ConfigDict:
                         bev=60_000, neck=90_000),
         bn_momentum=0.99,                 # Flax sense; PyTorch momentum 0.01
         bn_epsilon=1e-3,
-        bn_axis_name="",                  # mapped axis for cross-device batch statistics; "" = local
+        bn_axis_name="",                  # mapped axis for cross-device BN statistics; "" = local
     ))
 
 

@@ -1,4 +1,5 @@
-"""The ablations' VoxelNeXt baseline: plain residual stages, no attention, no MLP branch, VoxelNeXt BEV
+"""The ablations' VoxelNeXt baseline: plain residual stages, no attention, no MLP branch, VoxelNeXt
+BEV
 (sum over z, no offsets, no height conv); same heads."""
 
 from experiments.configs import default

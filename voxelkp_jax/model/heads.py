@@ -54,7 +54,8 @@ jax.tree_util.register_dataclass(Predictions, data_fields=["heads", "coords", "m
 
 
 class Neck(nn.Module):
-    """Regular sparse conv k3 s1 p1 (no bias; it dilates the active set), BN, ReLU, then SubM k3 with
+    """Regular sparse conv k3 s1 p1 (no bias; it dilates the active set), BN, ReLU, then SubM k3
+    with
     bias, BN, ReLU. Returns (voxels, overflow, the 3x3 neighbour table of the output sites)."""
 
     features: int
@@ -85,7 +86,8 @@ class Head(nn.Module):
         # The released heads: heatmap keeps the default init with bias -2.19; the others are Kaiming
         # normal with zero bias in both layers.
         conv_init = nn.initializers.lecun_normal() if self.heatmap else kaiming_normal
-        y = SubMConv(self.features, 3, use_bias=True, kernel_init=conv_init, name="conv")(x, neighbors)
+        y = SubMConv(self.features, 3, use_bias=True, kernel_init=conv_init, name="conv")(
+            x, neighbors)
         y = y.replace(features=nn.relu(self.norm(name="bn")(y.features, y.mask, train=train)))
         out = nn.Dense(self.width, kernel_init=conv_init,
                        bias_init=nn.initializers.constant(HEATMAP_BIAS) if self.heatmap
@@ -100,6 +102,7 @@ class Heads(nn.Module):
     norm: NormFactory = MaskedBatchNorm
 
     @nn.compact
-    def __call__(self, x: SparseVoxels, neighbors: jax.Array, *, train: bool) -> dict[str, jax.Array]:
+    def __call__(self, x: SparseVoxels, neighbors: jax.Array, *, train: bool
+                 ) -> dict[str, jax.Array]:
         return {name: Head(width, self.features, heatmap=name == "hm", norm=self.norm, name=name)(
             x, neighbors, train=train) for name, width in HEAD_WIDTHS.items()}

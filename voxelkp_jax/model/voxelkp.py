@@ -4,9 +4,9 @@
     predictions = model.apply(variables, voxels)        # eval: running batch statistics
     predictions, updates = model.apply(variables, voxels, train=True, mutable=("batch_stats",))
 
-Every ablation of the paper is a config switch (`build_model(config.model)`): spatial BEV / VoxelNeXt
-collapse / naive 3D, SSK or plain residual blocks, box / stratified / no attention, hybrid branch on or
-off, channel compensation on or off.
+Every ablation of the paper is a config switch (`build_model(config.model)`): spatial BEV /
+VoxelNeXt collapse / naive 3D, SSK or plain residual blocks, box / stratified / no attention, hybrid
+branch on or off, channel compensation on or off.
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ from voxelkp_jax.sparse import SparseVoxels
 BLOCK_LAYOUTS = {
     # The released code (SPEC section 4): SSK everywhere, attention alternating in conv5 and conv6.
     "released": ("ssk,ssk", "ssk,ssk", "ssk,attn,ssk,attn", "ssk,attn,ssk,attn"),
-    # The paper's text: SSK in the first two stages, attention (with residual blocks) in the last two.
+    # The paper's text: SSK in the first two stages, attention (with residual blocks) in the last
+    # two.
     "paper": ("ssk,ssk", "ssk,ssk", "res,attn,res,attn", "res,attn,res,attn"),
 }
 ATTENTION_KINDS = ("none", "box", "stratified")
@@ -150,7 +151,8 @@ def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
     keys, cap_keys = set(config.keys()), set(config.capacities.keys())
     if keys != MODEL_KEYS or cap_keys != CAPACITY_KEYS:
         raise ValueError(f"config.model has unknown keys {sorted(keys - MODEL_KEYS)} / capacities "
-                         f"{sorted(cap_keys - CAPACITY_KEYS)}, missing {sorted(MODEL_KEYS - keys)} / "
+                         f"{sorted(cap_keys - CAPACITY_KEYS)}, missing "
+                         f"{sorted(MODEL_KEYS - keys)} / "
                          f"{sorted(CAPACITY_KEYS - cap_keys)}")
     if config.bev not in BEV_MODES:
         raise ValueError(f"model.bev must be one of {BEV_MODES}, got {config.bev!r}")

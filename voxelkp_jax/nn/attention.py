@@ -1,8 +1,8 @@
 """Box self-attention and stratified attention inside a pre-norm transformer block (SPEC section 4).
 
-Attention runs on the packed layout of a partition (`voxelkp_jax.sparse.partition`): each box's voxels
-sit in one row of a [num_boxes, box_volume] table, so the softmax over a box's variable-size voxel set is
-a masked softmax over that row. No positional encoding, as in the released code.
+Attention runs on the packed layout of a partition (`voxelkp_jax.sparse.partition`): each box's
+voxels sit in one row of a [num_boxes, box_volume] table, so the softmax over a box's variable-size
+voxel set is a masked softmax over that row. No positional encoding, as in the released code.
 """
 
 from __future__ import annotations
@@ -93,13 +93,15 @@ class StratifiedSelfAttention(nn.Module):
 
 
 class AttentionBlock(nn.Module):
-    """Pre-norm transformer block: x + Attn(LN(x)), then x + MLP(LN(x)), MLP = Linear, GELU, Linear."""
+    """Pre-norm transformer block: x + Attn(LN(x)), then x + MLP(LN(x)), MLP = Linear, GELU,
+    Linear."""
 
     num_heads: int = 4
     stratified: bool = False
 
     @nn.compact
-    def __call__(self, x: SparseVoxels, partition: BoxPartition | StratifiedPartition) -> SparseVoxels:
+    def __call__(self, x: SparseVoxels, partition: BoxPartition | StratifiedPartition
+                 ) -> SparseVoxels:
         """x: [cap, C] -> [cap, C]; partition: the stage's shared box (or stratified) partition."""
         channels = x.num_channels
         attention = (StratifiedSelfAttention if self.stratified else BoxSelfAttention)(

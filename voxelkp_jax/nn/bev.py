@@ -1,9 +1,9 @@
-"""From the 3D backbone to the 2D head grid (SPEC section 4): spatially aware multi-scale BEV fusion,
-the VoxelNeXt collapse, and the naive-3D ablation that skips the projection.
+"""From the 3D backbone to the 2D head grid (SPEC section 4): spatially aware multi-scale BEV
+fusion, the VoxelNeXt collapse, and the naive-3D ablation that skips the projection.
 
-Scale r (r = 0, 1, 2 for conv4, conv5, conv6) moves a voxel's (y, x) to (y * 2^r + o_r, x * 2^r + o_r)
-on the finest input's grid, with o_r = r in the spatially aware fusion (so scales never share a cell
-they would otherwise overwrite) and o_r = 0 in VoxelNeXt.
+Scale r (r = 0, 1, 2 for conv4, conv5, conv6) moves a voxel's (y, x) to (y * 2^r + o_r, x * 2^r +
+o_r) on the finest input's grid, with o_r = r in the spatially aware fusion (so scales never share a
+cell they would otherwise overwrite) and o_r = 0 in VoxelNeXt.
 """
 
 from __future__ import annotations
@@ -59,7 +59,8 @@ class BEVFusion(nn.Module):
     norm: NormFactory = MaskedBatchNorm
 
     @nn.compact
-    def __call__(self, xs: Sequence[SparseVoxels], *, train: bool) -> tuple[SparseVoxels, jax.Array]:
+    def __call__(self, xs: Sequence[SparseVoxels], *, train: bool
+                 ) -> tuple[SparseVoxels, jax.Array]:
         if self.mode not in BEV_MODES:
             raise ValueError(f"unknown BEV mode {self.mode!r}; expected one of {BEV_MODES}")
         if len(self.height_weights) != len(xs):
@@ -82,8 +83,9 @@ class BEVFusion(nn.Module):
 def _fuse_3d(xs: Sequence[SparseVoxels], scales: Sequence[int], out_capacity: int
              ) -> tuple[SparseVoxels, jax.Array]:
     """Aligns every scale onto the finest 3D grid, (z, y, x) -> (z, y, x) * 2^r + r, and sums rows
-    sharing a site. The sum over coinciding sites is `bev_collapse` on a grid whose y axis enumerates
-    (z, y): folding z into y keeps the sites distinct, and the sorted (b, z*Y + y, x) rows unfold to
+    sharing a site. The sum over coinciding sites is `bev_collapse` on a grid whose y axis
+    enumerates (z, y): folding z into y keeps the sites distinct, and the sorted (b, z*Y + y, x)
+    rows unfold to
     sorted (b, z, y, x)."""
     depth, height, width = xs[0].spatial_shape
     folded = []

@@ -25,7 +25,8 @@ class SubMBN(nn.Module):
     norm: NormFactory = MaskedBatchNorm
 
     @nn.compact
-    def __call__(self, x: SparseVoxels, neighbors: jax.Array | None, *, train: bool) -> SparseVoxels:
+    def __call__(self, x: SparseVoxels, neighbors: jax.Array | None, *, train: bool
+                 ) -> SparseVoxels:
         y = SubMConv(self.features, self.kernel_size, name="conv")(x, neighbors)
         out = self.norm(name="bn")(y.features, y.mask, train=train)
         return y.replace(features=nn.relu(out) if self.relu else out)

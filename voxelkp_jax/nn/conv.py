@@ -53,7 +53,8 @@ class SparseConv(nn.Module):
     def __call__(self, x: SparseVoxels) -> tuple[SparseVoxels, jax.Array]:
         shape = (*kernel_shape(self.kernel_size, x.num_dims), x.num_channels, self.features)
         weight = self.param("kernel", nn.initializers.lecun_normal(), shape)
-        bias = self.param("bias", nn.initializers.zeros, (self.features,)) if self.use_bias else None
+        bias = (self.param("bias", nn.initializers.zeros, (self.features,)) if self.use_bias
+                else None)
         return sparse.sparse_conv(x, weight, stride=self.strides, padding=self.padding,
                                   out_capacity=self.out_capacity, bias=bias)
 

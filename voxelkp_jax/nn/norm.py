@@ -6,7 +6,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-# PyTorch momentum 0.01 (OpenPCDet backbones) is Flax momentum 0.99; eps as in the released backbone.
+# PyTorch momentum 0.01 (OpenPCDet backbones) is Flax momentum 0.99; eps as in the released
+# backbone.
 BN_MOMENTUM = 0.99
 BN_EPSILON = 1e-3
 
@@ -16,8 +17,8 @@ class MaskedBatchNorm(nn.Module):
 
     With `axis_name` the statistics are averaged across that mapped axis (pmap / shard_map devices);
     Flax averages the per-device masked moments with equal weight, so devices holding very different
-    numbers of valid rows are not weighted by their counts. Under plain `jit` sharding no axis name is
-    needed: the masked mean over the global array is exact.
+    numbers of valid rows are not weighted by their counts. Under plain `jit` sharding no axis name
+    is needed: the masked mean over the global array is exact.
     """
 
     momentum: float = BN_MOMENTUM
@@ -27,8 +28,8 @@ class MaskedBatchNorm(nn.Module):
     @nn.compact
     def __call__(self, features: jax.Array, mask: jax.Array, *, train: bool) -> jax.Array:
         """features: [n, C]; mask: [n] bool -> [n, C], zero where mask is False."""
-        # With no valid row the masked mean would be 0/0; counting padding row 0 (features 0) instead
-        # keeps the statistics finite and leaves every valid output untouched.
+        # With no valid row the masked mean would be 0/0; counting padding row 0 (features 0)
+        # instead keeps the statistics finite and leaves every valid output untouched.
         mask = jnp.asarray(mask)
         stats_mask = mask.at[0].set(mask[0] | ~jnp.any(mask))
         out = nn.BatchNorm(use_running_average=not train, momentum=self.momentum,

@@ -1,5 +1,7 @@
-"""A backbone stage: optional strided downsampling, then blocks sharing one set of neighbour tables and
-one box partition, with the hybrid MLP branch around the blocks (the downsampling conv stays outside)."""
+"""A backbone stage: optional strided downsampling, then blocks sharing one set of neighbour tables
+and
+one box partition, with the hybrid MLP branch around the blocks (the downsampling conv stays
+outside)."""
 
 from __future__ import annotations
 
@@ -57,7 +59,8 @@ class Stage(nn.Module):
                  ) -> tuple[SparseVoxels, jax.Array]:
         """x: [cap_in, C_in] -> ([out_capacity, features], overflow int32 of the downsampling).
 
-        neighbors3: the 3x3x3 table of `x`, if the caller already has it (stages without downsampling).
+        neighbors3: the 3x3x3 table of `x`, if the caller already has it (stages without
+        downsampling).
         """
         unknown = set(self.blocks) - set(BLOCK_KINDS)
         if unknown:
@@ -91,7 +94,8 @@ class Stage(nn.Module):
         y, _ = scanned(unit, train, self.squeeze_ratio, self.num_heads, self.norm, name="blocks")(
             x, (neighbors3, neighbors5, boxes, strata))
         if self.hybrid:
-            branch = PerVoxelMLP(self.hybrid_layers, norm=self.norm, name="mlp_branch")(x, train=train)
+            branch = PerVoxelMLP(self.hybrid_layers, norm=self.norm, name="mlp_branch")(
+                x, train=train)
             y = y.replace(features=jnp.where(y.mask[:, None], y.features + branch.features, 0))
         self.sow("intermediates", "output", y)
         return y, overflow

@@ -1,14 +1,16 @@
 """Box partitions of a sparse voxel set, for attention inside non-overlapping boxes.
 
-A box is a block of `box_size` voxels of the stage's grid; box index = coordinate // box_size per axis,
-together with the batch index, so boxes never span two samples. The partition packs the voxels of each
-non-empty box into one row of a `[num_boxes, box_volume]` table, a voxel at its cell inside the box. Box
-attention then runs as dense masked attention over each table row, which is exactly a softmax over the
-variable-size set of that box's voxels (a segment softmax), without a pair list whose length depends on
-the data. The table depends only on the voxel set, not on row order, and is computed once per stage.
+A box is a block of `box_size` voxels of the stage's grid; box index = coordinate // box_size per
+axis, together with the batch index, so boxes never span two samples. The partition packs the voxels
+of each non-empty box into one row of a `[num_boxes, box_volume]` table, a voxel at its cell inside
+the box. Box attention then runs as dense masked attention over each table row, which is exactly a
+softmax over the variable-size set of that box's voxels (a segment softmax), without a pair list
+whose length depends on the data. The table depends only on the voxel set, not on row order, and is
+computed once per stage.
 
 Both bounds are static and exact, so nothing can overflow: a stage has at most
-min(capacity, number of boxes in the grid) non-empty boxes, and a box holds at most `box_volume` voxels.
+min(capacity, number of boxes in the grid) non-empty boxes, and a box holds at most `box_volume`
+voxels.
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ class BoxPartition:
       box_ids: [cap] int32, compact box id in [0, num_boxes) of each valid row (the segment id);
         `num_boxes` on padding rows. Ids follow the (b, z, y, x) order of the boxes.
       cells: [cap] int32, the row's cell inside its box, in [0, box_volume) (0 on padding rows).
-      table: [num_boxes, box_volume] int32, the row held by each cell of each box; `cap` where the cell is
-        empty (and for every cell of unused box slots).
+      table: [num_boxes, box_volume] int32, the row held by each cell of each box; `cap` where the
+        cell is empty (and for every cell of unused box slots).
       box_shape: static box extent per axis after clipping to the grid.
     """
 
@@ -51,11 +53,13 @@ class BoxPartition:
         return self.table.shape[1]
 
     def gather(self, values: jax.Array) -> jax.Array:
-        """Packs per-row values [cap, ...] into [num_boxes, box_volume, ...], zero in empty cells."""
+        """Packs per-row values [cap, ...] into [num_boxes, box_volume, ...], zero in empty
+        cells."""
         return jnp.take(values, self.table, axis=0, mode="fill", fill_value=0)
 
     def scatter(self, packed: jax.Array) -> jax.Array:
-        """Reads packed values [num_boxes, box_volume, ...] back to rows [cap, ...], zero on padding."""
+        """Reads packed values [num_boxes, box_volume, ...] back to rows [cap, ...], zero on
+        padding."""
         return packed.at[self.box_ids, self.cells].get(mode="fill", fill_value=0)
 
 
@@ -69,10 +73,12 @@ class StratifiedPartition:
 
     Attributes:
       boxes: the dense partition (each voxel's own box).
-      pooled_ids: [cap] int32, id in [0, num_pooled) of the `pool_stride`-sized cell holding each valid
+      pooled_ids: [cap] int32, id in [0, num_pooled) of the `pool_stride`-sized cell holding each
+      valid
         row; `num_pooled` on padding rows. Pooled features are means over these cells.
       pooled_windows: a BoxPartition of the pooled cells (as rows) by window.
-      window_of_box: [num_boxes] int32, the window containing each dense box (windows are whole multiples
+      window_of_box: [num_boxes] int32, the window containing each dense box (windows are whole
+      multiples
         of boxes, so a box lies in exactly one); `pooled_windows.num_boxes` for unused box slots.
     """
 
@@ -155,14 +161,16 @@ def stratified_partition(coords: jax.Array, mask: jax.Array, *, spatial_shape: S
     capacity = coords.shape[0]
     pooled_shape = tuple(math.ceil(s / pool_stride) for s in spatial_shape)
     pooled_coords = jnp.concatenate([coords[:, :1], coords[:, 1:] // pool_stride], axis=1)
-    hi, lo = keys.pack_keys(pooled_coords[:, 0], pooled_coords[:, 1:], mask, pooled_shape, batch_size)
+    hi, lo = keys.pack_keys(pooled_coords[:, 0], pooled_coords[:, 1:], mask, pooled_shape,
+                            batch_size)
     sorted_hi, sorted_lo, order = keys.sort_by_keys(hi, lo)
     sorted_ids, _, _ = keys.unique_slots(sorted_hi, sorted_lo, capacity)
     pooled_ids = jnp.zeros(capacity, jnp.int32).at[order].set(sorted_ids)
 
     cell_coords = jnp.zeros_like(coords).at[pooled_ids].set(pooled_coords, mode="drop")
     cell_mask = jnp.zeros(capacity, bool).at[pooled_ids].set(True, mode="drop")
-    # A window at least as wide as the grid is clipped to the whole pooled grid, so boxes still nest.
+    # A window at least as wide as the grid is clipped to the whole pooled grid, so boxes still
+    # nest.
     pooled_windows = box_partition(
         cell_coords, cell_mask, spatial_shape=pooled_shape, batch_size=batch_size,
         box_size=tuple(w // pool_stride for w in window_size))
