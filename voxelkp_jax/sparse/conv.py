@@ -40,7 +40,9 @@ def subm_conv(x: SparseVoxels, weight: jax.Array, bias: jax.Array | None = None,
       weight: [*kernel, C_in, C_out], odd kernel.
       bias: optional [C_out].
       dilation: int or per-axis.
-      neighbors: optional [cap, K] `neighbor_table(x, kernel, dilation)`, shared within a stage.
+      neighbors: optional [cap, K] `neighbor_table(x, kernel, dilation)`, shared within a stage;
+        inside one jit, convs given the same table also share the pair schedule derived from it
+        (XLA merges the identical computations).
     Returns:
       voxels with features [cap, C_out], coordinates and mask of `x`.
     """
