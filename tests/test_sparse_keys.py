@@ -31,15 +31,21 @@ def test_sort_keys_orders_rows_by_batch_then_axes(shape, batch_size):
     np.testing.assert_array_equal(by_order[1], sorted_lo)
 
 
-def test_lower_bound_counts_smaller_keys():
-    _, _, hi, lo = _random_keys(1, 300, (4, 5, 6), 2)
+def test_lower_bound_finds_the_first_key_not_below_the_query_within_its_row():
+    shape, batch_size = (4, 5, 6), 2
+    stored, valid, _, _ = _random_keys(1, 300, shape, batch_size)
+    stored = jnp.asarray(np.unique(stored[valid], axis=0))      # voxel keys are unique
+    hi, lo = keys.pack_keys(stored[:, 0], stored[:, 1:], jnp.ones(len(stored), bool), shape,
+                            batch_size)
     sorted_hi, sorted_lo, _ = keys.sort_by_keys(hi, lo)
-    _, _, query_hi, query_lo = _random_keys(2, 200, (4, 5, 6), 2)
-    got = keys.lower_bound(sorted_hi, sorted_lo, query_hi, query_lo)
+    coords, valid, query_hi, query_lo = _random_keys(2, 200, shape, batch_size)
+    row_start = keys.row_starts(sorted_hi, batch_size * 4 * 5)
+    got = keys.lower_bound(sorted_lo, row_start, jnp.where(valid, query_hi, 0),
+                           jnp.asarray(coords[:, -1]), max_row_length=6)
     pairs = list(zip(np.asarray(sorted_hi).tolist(), np.asarray(sorted_lo).tolist()))
     want = [sum(p < (h, l) for p in pairs) for h, l in zip(np.asarray(query_hi).tolist(),
-                                                           np.asarray(query_lo).tolist())]
-    np.testing.assert_array_equal(got, want)
+                                                           coords[:, -1].tolist())]
+    np.testing.assert_array_equal(np.asarray(got)[valid], np.asarray(want)[valid])
 
 
 def test_grids_too_large_for_int32_keys_are_rejected():

@@ -78,20 +78,38 @@ def unpack_hi(hi: jax.Array, spatial_shape: Sequence[int]) -> jax.Array:
     return jnp.stack([hi, *reversed(columns)], axis=-1)
 
 
-def lower_bound(sorted_hi: jax.Array, sorted_lo: jax.Array, hi: jax.Array, lo: jax.Array
-                ) -> jax.Array:
-    """Number of sorted keys [n] strictly less than each query (hi, lo) [...]; int32 in [0, n]."""
-    n = sorted_hi.shape[0]
-    levels = max(n.bit_length(), 1)
+def row_starts(sorted_hi: jax.Array, num_rows: int) -> jax.Array:
+    """[num_rows + 1] int32: position of the first sorted key with hi >= h, for every h.
+
+    Keys sharing `hi` (one x-row of one sample) are contiguous once sorted, so this directory turns
+    a search over all keys into a search within one row. It is dense over (b, z, y) only: 92k
+    entries per sample on the Waymo grid.
+    """
+    counts = jnp.zeros((num_rows,), jnp.int32).at[sorted_hi].add(1, mode="drop")
+    return jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(counts, dtype=jnp.int32)])
+
+
+def lower_bound(sorted_lo: jax.Array, row_start: jax.Array, hi: jax.Array, lo: jax.Array,
+                max_row_length: int) -> jax.Array:
+    """Position of the first sorted key >= (hi, lo), searching only row `hi`.
+
+    Args:
+      sorted_lo: [n] int32 low keys in sorted order.
+      row_start: [num_rows + 1] from `row_starts`.
+      hi: [...] int32 valid high keys (< num_rows); lo: int32, broadcastable to `hi`.
+      max_row_length: static bound on the keys per row (the grid's last extent).
+    Returns:
+      [...] int32 in [row_start[hi], row_start[hi + 1]].
+    """
+    begin, end = row_start[hi], row_start[hi + 1]
+    levels = max(int(max_row_length).bit_length(), 1)
 
     def halve(level, pos):
         candidate = pos + (1 << (levels - 1 - level))
-        probe = jnp.minimum(candidate, n) - 1
-        probe_hi, probe_lo = sorted_hi[probe], sorted_lo[probe]
-        less = (probe_hi < hi) | ((probe_hi == hi) & (probe_lo < lo))
-        return jnp.where((candidate <= n) & less, candidate, pos)
+        less = sorted_lo[jnp.minimum(candidate, end) - 1] < lo
+        return jnp.where((candidate <= end) & less, candidate, pos)
 
-    return lax.fori_loop(0, levels, halve, jnp.zeros(hi.shape, jnp.int32))
+    return lax.fori_loop(0, levels, halve, begin)
 
 
 def unique_slots(sorted_hi: jax.Array, sorted_lo: jax.Array, capacity: int

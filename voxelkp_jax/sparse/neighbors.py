@@ -1,11 +1,12 @@
 """Kernel maps: for every output site and kernel tap, the input row it reads (no dense grid).
 
-The input's keys are sorted once. For each output site and each tap of the leading axes (z, y) one
-binary search finds the first input row at or after the window's start on the last axis (x); the
-kernel's x-window then spans at most `(k - 1) * d + 1` consecutive sorted rows, which are read and
-matched to taps. So a 3x3x3 table costs 9 searches per site, not 27, and a 1504 x 1504 x 61 grid
-costs no more than a small one. Taps are numbered row-major over the kernel axes (last fastest),
-matching `weight.reshape(K, C_in, C_out)`.
+The input's keys are sorted once, with a directory of where each (b, z, y) row of keys starts. For
+each output site and each tap of the leading axes (z, y), one binary search within that row finds
+the first input at or after the window's start on the last axis (x); the kernel's x-window then
+spans at most `(k - 1) * d + 1` consecutive sorted rows, which are read and matched to taps. So a
+3x3x3 table costs 9 short searches per site, not 27, and memory stays O(voxels + B * Z * Y): the
+1504 x 1504 x 61 grid needs 92k directory entries per sample. Taps are numbered row-major over the
+kernel axes (last fastest), matching `weight.reshape(K, C_in, C_out)`.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from voxelkp_jax.sparse.keys import (lower_bound, pack_hi, pack_keys, sort_by_keys, sort_keys,
-                                     unique_slots, unpack_hi)
+from voxelkp_jax.sparse.keys import (lower_bound, pack_hi, pack_keys, row_starts, sort_by_keys,
+                                     sort_keys, unique_slots, unpack_hi)
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
 
@@ -58,8 +59,10 @@ def kernel_map(x: SparseVoxels, out_coords: jax.Array, out_mask: jax.Array, *,
     batch = jnp.broadcast_to(out_coords[:, None, 0], inside.shape)
     query_hi = pack_hi(batch, lead, inside, x.spatial_shape, x.batch_size)          # [M, P]
     window_start = out_coords[:, -1] * stride[-1] - padding[-1]                      # [M]
-    first = lower_bound(sorted_hi, sorted_lo, query_hi,
-                        jnp.clip(window_start, 0, x.spatial_shape[-1] - 1)[:, None])
+    num_rows = x.batch_size * int(np.prod(x.spatial_shape[:-1]))
+    first = lower_bound(sorted_lo, row_starts(sorted_hi, num_rows), jnp.where(inside, query_hi, 0),
+                        jnp.clip(window_start, 0, x.spatial_shape[-1] - 1)[:, None],
+                        max_row_length=min(x.spatial_shape[-1], cap))
 
     width = (kernel[-1] - 1) * dilation[-1] + 1
     window = jnp.minimum(first[..., None] + np.arange(width), cap - 1)              # [M, P, W]
