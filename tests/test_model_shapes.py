@@ -116,10 +116,11 @@ def test_bev_height_encoding_neck_and_heads():
     assert kernel(params, "neck", "subm") == (3, 3, 384, 384)
     assert params["neck"]["subm"]["bias"].shape == (384,)
     assert predictions.spatial_shape == (188, 188)             # output stride 8 of 1504
+    # The eight heads' 3x3 convs are one fused conv, 384 output channels per head.
+    assert kernel(params, "heads", "conv") == (3, 3, 384, 384 * len(HEAD_WIDTHS))
+    assert params["heads"]["conv"]["bias"].shape == (384 * len(HEAD_WIDTHS),)
     for name, width in HEAD_WIDTHS.items():
-        assert kernel(params, "heads", name, "conv") == (3, 3, 384, 384)
-        assert params["heads"][name]["conv"]["bias"].shape == (384,)
-        assert kernel(params, "heads", name, "out") == (384, width)
+        assert kernel(params, "heads", name) == (384, width)
         assert predictions.heads[name].shape[1] == width
     assert {k: v for k, v in HEAD_WIDTHS.items()} == {
         "hm": 1, "dim": 3, "rot": 2, "iou": 1, "loc_x": 15, "loc_y": 15, "loc_z": 15, "vis": 14}

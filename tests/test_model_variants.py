@@ -104,13 +104,13 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
 def test_heads_start_from_the_released_initialisation():
     model = build_model(tiny_config())
     params = jax.jit(model.init)(jax.random.key(0), clustered_voxels(0, 50))["params"]
-    heads = params["heads"]
-    assert np.all(np.asarray(heads["hm"]["out"]["bias"]) == np.float32(-2.19))
-    for name in HEAD_WIDTHS:
-        if name != "hm":
-            assert np.all(np.asarray(heads[name]["out"]["bias"]) == 0)
-            assert np.all(np.asarray(heads[name]["conv"]["bias"]) == 0)
-    # Kaiming normal: std sqrt(2 / fan_in) over the 3x3 conv's 9 * 12 inputs.
-    stacked = np.concatenate([np.asarray(heads[n]["conv"]["kernel"]).ravel()
-                              for n in HEAD_WIDTHS if n != "hm"])
-    np.testing.assert_allclose(stacked.std(), np.sqrt(2 / (9 * 12)), rtol=0.1)
+    heads, names = params["heads"], list(HEAD_WIDTHS)
+    assert np.all(np.asarray(heads["hm"]["bias"]) == np.float32(-2.19))
+    for name in names[1:]:
+        assert np.all(np.asarray(heads[name]["bias"]) == 0)
+    # The fused 3x3 conv: head i owns output channels [8 i, 8 (i + 1)); all but the heatmap start
+    # Kaiming normal (std sqrt(2 / fan_in), fan_in = 9 * 12 inputs) with zero bias.
+    conv, bias = np.asarray(heads["conv"]["kernel"]), np.asarray(heads["conv"]["bias"])
+    assert names[0] == "hm" and conv.shape == (3, 3, 12, 8 * len(names))
+    np.testing.assert_allclose(conv[..., 8:].std(), np.sqrt(2 / (9 * 12)), rtol=0.1)
+    assert np.all(bias == 0)

@@ -7,7 +7,7 @@ from experiments.configs import default
 def get_config():
     config = default.get_config()
     config.data.point_range = (-25.6, -25.6, -2.0, 25.6, 25.6, 4.0)  # sparse shape (61, 512, 512)
-    config.data.max_voxels = 30_000
+    config.data.max_voxels = 48_000  # the procedural frame holds 40k voxels in this range
     model = config.model
     model.stem_channels = 16
     model.conv2_channels = 16
@@ -15,6 +15,8 @@ def get_config():
     model.compensated_channels = 96
     model.neck_channels = 96
     model.head_channels = 64
-    model.capacities = dict(conv2=30_000, conv3=16_000, conv4=6_000, conv5=2_000, conv6=600,
-                            bev=8_000, neck=12_000)
+    # Active rows on a procedural frame: conv2 73k, conv3 36k, conv4 7.8k, conv5 1.8k, conv6 380,
+    # neck 3k; about 25 % headroom.
+    model.capacities = dict(conv2=90_000, conv3=45_000, conv4=10_000, conv5=2_500, conv6=600,
+                            bev=3_500, neck=4_500)
     return config

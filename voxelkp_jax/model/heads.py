@@ -1,4 +1,4 @@
-"""The 2D neck and the seven prediction heads (SPEC section 4), and the model's output pytree."""
+"""The 2D neck and the prediction heads (SPEC section 4), and the model's output pytree."""
 
 from __future__ import annotations
 
@@ -6,11 +6,12 @@ import dataclasses
 
 import flax.linen as nn
 import jax
+import jax.numpy as jnp
 
 from voxelkp_jax import sparse
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.nn.blocks import NormFactory
-from voxelkp_jax.nn.conv import SparseConv, SubMConv, kaiming_normal, map_rows
+from voxelkp_jax.nn.conv import Initializer, SparseConv, SubMConv, kaiming_normal, map_rows
 from voxelkp_jax.nn.norm import MaskedBatchNorm
 from voxelkp_jax.sparse import SparseVoxels
 
@@ -72,31 +73,28 @@ class Neck(nn.Module):
         return y, overflow, neighbors
 
 
-class Head(nn.Module):
-    """SubM k3 (with bias), BN, ReLU, then a 1x1 conv (a per-row Linear) to `width` outputs."""
-
-    width: int
-    features: int
-    heatmap: bool = False
-    norm: NormFactory = MaskedBatchNorm
-
-    @nn.compact
-    def __call__(self, x: SparseVoxels, neighbors: jax.Array, *, train: bool) -> jax.Array:
-        """x: [cap, C] -> [cap, width]."""
-        # The released heads: heatmap keeps the default init with bias -2.19; the others are Kaiming
-        # normal with zero bias in both layers.
-        conv_init = nn.initializers.lecun_normal() if self.heatmap else kaiming_normal
-        y = SubMConv(self.features, 3, use_bias=True, kernel_init=conv_init, name="conv")(
-            x, neighbors)
-        y = y.replace(features=nn.relu(self.norm(name="bn")(y.features, y.mask, train=train)))
-        out = nn.Dense(self.width, kernel_init=conv_init,
-                       bias_init=nn.initializers.constant(HEATMAP_BIAS) if self.heatmap
-                       else nn.initializers.zeros, name="out")
-        return map_rows(y, out).features
+def fused_head_init(names: tuple[str, ...]) -> Initializer:
+    """Kernel init of the heads' fused 3x3 conv [..., C, len(names) * C]: each head's slice as the
+    released code initialises it (heatmap: default init; the others: Kaiming normal)."""
+    def init(key, shape, dtype=jnp.float32):
+        slice_shape = (*shape[:-1], shape[-1] // len(names))
+        keys = jax.random.split(key, len(names))
+        return jnp.concatenate(
+            [(nn.initializers.lecun_normal() if name == "hm" else kaiming_normal)(
+                k, slice_shape, dtype) for name, k in zip(names, keys)], axis=-1)
+    return init
 
 
 class Heads(nn.Module):
-    """The seven heads of HEAD_WIDTHS on a shared neighbour table; returns {name: [cap, width]}."""
+    """The heads of HEAD_WIDTHS, each SubM k3 (with bias), BN, ReLU, then a 1x1 conv (a per-row
+    Linear) to its outputs; returns {name: [cap, width]}.
+
+    The heads' 3x3 convs run as one conv whose output channels are the heads' channels side by side
+    (`conv`, [3, 3, C, 8 * C]): one gather and one compiled conv instead of eight, and since batch
+    norm is per channel, one BN over the concatenation is each head's own BN. Head i owns output
+    channels [i * C, (i + 1) * C) in HEAD_WIDTHS order. Initialisation as released: the heatmap
+    output's bias is -2.19; the other heads are Kaiming normal with zero bias in both layers.
+    """
 
     features: int
     norm: NormFactory = MaskedBatchNorm
@@ -104,5 +102,17 @@ class Heads(nn.Module):
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors: jax.Array, *, train: bool
                  ) -> dict[str, jax.Array]:
-        return {name: Head(width, self.features, heatmap=name == "hm", norm=self.norm, name=name)(
-            x, neighbors, train=train) for name, width in HEAD_WIDTHS.items()}
+        names = tuple(HEAD_WIDTHS)
+        y = SubMConv(self.features * len(names), 3, use_bias=True,
+                     kernel_init=fused_head_init(names), name="conv")(x, neighbors)
+        y = y.replace(features=nn.relu(self.norm(name="bn")(y.features, y.mask, train=train)))
+        outputs = {}
+        for i, name in enumerate(names):
+            own = y.replace(features=y.features[:, i * self.features:(i + 1) * self.features])
+            out = nn.Dense(HEAD_WIDTHS[name],
+                           kernel_init=nn.initializers.lecun_normal() if name == "hm"
+                           else kaiming_normal,
+                           bias_init=nn.initializers.constant(HEATMAP_BIAS) if name == "hm"
+                           else nn.initializers.zeros, name=name)
+            outputs[name] = map_rows(own, out).features
+        return outputs
