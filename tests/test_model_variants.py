@@ -11,10 +11,12 @@ from voxelkp_jax.model.heads import HEAD_WIDTHS
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.sparse import SparseVoxels
 
-SHAPE = (17, 64, 64)   # conv2..conv6: 9x32x32, 5x16x16, 3x8x8, 2x4x4, 1x2x2; head grid 8x8
+# conv2..conv6: 15x32x32, 8x16x16, 4x8x8, 2x4x4, 1x2x2 (head grid 8x8). The z extents halve
+# evenly as on Waymo (61, 31, 16, 8, 4, 2), so the naive-3D alignment (2z + 1, 4z + 2) fits.
+SHAPE = (29, 64, 64)
 CAPACITY = 300
 
-# The rows of SPEC section 10 (and the layouts of section 4), as overrides of the full model.
+# The rows of SPEC section 10, as overrides of the full model.
 VARIANTS = {
     "voxelnext_baseline": dict(ssk=False, attention="none", hybrid=False, bev="voxelnext"),
     "spatial_bev": dict(ssk=False, attention="none", hybrid=False),
@@ -22,7 +24,9 @@ VARIANTS = {
     "spatial_bev_ssk_box": dict(hybrid=False),
     "full": dict(),
     "no_channel_compensation": dict(channel_compensation=False),
-    "naive3d": dict(bev="naive3d"),
+    # Staying 3D keeps every conv4..conv6 voxel (and the neck dilates in 3D): larger capacities.
+    "naive3d": dict(bev="naive3d", capacities=dict(conv2=700, conv3=500, conv4=200, conv5=100,
+                                                   conv6=50, bev=400, neck=800)),
     "no_attention": dict(attention="none"),
     "stratified_attention": dict(attention="stratified", stratified_window=(4, 4, 4)),
 }
@@ -61,18 +65,28 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
     model = build_model(tiny_config(**VARIANTS[variant]))
     first, second = clustered_voxels(0, 110), clustered_voxels(1, 70)
     # Random parameters instead of compiling `init` a second time (the initialisation has its own
-    # test); batch statistics start as Flax's do.
+    # test). Batch-norm scales stay near 1 and shifts near 0 as Flax initialises them: a random
+    # negative shift with a small scale would switch off the ReLU after the SK squeeze, whose batch
+    # norm sees only two samples.
     shapes = jax.eval_shape(model.init, jax.random.key(0), first)
-    leaves, treedef = jax.tree.flatten(shapes["params"])
-    keys = jax.random.split(jax.random.key(0), len(leaves))
+    paths, treedef = jax.tree_util.tree_flatten_with_path(shapes["params"])
+    keys = jax.random.split(jax.random.key(0), len(paths))
+
+    def random_param(path, leaf, key):
+        noise = jax.random.normal(key, leaf.shape, leaf.dtype)
+        if "BatchNorm" in jax.tree_util.keystr(path):
+            return ("scale" in jax.tree_util.keystr(path)) + 0.1 * noise
+        return 0.3 * noise
+
     variables = {
-        "params": treedef.unflatten([0.3 * jax.random.normal(k, leaf.shape, leaf.dtype)
-                                     for k, leaf in zip(keys, leaves)]),
+        "params": treedef.unflatten([random_param(path, leaf, key)
+                                     for (path, leaf), key in zip(paths, keys)]),
         "batch_stats": jax.tree_util.tree_map_with_path(
             lambda path, leaf: jnp.full(leaf.shape, "var" in jax.tree_util.keystr(path),
                                         leaf.dtype),
             shapes["batch_stats"])}
-    probes = {name: jax.random.normal(jax.random.key(i), (150, width))
+    rows = model.capacities["neck"]
+    probes = {name: jax.random.normal(jax.random.key(i), (rows, width))
               for i, (name, width) in enumerate(sorted(HEAD_WIDTHS.items()))}
 
     @jax.jit
@@ -91,7 +105,7 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
     assert all(int(v) == 0 for v in predictions.overflow.values()), predictions.overflow
     assert int(predictions.mask.sum()) > 0
     for name, width in HEAD_WIDTHS.items():
-        assert predictions.heads[name].shape == (150, width)
+        assert predictions.heads[name].shape == (predictions.mask.shape[0], width)
     zero = [jax.tree_util.keystr(path) for path, g in jax.tree_util.tree_leaves_with_path(grads)
             if not np.any(np.asarray(g) != 0) or not np.all(np.isfinite(np.asarray(g)))]
     assert not zero, f"parameters without a (finite) gradient: {zero}"

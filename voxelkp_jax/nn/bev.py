@@ -49,6 +49,8 @@ class BEVFusion(nn.Module):
       features: channels of the height encoding (384 with channel compensation, else the input's).
       height_weights: per-scale factors of the spatial collapse (released code: 1, 2, 3).
       out_capacity: rows of the fused tensor.
+    Aligned sites fall inside the finest grid when each coarser extent is half the finer one (Waymo:
+    188, 94, 47 and, for naive3d, z 8, 4, 2); sites that do not are counted in the overflow.
     Returns from __call__: (fused SparseVoxels, 2D (b, y, x) or for naive3d 3D, overflow int32).
     """
 
