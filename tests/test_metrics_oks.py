@@ -9,14 +9,13 @@ import pytest
 from voxelkp_jax.keypoints import OKS_SCALES
 from voxelkp_jax.metrics import object_keypoint_similarity, oks_average_precision, oks_precisions
 
-FIXTURE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "waymo_oks_testdata.json"
+# A copy of the official fixture (shared/fixtures), kept in the repo so the test can never be skipped.
+FIXTURE = Path(__file__).resolve().parent / "fixtures" / "waymo_oks_testdata.json"
 COCO_SCALES = np.array([.26, .25, .25, .35, .35, .79, .79, .72, .72, .62, .62, 1.07, 1.07, .87, .87,
                         .89, .89]) / 5
 
 
 def _fixture_cases():
-    if not FIXTURE.is_file():
-        pytest.skip(f"{FIXTURE} not found (the official OKS fixture ships in ../shared/fixtures)")
     return json.loads(FIXTURE.read_text())
 
 
