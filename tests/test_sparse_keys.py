@@ -31,6 +31,20 @@ def test_sort_keys_orders_rows_by_batch_then_axes(shape, batch_size):
     np.testing.assert_array_equal(by_order[1], sorted_lo)
 
 
+@pytest.mark.parametrize("shape,batch_size", [((5, 6, 7), 3), ((61, 1504, 1504), 20)])
+def test_sort_rows_matches_sort_by_keys_and_its_order_points_at_the_source_rows(shape,
+                                                                                batch_size):
+    coords, valid, hi, lo = _random_keys(3, 500, shape, batch_size)
+    sorted_hi, sorted_lo, order = keys.sort_rows(hi, lo, shape, batch_size)
+    want_hi, want_lo, _ = keys.sort_by_keys(hi, lo)
+    np.testing.assert_array_equal(sorted_hi, want_hi)
+    np.testing.assert_array_equal(sorted_lo, want_lo)
+    n = int(valid.sum())
+    np.testing.assert_array_equal(np.asarray(hi)[order[:n]], sorted_hi[:n])
+    np.testing.assert_array_equal(np.asarray(lo)[order[:n]], sorted_lo[:n])
+    assert sorted(np.asarray(order).tolist()) == list(range(len(order)))
+
+
 def test_lower_bound_finds_the_first_key_not_below_the_query_within_its_row():
     shape, batch_size = (4, 5, 6), 2
     stored, valid, _, _ = _random_keys(1, 300, shape, batch_size)

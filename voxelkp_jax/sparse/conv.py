@@ -9,8 +9,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from voxelkp_jax.sparse.gather_matmul import gather_matmul
-from voxelkp_jax.sparse.neighbors import (as_tuple, kernel_map, neighbor_table, output_shape,
+from voxelkp_jax.sparse.gather_matmul import gather_matmul, symmetric_gather_matmul
+from voxelkp_jax.sparse.neighbors import (as_tuple, half_neighbor_table, kernel_map, output_shape,
                                           strided_output_sites)
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
@@ -41,18 +41,23 @@ def subm_conv(x: SparseVoxels, weight: jax.Array, bias: jax.Array | None = None,
       bias: optional [C_out].
       dilation: int or per-axis.
       neighbors: optional [cap, K] `neighbor_table(x, kernel, dilation)`, shared within a stage;
-        inside one jit, convs given the same table also share the pair schedule derived from it
-        (XLA merges the identical computations).
+        only its taps before the centre are read (the rest mirror them). Inside one jit, convs
+        given the same table also share the pair schedule derived from it (XLA merges the
+        identical computations) and the table's mirrored half is never built.
     Returns:
       voxels with features [cap, C_out], coordinates and mask of `x`.
     """
     kernel = _check_weight(x, weight)
+    if any(k % 2 == 0 for k in kernel):
+        raise ValueError(f"submanifold kernels must be odd, got {kernel}")
+    taps = math.prod(kernel)
     if neighbors is None:
-        neighbors = neighbor_table(x, kernel, dilation)
-    taps = neighbors.shape[-1]
-    chex.assert_shape(neighbors, (x.capacity, math.prod(kernel)))
-    out = gather_matmul(x.features, neighbors, weight.reshape(taps, *weight.shape[-2:]),
-                        identity_tap=taps // 2)
+        half = half_neighbor_table(x, kernel, dilation)
+    else:
+        chex.assert_shape(neighbors, (x.capacity, taps))
+        half = neighbors[:, :taps // 2]
+    out = symmetric_gather_matmul(x.features, x.mask, half,
+                                  weight.reshape(taps, *weight.shape[-2:]))
     return x.replace(features=_finish(out, bias, x.mask))
 
 

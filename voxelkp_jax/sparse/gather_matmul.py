@@ -8,8 +8,13 @@ over the chunks that exist (a data-dependent trip count, static shapes): gather 
 rows, multiply by that tap's weight, scatter-add into its output rows. Each tap can hold every row,
 so no pair can be lost. The backward pass is the same loop with the roles of input and output
 swapped, plus a per-chunk weight-gradient product, written as a custom VJP because loops with a
-data-dependent trip count are not reverse-differentiable. A tap known to map every valid row to
-itself (the centre of a submanifold kernel) is a plain matmul.
+data-dependent trip count are not reverse-differentiable.
+
+A submanifold kernel map is symmetric: tap K - 1 - r holds the pairs of tap r reversed and the
+centre tap maps every row to itself. So `symmetric_gather_matmul` schedules only the taps before
+the centre and uses each chunk of pairs (q, p) of tap r twice, `out[q] += x[p] @ W[r]` and
+`out[p] += x[q] @ W[K - 1 - r]`: half the compaction and half the loop steps; the centre is a
+plain matmul.
 """
 
 from __future__ import annotations
@@ -84,45 +89,61 @@ def _gather(rows: jax.Array, index: jax.Array) -> jax.Array:
     return rows.at[index].get(mode="fill", fill_value=0)
 
 
-def _forward(features, weight, schedule, taps, identity_tap, num_outputs, chunk):
+def _tap_weights(weight, taps, mirrored):
+    """Weights of the scheduled taps [T, C_in, C_out], and of their mirrored taps (or None)."""
+    index = np.array(taps)
+    return weight[index], weight[weight.shape[0] - 1 - index] if mirrored else None
+
+
+def _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk):
     out = jnp.zeros((num_outputs, weight.shape[-1]), jnp.result_type(features, weight))
-    if identity_tap is not None:
-        out = out + features @ weight[identity_tap]
-    tap_weights = weight[jnp.array(taps)]
+    if mirrored:
+        out = out + features @ weight[weight.shape[0] // 2]
+    tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
 
     def add_chunk(i, out):
         tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
-        return out.at[out_rows].add(_gather(features, in_rows) @ tap_weights[tap], mode="drop")
+        out = out.at[out_rows].add(_gather(features, in_rows) @ tap_weights[tap], mode="drop")
+        if mirrored:
+            out = out.at[in_rows].add(_gather(features, out_rows) @ mirror_weights[tap],
+                                      mode="drop")
+        return out
 
     return lax.fori_loop(0, schedule.num_chunks, add_chunk, out)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
-def _conv(features, weight, schedule, taps, identity_tap, num_outputs, chunk):
-    return _forward(features, weight, schedule, taps, identity_tap, num_outputs, chunk)
+def _conv(features, weight, schedule, taps, mirrored, num_outputs, chunk):
+    return _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk)
 
 
-def _conv_fwd(features, weight, schedule, taps, identity_tap, num_outputs, chunk):
-    out = _forward(features, weight, schedule, taps, identity_tap, num_outputs, chunk)
+def _conv_fwd(features, weight, schedule, taps, mirrored, num_outputs, chunk):
+    out = _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk)
     return out, (features, weight, schedule)
 
 
-def _conv_bwd(taps, identity_tap, num_outputs, chunk, residuals, grad_out):
+def _conv_bwd(taps, mirrored, num_outputs, chunk, residuals, grad_out):
     features, weight, schedule = residuals
     d_features = jnp.zeros_like(features)
     d_weight = jnp.zeros_like(weight)
-    if identity_tap is not None:
-        d_features = d_features + grad_out @ weight[identity_tap].T
-        d_weight = d_weight.at[identity_tap].set(features.T @ grad_out)
+    if mirrored:
+        centre = weight.shape[0] // 2
+        d_features = d_features + grad_out @ weight[centre].T
+        d_weight = d_weight.at[centre].set(features.T @ grad_out)
     tap_index = jnp.array(taps)
-    tap_weights = weight[tap_index]
+    mirror_index = weight.shape[0] - 1 - tap_index
+    tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
 
     def add_chunk(i, grads):
         d_features, d_weight = grads
         tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
-        g = _gather(grad_out, out_rows)
-        d_features = d_features.at[in_rows].add(g @ tap_weights[tap].T, mode="drop")
-        d_weight = d_weight.at[tap_index[tap]].add(_gather(features, in_rows).T @ g)
+        g_out, x_in = _gather(grad_out, out_rows), _gather(features, in_rows)
+        d_features = d_features.at[in_rows].add(g_out @ tap_weights[tap].T, mode="drop")
+        d_weight = d_weight.at[tap_index[tap]].add(x_in.T @ g_out)
+        if mirrored:
+            g_in, x_out = _gather(grad_out, in_rows), _gather(features, out_rows)
+            d_features = d_features.at[out_rows].add(g_in @ mirror_weights[tap].T, mode="drop")
+            d_weight = d_weight.at[mirror_index[tap]].add(x_out.T @ g_in)
         return d_features, d_weight
 
     d_features, d_weight = lax.fori_loop(0, schedule.num_chunks, add_chunk,
@@ -134,29 +155,50 @@ _conv.defvjp(_conv_fwd, _conv_bwd)
 
 
 def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
-                  identity_tap: int | None = None, chunk: int = DEFAULT_CHUNK) -> jax.Array:
+                  chunk: int = DEFAULT_CHUNK) -> jax.Array:
     """`out[q] = sum_r features[kmap[q, r]] @ weight[r]`, skipping `kmap[q, r] == N`.
 
     Args:
       features: [N, C_in].
       kmap: [M, K] int32 rows of `features`, N where there is none.
       weight: [K, C_in, C_out].
-      identity_tap: a tap with `kmap[q, tap]` = q or N for every q (requires M = N), done as a
-        matmul.
       chunk: pairs per chunk (static): larger chunks mean fewer loop steps but more padding per tap.
     Returns:
       [M, C_out]; differentiable w.r.t. features and weight.
     """
-    num_inputs, num_taps = features.shape[0], kmap.shape[1]
+    num_taps = kmap.shape[1]
     if weight.shape[0] != num_taps:
         raise ValueError(f"kernel map has {num_taps} taps, weight {weight.shape[0]}")
-    if identity_tap is not None:
-        if kmap.shape[0] != num_inputs:
-            raise ValueError("an identity tap needs as many output rows as input rows")
-        features = jnp.where((kmap[:, identity_tap] < num_inputs)[:, None], features, 0)
-    taps = tuple(t for t in range(num_taps) if t != identity_tap)
-    if not taps:
-        return features @ weight[identity_tap]
     chunk = max(1, min(chunk, kmap.shape[0]))
-    schedule = _schedule(kmap, num_inputs, taps, chunk)
-    return _conv(features, weight, schedule, taps, identity_tap, kmap.shape[0], chunk)
+    taps = tuple(range(num_taps))
+    schedule = _schedule(kmap, features.shape[0], taps, chunk)
+    return _conv(features, weight, schedule, taps, False, kmap.shape[0], chunk)
+
+
+def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax.Array,
+                            weight: jax.Array, *, chunk: int = DEFAULT_CHUNK) -> jax.Array:
+    """`gather_matmul` over a submanifold kernel map given by its taps before the centre.
+
+    Args:
+      features: [N, C_in].
+      mask: [N] bool, the rows the centre tap maps to themselves (the others read as zero).
+      half_kmap: [N, K // 2] int32, `half_neighbor_table`: rows of `features`, N where there is
+        none; tap K - 1 - r is taken to hold tap r's pairs reversed.
+      weight: [K, C_in, C_out], K odd.
+      chunk: pairs per chunk (static).
+    Returns:
+      [N, C_out]; differentiable w.r.t. features and weight.
+    """
+    num_inputs, num_half = half_kmap.shape
+    if weight.shape[0] != 2 * num_half + 1:
+        raise ValueError(f"half kernel map has {num_half} taps, weight {weight.shape[0]} (expected "
+                         f"{2 * num_half + 1})")
+    if features.shape[0] != num_inputs:
+        raise ValueError(f"half kernel map has {num_inputs} rows, features {features.shape[0]}")
+    features = jnp.where(mask[:, None], features, 0)
+    if not num_half:
+        return features @ weight[0]
+    chunk = max(1, min(chunk, num_inputs))
+    taps = tuple(range(num_half))
+    schedule = _schedule(half_kmap, num_inputs, taps, chunk)
+    return _conv(features, weight, schedule, taps, True, num_inputs, chunk)

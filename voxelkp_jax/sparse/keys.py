@@ -52,6 +52,18 @@ def sort_by_keys(hi: jax.Array, lo: jax.Array) -> tuple[jax.Array, jax.Array, ja
     return lax.sort((hi, lo, jnp.arange(hi.shape[0], dtype=jnp.int32)), num_keys=2)
 
 
+def _fits_one_key(spatial_shape: Sequence[int], batch_size: int) -> bool:
+    return batch_size * int(np.prod(spatial_shape, dtype=np.int64)) < INVALID_KEY
+
+
+def _sort_packed(hi: jax.Array, lo: jax.Array, width: int, *payload: jax.Array) -> tuple:
+    packed, *payload = lax.sort((jnp.where(hi == INVALID_KEY, INVALID_KEY, hi * width + lo),
+                                 *payload), num_keys=1)
+    valid = packed != INVALID_KEY
+    return (jnp.where(valid, packed // width, INVALID_KEY),
+            jnp.where(valid, packed % width, INVALID_KEY), *payload)
+
+
 def sort_keys(hi: jax.Array, lo: jax.Array, spatial_shape: Sequence[int], batch_size: int
               ) -> tuple[jax.Array, jax.Array]:
     """Sorts keys [n] without their source order: (sorted hi, sorted lo).
@@ -60,13 +72,19 @@ def sort_keys(hi: jax.Array, lo: jax.Array, spatial_shape: Sequence[int], batch_
     0.63 s for 2.4M keys on 2 CPU cores), so when B * prod(spatial_shape) fits int32 the pair is
     packed into one key for the sort.
     """
-    width = spatial_shape[-1]
-    if batch_size * int(np.prod(spatial_shape, dtype=np.int64)) >= INVALID_KEY:
+    if not _fits_one_key(spatial_shape, batch_size):
         return lax.sort((hi, lo), num_keys=2)
-    packed = lax.sort(jnp.where(hi == INVALID_KEY, INVALID_KEY, hi * width + lo))
-    valid = packed != INVALID_KEY
-    return (jnp.where(valid, packed // width, INVALID_KEY),
-            jnp.where(valid, packed % width, INVALID_KEY))
+    return _sort_packed(hi, lo, spatial_shape[-1])
+
+
+def sort_rows(hi: jax.Array, lo: jax.Array, spatial_shape: Sequence[int], batch_size: int
+              ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`sort_by_keys` with the pair packed into one key where it fits, as in `sort_keys` (about
+    twice as fast on 82k rows); rows with equal keys come in no particular order."""
+    order = jnp.arange(hi.shape[0], dtype=jnp.int32)
+    if not _fits_one_key(spatial_shape, batch_size):
+        return lax.sort((hi, lo, order), num_keys=2)
+    return _sort_packed(hi, lo, spatial_shape[-1], order)
 
 
 def unpack_hi(hi: jax.Array, spatial_shape: Sequence[int]) -> jax.Array:

@@ -12,14 +12,15 @@ kernel axes (last fastest), matching `weight.reshape(K, C_in, C_out)`.
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from voxelkp_jax.sparse.keys import (lower_bound, pack_hi, pack_keys, row_starts, sort_by_keys,
-                                     sort_keys, unique_slots, unpack_hi)
+from voxelkp_jax.sparse.keys import (lower_bound, pack_hi, pack_keys, row_starts, sort_keys,
+                                     sort_rows, unique_slots, unpack_hi)
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
 
@@ -33,7 +34,7 @@ def as_tuple(value: int | Sequence[int], num_dims: int, name: str) -> tuple[int,
 
 def kernel_map(x: SparseVoxels, out_coords: jax.Array, out_mask: jax.Array, *,
                kernel_size: Sequence[int], stride: Sequence[int], padding: Sequence[int],
-               dilation: Sequence[int]) -> jax.Array:
+               dilation: Sequence[int], num_lead_taps: int | None = None) -> jax.Array:
     """Input row read by each output site and tap: input `h = q * stride - padding + r * dilation`.
 
     Args:
@@ -41,18 +42,21 @@ def kernel_map(x: SparseVoxels, out_coords: jax.Array, out_mask: jax.Array, *,
       out_coords: [M, 1 + D] int32 output sites (batch index first).
       out_mask: [M] bool, valid output sites.
       kernel_size, stride, padding, dilation: per-axis ints (D entries each).
+      num_lead_taps: search only the first this many taps of the leading axes (row-major), giving
+        the first `num_lead_taps * kernel_size[-1]` taps; all of them when None.
     Returns:
-      [M, K] int32, K = prod(kernel_size), row of `x` or `cap` where the input site is empty,
+      [M, K] int32, K = prod(kernel_size) (or fewer, see `num_lead_taps`), row of `x` or `cap` where the input site is empty,
       outside the grid, or the output site is invalid.
     """
     cap, dims = x.capacity, x.num_dims
     kernel, stride, padding, dilation = (np.array(v) for v in
                                          (kernel_size, stride, padding, dilation))
-    sorted_hi, sorted_lo, order = sort_by_keys(
-        *pack_keys(x.coords[:, 0], x.coords[:, 1:], x.mask, x.spatial_shape, x.batch_size))
+    sorted_hi, sorted_lo, order = sort_rows(
+        *pack_keys(x.coords[:, 0], x.coords[:, 1:], x.mask, x.spatial_shape, x.batch_size),
+        x.spatial_shape, x.batch_size)
 
     lead_taps = np.array(list(itertools.product(*(range(k) for k in kernel[:-1]))), np.int32)
-    lead_taps = lead_taps.reshape(-1, dims - 1)                                      # [P, D - 1]
+    lead_taps = lead_taps.reshape(-1, dims - 1)[:num_lead_taps]                      # [P, D - 1]
     lead = (out_coords[:, None, 1:dims] * stride[:-1] - padding[:-1]
             + lead_taps * dilation[:-1])                                             # [M, P, D - 1]
     inside = out_mask[:, None] & jnp.all((lead >= 0) & (lead < np.array(x.spatial_shape[:-1])), -1)
@@ -73,20 +77,41 @@ def kernel_map(x: SparseVoxels, out_coords: jax.Array, out_mask: jax.Array, *,
     return jnp.where(row < 0, cap, row).reshape(out_coords.shape[0], -1)
 
 
-def neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int],
-                   dilation: int | Sequence[int] = 1) -> jax.Array:
-    """Submanifold neighbours: [cap, K] int32, entry (q, r) = row at `q + (r - k // 2) * dilation`.
+def half_neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int],
+                        dilation: int | Sequence[int] = 1) -> jax.Array:
+    """The taps before the centre of `neighbor_table`: [cap, K // 2] int32, its first columns.
 
-    `cap` marks an empty neighbour (or an invalid row q). Compute once per stage and pass to every
-    `subm_conv` with this kernel and dilation.
+    Those determine the rest: q's neighbour p at offset o has q as its neighbour at -o, so tap
+    K - 1 - r holds the pairs of tap r reversed, and the centre is the row itself. Searching only
+    the leading taps up to the centre's halves the search.
     """
     kernel = as_tuple(kernel_size, x.num_dims, "kernel_size")
     if any(k % 2 == 0 for k in kernel):
         raise ValueError(f"submanifold kernels must be odd, got {kernel}")
     dilation = as_tuple(dilation, x.num_dims, "dilation")
-    return kernel_map(x, x.coords, x.mask, kernel_size=kernel, stride=(1,) * x.num_dims,
-                      padding=tuple(k // 2 * d for k, d in zip(kernel, dilation)),
-                      dilation=dilation)
+    num_lead_taps = math.prod(kernel[:-1]) // 2 + 1
+    table = kernel_map(x, x.coords, x.mask, kernel_size=kernel, stride=(1,) * x.num_dims,
+                       padding=tuple(k // 2 * d for k, d in zip(kernel, dilation)),
+                       dilation=dilation, num_lead_taps=num_lead_taps)
+    return table[:, :math.prod(kernel) // 2]
+
+
+def neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int],
+                   dilation: int | Sequence[int] = 1) -> jax.Array:
+    """Submanifold neighbours: [cap, K] int32, entry (q, r) = row at `q + (r - k // 2) * dilation`.
+
+    `cap` marks an empty neighbour (or an invalid row q). Compute once per stage and pass to every
+    `subm_conv` with this kernel and dilation. Built from `half_neighbor_table`: the centre is the
+    row itself and the taps after it are the reversed pairs of the taps before it (a scatter).
+    """
+    half = half_neighbor_table(x, kernel_size, dilation)
+    cap, num_half = half.shape
+    rows = jnp.arange(cap, dtype=jnp.int32)
+    # entry (p, r) = q where half[q, r] = p; empty entries go to a trash row
+    reversed_pairs = jnp.full((cap + 1, num_half), cap, jnp.int32).at[
+        half, jnp.arange(num_half)].set(jnp.broadcast_to(rows[:, None], half.shape))[:cap]
+    centre = jnp.where(x.mask, rows, cap)
+    return jnp.concatenate([half, centre[:, None], reversed_pairs[:, ::-1]], axis=1)
 
 
 def output_shape(spatial_shape, kernel_size, stride, padding, dilation) -> tuple[int, ...]:
