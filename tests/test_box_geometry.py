@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from voxelkp_jax.data.box_geometry import (bev_corners, bev_overlap, box_to_world, first_box_of_point,
+from voxelkp_jax.boxes import bev_corners
+from voxelkp_jax.data.box_geometry import (bev_overlap, box_to_world, first_box_of_point,
                                            points_in_boxes, world_to_box, wrap_angle)
 
 
@@ -79,3 +80,11 @@ def test_bev_overlap_of_rotated_boxes_whose_bounding_boxes_overlap(offset, overl
     b = np.array([[offset, offset, 0, 1, 1, 1, -np.pi / 4]])
     assert bev_overlap(a, b)[0, 0] == overlaps
     assert bev_overlap(b, a)[0, 0] == overlaps
+
+
+def test_bev_corners_are_the_rotated_box_corners_counter_clockwise():
+    box = np.array([1.0, 2.0, 0.5, 4.0, 2.0, 1.5, np.pi / 2])
+    np.testing.assert_allclose(bev_corners(box), [[0, 4], [0, 0], [2, 0], [2, 4]], atol=1e-12)
+    boxes = np.stack([box, box])
+    assert bev_corners(boxes).shape == (2, 4, 2)
+    np.testing.assert_allclose(bev_corners(boxes)[1], bev_corners(box))

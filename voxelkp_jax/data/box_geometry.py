@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from voxelkp_jax.boxes import bev_corners
+
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Angles wrapped into [-pi, pi)."""
@@ -69,13 +71,6 @@ def first_box_of_point(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
         return np.full(len(xyz), -1)
     inside = points_in_boxes(xyz, boxes)
     return np.where(inside.any(axis=1), inside.argmax(axis=1), -1)
-
-
-def bev_corners(boxes: np.ndarray) -> np.ndarray:
-    """[M, 4, 2] bird's-eye-view corners of `boxes` [M, 7], counter-clockwise."""
-    half = boxes[:, None, 3:5] / 2 * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]])
-    local = np.concatenate([half, np.zeros(half.shape[:-1] + (1,))], axis=-1)
-    return box_to_world(local, boxes[:, None, :])[..., :2]
 
 
 def bev_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -7,13 +7,7 @@ IoU does not depend on the heading sign convention as long as both boxes use the
 
 import numpy as np
 
-
-def bev_corners(box) -> np.ndarray:
-    """The 4 BEV corners of a box `[7]`, counter-clockwise: [4, 2] float64."""
-    cx, cy, _, length, width, _, heading = np.asarray(box, np.float64)
-    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], np.float64) * [length / 2, width / 2]
-    cos, sin = np.cos(heading), np.sin(heading)
-    return local @ np.array([[cos, sin], [-sin, cos]]) + [cx, cy]
+from voxelkp_jax.boxes import bev_corners
 
 
 def _clip_polygon(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
