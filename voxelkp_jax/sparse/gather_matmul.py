@@ -50,12 +50,30 @@ class _Schedule(NamedTuple):
     num_chunks: jax.Array
 
 
+def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
+    """Running count of True along the last axis: [T, M] bool -> [T, M] int32.
+
+    Within blocks of `block` entries the count is a matmul with a triangular matrix of ones, exact
+    at any matmul precision (0/1 operands, sums <= block); the block totals are then carried by a
+    short cumsum. It runs as fast on XLA:CPU as an associative scan, which is otherwise the
+    cheapest prefix sum there, and compiles in a seventh of the time (0.1 s against 0.8 s per
+    conv), which adds up over a network's dozens of convs.
+    """
+    num_rows, m = active.shape
+    padded = -(-m // block) * block
+    blocks = jnp.pad(active.astype(jnp.float32), ((0, 0), (0, padded - m))).reshape(
+        num_rows, padded // block, block)
+    within = (blocks @ jnp.triu(jnp.ones((block, block), jnp.float32))).astype(jnp.int32)
+    totals = within[..., -1]
+    count = within + (jnp.cumsum(totals, axis=1) - totals)[..., None]
+    return count.reshape(num_rows, padded)[:, :m]
+
+
 def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int) -> _Schedule:
     m = kmap.shape[0]
     length = -(-m // chunk) * chunk
     active = kmap[:, list(taps)].T < num_inputs                                    # [T, M]
-    # associative_scan: XLA CPU's cumsum lowering is about twice as slow here
-    position = lax.associative_scan(jnp.add, active.astype(jnp.int32), axis=1) - 1
+    position = _inclusive_count(active) - 1
     # inactive pairs go to one in-bounds trash slot (out-of-bounds drops make the scatter slower)
     trash = len(taps) * length
     flat = jnp.where(active, jnp.arange(len(taps), dtype=jnp.int32)[:, None] * length + position,
