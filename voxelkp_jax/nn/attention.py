@@ -28,7 +28,10 @@ def masked_attention(q: jax.Array, k: jax.Array, v: jax.Array, key_valid: jax.Ar
     logits = jnp.einsum("gqhd,gkhd->ghqk", q, k) / jnp.sqrt(q.shape[-1]).astype(q.dtype)
     # A finite floor rather than -inf keeps empty groups finite in the backward pass.
     logits = jnp.where(key_valid[:, None, None, :], logits, jnp.finfo(logits.dtype).min)
-    return jnp.einsum("ghqk,gkhd->gqhd", jax.nn.softmax(logits, axis=-1), v)
+    # Heads-major product, then one transpose: asking XLA:CPU for [G, Q, H, d] directly gave a
+    # layout that ran the value product several times slower inside the network.
+    attended = jnp.einsum("ghqk,gkhd->ghqd", jax.nn.softmax(logits, axis=-1), v)
+    return attended.transpose(0, 2, 1, 3)
 
 
 def split_heads(features: jax.Array, num_heads: int) -> jax.Array:
