@@ -107,8 +107,11 @@ class Heads(nn.Module):
                      kernel_init=fused_head_init(names), name="conv")(x, neighbors)
         y = y.replace(features=nn.relu(self.norm(name="bn")(y.features, y.mask, train=train)))
         outputs = {}
-        for i, name in enumerate(names):
-            own = y.replace(features=y.features[:, i * self.features:(i + 1) * self.features])
+        # One split rather than eight slices: the gradient of a split is one concatenate, while
+        # each slice's gradient is a zero-padded copy of the whole [cap, 8 * C] tensor.
+        for name, own_features in zip(names, jnp.split(y.features, len(names), axis=1),
+                                      strict=True):
+            own = y.replace(features=own_features)
             out = nn.Dense(HEAD_WIDTHS[name],
                            kernel_init=nn.initializers.lecun_normal() if name == "hm"
                            else kaiming_normal,
