@@ -9,7 +9,7 @@ import pytest
 
 from experiments.configs import voxelkp_waymo
 from voxelkp_jax import sparse
-from voxelkp_jax.model.heads import HEAD_WIDTHS
+from voxelkp_jax.model.predictions import HEAD_WIDTHS
 from voxelkp_jax.model.voxelkp import build_model
 
 CAPACITY = 150_000

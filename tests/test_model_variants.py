@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from experiments.configs import default
-from voxelkp_jax.model.heads import HEAD_WIDTHS
+from voxelkp_jax.model.predictions import HEAD_WIDTHS
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.sparse import SparseVoxels
 

@@ -1,57 +1,22 @@
-"""The 2D neck and the prediction heads (SPEC section 4), and the model's output pytree."""
+"""The 2D neck and the prediction heads (SPEC section 4)."""
 
 from __future__ import annotations
-
-import dataclasses
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from voxelkp_jax import sparse
-from voxelkp_jax.keypoints import NUM_KEYPOINTS
-from voxelkp_jax.nn.blocks import NormFactory
-from voxelkp_jax.nn.conv import Initializer, SparseConv, SubMConv, kaiming_normal, map_rows
-from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.model.predictions import HEAD_WIDTHS, HEATMAP_BIAS
+from voxelkp_jax.nn.conv import (
+    Initializer,
+    SparseConv,
+    SubMConv,
+    kaiming_normal,
+    map_rows,
+)
+from voxelkp_jax.nn.norm import MaskedBatchNorm, NormFactory
 from voxelkp_jax.sparse import SparseVoxels
-
-HEAD_WIDTHS = {
-    "hm": 1,                      # human-centre heatmap logit (sigmoid in the loss and decoder)
-    "dim": 3,                     # log(l, w, h)
-    "rot": 2,                     # cos, sin of heading
-    "iou": 1,                     # predicted 3D IoU mapped to [-1, 1]
-    "loc_x": 1 + NUM_KEYPOINTS,   # box centre then keypoint offsets, in head cells from the voxel
-    "loc_y": 1 + NUM_KEYPOINTS,
-    "loc_z": 1 + NUM_KEYPOINTS,   # absolute z in metres, box centre then keypoints
-    "vis": NUM_KEYPOINTS,         # keypoint visibility, regressed towards 0 / 1 / 2
-}
-HEATMAP_BIAS = -2.19  # sigmoid(-2.19) = 0.1, CenterNet's prior
-
-
-@dataclasses.dataclass(frozen=True)
-class Predictions:
-    """Per-voxel outputs on the head tensor (the BEV grid, or the 3D grid for naive3d).
-
-    Attributes:
-      heads: {name: [cap, HEAD_WIDTHS[name]] float32}, zero on padding rows.
-      coords: [cap, 3] int32 (b, y, x), or [cap, 4] (b, z, y, x) for naive3d.
-      mask: [cap] bool, valid rows.
-      overflow: {capacity name: int32 scalar}, active sites dropped because a capacity was too small
-        (and, for "bev", sites aligned outside the grid); all zero when nothing was lost.
-      spatial_shape: static (H, W) of the head grid ((Z, H, W) for naive3d).
-      batch_size: static B.
-    """
-
-    heads: dict[str, jax.Array]
-    coords: jax.Array
-    mask: jax.Array
-    overflow: dict[str, jax.Array]
-    spatial_shape: tuple[int, ...]
-    batch_size: int
-
-
-jax.tree_util.register_dataclass(Predictions, data_fields=["heads", "coords", "mask", "overflow"],
-                                 meta_fields=["spatial_shape", "batch_size"])
 
 
 class Neck(nn.Module):

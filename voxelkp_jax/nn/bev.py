@@ -15,9 +15,8 @@ import jax
 import jax.numpy as jnp
 
 from voxelkp_jax import sparse
-from voxelkp_jax.nn.blocks import NormFactory
 from voxelkp_jax.nn.conv import SparseConv
-from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.nn.norm import MaskedBatchNorm, NormFactory
 from voxelkp_jax.sparse import SparseVoxels
 
 BEV_MODES = ("spatial", "voxelnext", "naive3d")

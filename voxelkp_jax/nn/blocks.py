@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from voxelkp_jax import sparse
 from voxelkp_jax.nn.conv import SubMConv
-from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.nn.norm import MaskedBatchNorm, NormFactory
 from voxelkp_jax.sparse import SparseVoxels
-
-NormFactory = Callable[..., nn.Module]
 
 
 class SubMBN(nn.Module):

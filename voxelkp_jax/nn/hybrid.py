@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import flax.linen as nn
 
-from voxelkp_jax.nn.blocks import NormFactory
-from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.nn.norm import MaskedBatchNorm, NormFactory
 from voxelkp_jax.sparse import SparseVoxels
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -10,6 +12,9 @@ import jax.numpy as jnp
 # backbone.
 BN_MOMENTUM = 0.99
 BN_EPSILON = 1e-3
+
+# What modules take as their `norm`: MaskedBatchNorm or a functools.partial of it.
+NormFactory = Callable[..., nn.Module]
 
 
 class MaskedBatchNorm(nn.Module):

@@ -13,10 +13,10 @@ import jax.numpy as jnp
 
 from voxelkp_jax import sparse
 from voxelkp_jax.nn.attention import AttentionBlock
-from voxelkp_jax.nn.blocks import NormFactory, ResidualBlock, SSKBlock
+from voxelkp_jax.nn.blocks import ResidualBlock, SSKBlock
 from voxelkp_jax.nn.conv import SparseConv
 from voxelkp_jax.nn.hybrid import PerVoxelMLP
-from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.nn.norm import MaskedBatchNorm, NormFactory
 from voxelkp_jax.sparse import SparseVoxels
 from voxelkp_jax.sparse.partition import box_partition, stratified_partition
 

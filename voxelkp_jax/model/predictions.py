@@ -1,0 +1,81 @@
+"""What the model hands to training and decoding: `Predictions`, the per-voxel head outputs, and
+`HeadGrid`, where the head grid's cells lie in the vehicle frame.
+
+The head encodings (docs/design.md, "Heads"): a voxel at head-grid index (ix, iy) predicts the box
+centre and each keypoint as x = origin_x + (ix + loc_x) * cell_x (same for y), absolute z in metres,
+log(l, w, h), (cos, sin) of the heading, the 3D IoU mapped to [-1, 1] and a visibility regressed
+towards 0 / 1 / 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+
+from voxelkp_jax.keypoints import NUM_KEYPOINTS
+
+HEAD_WIDTHS = {
+    "hm": 1,                      # human-centre heatmap logit (sigmoid in the loss and decoder)
+    "dim": 3,                     # log(l, w, h)
+    "rot": 2,                     # cos, sin of heading
+    "iou": 1,                     # predicted 3D IoU mapped to [-1, 1]
+    "loc_x": 1 + NUM_KEYPOINTS,   # box centre then keypoint offsets, in head cells from the voxel
+    "loc_y": 1 + NUM_KEYPOINTS,
+    "loc_z": 1 + NUM_KEYPOINTS,   # absolute z in metres, box centre then keypoints
+    "vis": NUM_KEYPOINTS,         # keypoint visibility, regressed towards 0 / 1 / 2
+}
+HEATMAP_BIAS = -2.19  # sigmoid(-2.19) = 0.1, CenterNet's prior
+
+
+@dataclasses.dataclass(frozen=True)
+class Predictions:
+    """Per-voxel outputs on the head tensor (the BEV grid, or the 3D grid for naive3d).
+
+    Attributes:
+      heads: {name: [cap, HEAD_WIDTHS[name]] float32}, zero on padding rows.
+      coords: [cap, 3] int32 (b, y, x), or [cap, 4] (b, z, y, x) for naive3d.
+      mask: [cap] bool, valid rows.
+      overflow: {capacity name: int32 scalar}, active sites dropped because a capacity was too small
+        (and, for "bev", sites aligned outside the grid); all zero when nothing was lost.
+      spatial_shape: static (H, W) of the head grid ((Z, H, W) for naive3d).
+      batch_size: static B.
+    """
+
+    heads: dict[str, jax.Array]
+    coords: jax.Array
+    mask: jax.Array
+    overflow: dict[str, jax.Array]
+    spatial_shape: tuple[int, ...]
+    batch_size: int
+
+
+jax.tree_util.register_dataclass(Predictions, data_fields=["heads", "coords", "mask", "overflow"],
+                                 meta_fields=["spatial_shape", "batch_size"])
+
+
+# The heads sit on the conv4 grid: conv2, conv3 and conv4 each halve the resolution.
+HEAD_STRIDE = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class HeadGrid:
+    """Head cell (ix, iy) spans [origin + i * cell_size, origin + (i + 1) * cell_size) in x and y.
+
+    Attributes:
+      origin: (x0, y0) metres, the point range's minimum corner.
+      cell_size: (cx, cy) metres per head cell, the voxel size times HEAD_STRIDE.
+    """
+
+    origin: tuple[float, float]
+    cell_size: tuple[float, float]
+
+    @classmethod
+    def from_voxelization(cls, point_range: Sequence[float], voxel_size: Sequence[float]
+                          ) -> "HeadGrid":
+        """The head grid of a model fed voxels of `voxel_size` over `point_range` (x0, y0, z0,
+        x1, y1, z1)."""
+        return cls(origin=(float(point_range[0]), float(point_range[1])),
+                   cell_size=(float(voxel_size[0]) * HEAD_STRIDE,
+                              float(voxel_size[1]) * HEAD_STRIDE))
