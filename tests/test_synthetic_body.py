@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 from voxelkp_jax.data.synthetic import SyntheticConfig
-from voxelkp_jax.data.synthetic.body import (BodyShape, Pose, body_primitives, keypoint_array,
-                                             skeleton, two_link)
+from voxelkp_jax.data.synthetic.body import BodyShape, Pose, keypoint_array, skeleton, two_link
 from voxelkp_jax.data.synthetic.crowd import make_person, sample_shape
 from voxelkp_jax.data.synthetic.labels import in_box, tight_box
 from voxelkp_jax.data.synthetic.poses import POSE_KINDS, sample_pose
 from voxelkp_jax.data.synthetic.primitives import Primitives, rot_x, rot_z
+from voxelkp_jax.data.synthetic.solids import body_primitives
 from voxelkp_jax.keypoints import NAMES
 
 LIMBS = {"thigh": ("hip", "knee"), "shank": ("knee", "ankle"), "upper_arm": ("shoulder", "elbow"),
@@ -50,7 +50,7 @@ def test_every_pose_keeps_the_limb_lengths(kind):
 def test_standing_proportions_follow_stature(stature):
     shape = BodyShape(stature=stature)
     joints = skeleton(shape, Pose(knee_flex=(0.0, 0.0), hip_abduction=(0.0, 0.0)))
-    body = body_primitives(shape, Pose(), joints)
+    body = body_primitives(shape, joints)
     sole = min(joints["left_heel"][2], joints["left_toe"][2]) - 0.035 * shape.scale
     top = joints["head_center"][2] + shape.head_radii[2]
     assert top - sole == pytest.approx(stature, rel=0.01)

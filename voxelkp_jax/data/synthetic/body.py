@@ -1,4 +1,5 @@
-"""An articulated human: body proportions from stature, joint positions from a pose, solid geometry.
+"""An articulated human: body proportions from stature, joint positions from a pose (the solids
+around them are in `solids`).
 
 Body frame: x forward, y left, z up, origin at the pelvis (mid-point of the hip joints). Segment
 lengths follow anthropometric ratios of stature (Drillis and Contini); children get relatively
@@ -13,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.primitives import Primitives, rot_x, rot_y, rot_z
+from voxelkp_jax.data.synthetic.primitives import rot_x, rot_y, rot_z
 from voxelkp_jax.keypoints import NAMES
 
 ADULT_STATURE = 1.75
@@ -111,14 +112,21 @@ class BodyShape:
         return 0.152 * self.stature
 
 
+ELBOW_MAX_FLEX = np.deg2rad(150.0)
+KNEE_MAX_FLEX = np.deg2rad(150.0)
+
+
 @dataclasses.dataclass(frozen=True)
 class Pose:
     """Joint angles in radians; per-side tuples are (left, right).
 
-    Legs and arms swing in the sagittal plane (positive flexion brings the limb forward) and spread
-    sideways by their abduction. `ankle_targets` / `wrist_targets` ([2, 3] in the body frame), when
-    given, place the ankles / wrists by two-link inverse kinematics instead (feet on pedals, hands
-    on a handlebar).
+    Legs swing in the sagittal plane of the body frame and arms in that of the trunk (positive
+    flexion brings the limb forward); both spread sideways by their abduction; elbows and knees
+    flex forward and back respectively from straight (0). Targets and hints are per side, in the
+    body frame, and override the angles of their limb: `ankle_targets` / `wrist_targets` entries
+    ([3] or None) place the ankle / wrist by two-link inverse kinematics (feet on pedals, hands on
+    a handlebar or at the ear), the knee / elbow bending towards `elbow_hints` (or a default: knees
+    forward, elbows back, out and down).
     """
 
     lean: float = 0.0
@@ -131,8 +139,9 @@ class Pose:
     shoulder_flex: tuple[float, float] = (0.0, 0.0)
     shoulder_abduction: tuple[float, float] = (0.12, 0.12)
     elbow_flex: tuple[float, float] = (0.2, 0.2)
-    ankle_targets: np.ndarray | None = None
-    wrist_targets: np.ndarray | None = None
+    ankle_targets: tuple = (None, None)
+    wrist_targets: tuple = (None, None)
+    elbow_hints: tuple = (None, None)
 
 
 def _sagittal(angle: float) -> np.ndarray:
@@ -140,22 +149,30 @@ def _sagittal(angle: float) -> np.ndarray:
     return np.array([np.sin(angle), 0.0, -np.cos(angle)])
 
 
-def two_link(root, target, l1: float, l2: float, bend) -> tuple[np.ndarray, np.ndarray]:
+def two_link(root, target, l1: float, l2: float, bend,
+             max_flex: float = np.pi) -> tuple[np.ndarray, np.ndarray]:
     """(middle joint, end joint) of a two-segment limb reaching from `root` towards `target`.
 
-    The middle joint bends towards `bend`; an unreachable target is approached along the straight
-    line.
+    The middle joint bends towards `bend`, by at most `max_flex` from straight; a target out of
+    that reach is approached along the straight line.
     """
     root, target, bend = (np.asarray(v, float) for v in (root, target, bend))
     gap = target - root
     dist = float(np.linalg.norm(gap))
     u = gap / max(dist, 1e-9)
-    dist = float(np.clip(dist, abs(l1 - l2) + 1e-4, l1 + l2 - 1e-4))
+    folded = np.sqrt(max(l1 ** 2 + l2 ** 2 + 2 * l1 * l2 * np.cos(max_flex), 0.0))
+    dist = float(np.clip(dist, max(folded, abs(l1 - l2)) + 1e-4, l1 + l2 - 1e-4))
     along = (l1 ** 2 - l2 ** 2 + dist ** 2) / (2 * dist)
     across = np.sqrt(max(l1 ** 2 - along ** 2, 0.0))
     perp = bend - np.dot(bend, u) * u
     perp /= max(np.linalg.norm(perp), 1e-9)
     return root + along * u + across * perp, root + dist * u
+
+
+def foot_points(shape: BodyShape, ankle: np.ndarray, forward: np.ndarray):
+    """(heel, toe) [3] of a foot whose sole runs along the unit vector `forward` below `ankle`."""
+    sole = np.array([0.0, 0.0, -(shape.ankle_height - 0.035 * shape.scale)])
+    return (ankle + sole - 0.22 * shape.foot * forward, ankle + sole + 0.7 * shape.foot * forward)
 
 
 def skeleton(shape: BodyShape, pose: Pose) -> dict[str, np.ndarray]:
@@ -174,91 +191,44 @@ def skeleton(shape: BodyShape, pose: Pose) -> dict[str, np.ndarray]:
     for i, (side, sign) in enumerate(SIDES.items()):
         hip = np.array([0.0, sign * s.hip_half, 0.0])
         spread = rot_x(sign * pose.hip_abduction[i])
-        if pose.ankle_targets is None:
+        if pose.ankle_targets[i] is None:
             knee = hip + s.thigh * spread @ _sagittal(pose.hip_flex[i])
             ankle = knee + s.shank * spread @ _sagittal(pose.hip_flex[i] - pose.knee_flex[i])
         else:
-            knee, ankle = two_link(hip, pose.ankle_targets[i], s.thigh, s.shank, (1.0, 0.0, 0.3))
+            knee, ankle = two_link(hip, pose.ankle_targets[i], s.thigh, s.shank, (1.0, 0.0, 0.3),
+                                   KNEE_MAX_FLEX)
         foot_dir = spread @ np.array([np.cos(pose.foot_pitch[i]), 0.0, -np.sin(pose.foot_pitch[i])])
-        sole = np.array([0.0, 0.0, -(s.ankle_height - 0.035 * s.scale)])
         j[f"{side}_hip"], j[f"{side}_knee"], j[f"{side}_ankle"] = hip, knee, ankle
-        j[f"{side}_heel"] = ankle + sole - 0.22 * s.foot * foot_dir
-        j[f"{side}_toe"] = ankle + sole + 0.7 * s.foot * foot_dir
+        j[f"{side}_heel"], j[f"{side}_toe"] = foot_points(s, ankle, foot_dir)
 
         shoulder = j["neck"] + torso_rot @ np.array([0.0, sign * s.shoulder_half, 0.0])
-        arm_spread = rot_x(sign * pose.shoulder_abduction[i])
-        if pose.wrist_targets is None:
+        if pose.wrist_targets[i] is None:
+            arm_spread = torso_rot @ rot_x(sign * pose.shoulder_abduction[i])
             elbow = shoulder + s.upper_arm * arm_spread @ _sagittal(pose.shoulder_flex[i])
             wrist = elbow + s.forearm * arm_spread @ _sagittal(pose.shoulder_flex[i]
                                                                + pose.elbow_flex[i])
         else:
+            hint = pose.elbow_hints[i]
             elbow, wrist = two_link(shoulder, pose.wrist_targets[i], s.upper_arm, s.forearm,
-                                    (-0.6, sign * 0.7, -0.4))
-        forearm_dir = (wrist - elbow) / np.linalg.norm(wrist - elbow)
+                                    (-0.6, sign * 0.7, -0.4) if hint is None else hint,
+                                    ELBOW_MAX_FLEX)
         j[f"{side}_shoulder"], j[f"{side}_elbow"], j[f"{side}_wrist"] = shoulder, elbow, wrist
-        j[f"{side}_hand"] = wrist + s.hand * forearm_dir
+    add_hands(s, j)
     return j
+
+
+def add_hands(shape: BodyShape, joints: dict[str, np.ndarray]) -> None:
+    """Adds {side}_hand (finger tips): the hand continues the forearm."""
+    for side in SIDES:
+        forearm = joints[f"{side}_wrist"] - joints[f"{side}_elbow"]
+        joints[f"{side}_hand"] = joints[f"{side}_wrist"] + shape.hand * forearm / np.linalg.norm(
+            forearm)
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
 def keypoint_array(joints: dict[str, np.ndarray]) -> np.ndarray:
     """[14, 3] the keypoints in the Waymo laser order."""
     return np.stack([joints[name] for name in NAMES])
-
-
-def body_primitives(shape: BodyShape, pose: Pose, joints: dict[str, np.ndarray]) -> Primitives:
-    """The solid body around `joints` (capsules, ellipsoids, clothing, bags), in the body frame."""
-    s, j = shape, joints
-    thick = s.scale * s.bulk * (1.0 + s.looseness)  # girth of clothed torso and limbs
-    torso_rot = rot_z(pose.twist) @ rot_y(pose.lean)
-    spine = j["neck"] - j["pelvis"]
-    head_rot = torso_rot @ rot_y(pose.neck_pitch)
-    chin = j["head_center"] - head_rot[:, 2] * 0.6 * s.head_radii[2]
-    parts = [
-        Primitives.ellipsoid(j["head_center"], s.head_radii, head_rot, s.skin),
-        Primitives.capsule(j["neck"], chin, 0.055 * s.scale, s.skin),
-    ]
-    # Chest, abdomen and pelvis: (height up the spine, semi-axes at unit girth, reflectivity).
-    for up, radii, reflectivity in ((0.72, (0.115, 0.17, 0.19), s.top),
-                                    (0.38, (0.11, 0.15, 0.15), s.top),
-                                    (0.03, (0.11, 0.165, 0.12), s.bottom)):
-        parts.append(Primitives.ellipsoid(j["pelvis"] + up * spine, np.array(radii) * thick,
-                                          torso_rot, reflectivity))
-    # Limb segments: (from joint, to joint, radius at unit girth, clothed, reflectivity).
-    segments = (("shoulder", "elbow", 0.045, True, s.top), ("elbow", "wrist", 0.037, True, s.top),
-                ("wrist", "hand", 0.028, False, s.skin), ("hip", "knee", 0.075, True, s.bottom),
-                ("knee", "ankle", 0.052, True, s.bottom), ("heel", "toe", 0.035, False, 0.12))
-    for side in SIDES:
-        for a, b, radius, clothed, reflectivity in segments:
-            girth = thick if clothed else s.scale
-            parts.append(Primitives.capsule(j[f"{side}_{a}"], j[f"{side}_{b}"], radius * girth,
-                                            reflectivity))
-    if s.coat:
-        top = j["pelvis"] + 0.15 * spine
-        hem = j["pelvis"] + 1.15 * (0.5 * (j["left_knee"] + j["right_knee"]) - j["pelvis"])
-        half_length = 0.5 * np.linalg.norm(hem - top) + 0.02
-        radii = (0.16 * thick, 0.21 * thick, half_length)
-        parts.append(Primitives.ellipsoid(0.5 * (top + hem), radii, _aligned(hem - top, torso_rot),
-                                          s.bottom))
-    parts += _bag(s, j, torso_rot, spine, thick)
-    return Primitives.concat(parts)
-
-
-def _aligned(axis: np.ndarray, reference_rot: np.ndarray) -> np.ndarray:
-    """A rotation whose z column is along `axis` and whose x column stays near the reference's x."""
-    z = axis / np.linalg.norm(axis)
-    x = reference_rot[:, 0] - np.dot(reference_rot[:, 0], z) * z
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
-
-
-def _bag(s: BodyShape, j, torso_rot, spine, girth) -> list[Primitives]:
-    if s.bag == "backpack":
-        back = j["pelvis"] + 0.65 * spine - torso_rot[:, 0] * (0.115 * girth + 0.07 * s.scale)
-        return [Primitives.box(back, np.array([0.07, 0.15, 0.2]) * s.scale, torso_rot, 0.25)]
-    if s.bag == "shoulder_bag":
-        at = j["pelvis"] + torso_rot @ np.array([0.0, 0.19 * girth, 0.05 * s.scale])
-        return [Primitives.ellipsoid(at, np.array([0.13, 0.05, 0.12]) * s.scale, torso_rot, 0.2)]
-    if s.bag == "hand_bag":
-        at = j["right_hand"] + np.array([0.0, 0.0, -0.13 * s.scale])
-        return [Primitives.box(at, np.array([0.15, 0.04, 0.13]) * s.scale, torso_rot, 0.3)]
-    return []

@@ -7,8 +7,11 @@ from typing import Any
 
 from voxelkp_jax.data.synthetic.lidar import LidarConfig
 
-DEFAULT_POSE_WEIGHTS = (("standing", 0.28), ("walking", 0.34), ("running", 0.07), ("cycling", 0.12),
-                        ("crouching", 0.07), ("sitting", 0.12))
+DEFAULT_POSE_WEIGHTS = (("standing", 0.12), ("walking", 0.26), ("running", 0.08), ("cycling", 0.1),
+                        ("crouching", 0.04), ("sitting", 0.08), ("arms_folded", 0.03),
+                        ("hands_in_pockets", 0.04), ("phoning", 0.05), ("carrying", 0.06),
+                        ("pushing", 0.03), ("waving", 0.02), ("pointing", 0.02), ("bending", 0.02),
+                        ("jumping", 0.02), ("playing", 0.03))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,7 +27,8 @@ class SyntheticConfig:
       group_probability: chance that a person joins the previous one's group (close by, so they
         occlude each other).
       pose_weights: (pose kind, weight) pairs.
-      child_fraction: share of children (stature 1.0 to 1.45 m) among people.
+      child_fraction: share of children (stature 1.0 to 1.45 m) among people, besides those
+        playing (always children).
       max_slope: largest ground gradient along x and y.
       curbs, buildings, vehicles, poles, vegetation: scene clutter toggles.
       missing_keypoint_rate: chance that a labelled keypoint is left unlabelled (visibility 0).

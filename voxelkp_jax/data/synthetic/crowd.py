@@ -6,15 +6,18 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.body import BodyShape, body_primitives, keypoint_array, skeleton
+from voxelkp_jax.data.synthetic.body import BodyShape, keypoint_array, skeleton
 from voxelkp_jax.data.synthetic.config import SyntheticConfig
+from voxelkp_jax.data.synthetic.given_poses import given_skeleton
 from voxelkp_jax.data.synthetic.labels import tight_box
-from voxelkp_jax.data.synthetic.poses import POSE_KINDS, sample_pose
+from voxelkp_jax.data.synthetic.poses import CHILD_KINDS, POSE_KINDS, sample_pose
 from voxelkp_jax.data.synthetic.primitives import Primitives, rot_z
+from voxelkp_jax.data.synthetic.solids import body_primitives
 from voxelkp_jax.data.synthetic.scene import Street
 
 _BAGS = ("none", "backpack", "shoulder_bag", "hand_bag")
-_MOVING = ("walking", "running", "cycling")
+_MOVING = ("walking", "running", "cycling", "pushing")
+GIVEN = "given"  # the kind of a person drawn in a given pose
 
 
 @dataclasses.dataclass(frozen=True)
@@ -22,11 +25,12 @@ class Person:
     """A placed person in the vehicle frame.
 
     Attributes:
-      kind: pose kind; shape: the body.
+      kind: pose kind (GIVEN for a given pose); shape: the body.
       prims: the person's geometry, with anything carried (a bicycle); inside `box`.
       scene_props: geometry the pose needs that is not the person's (a bench).
       keypoints: [14, 3] true joint positions.
       box: [7] tight box around `prims`.
+      pose_index: which given pose the person is drawn in, -1 for a sampled pose.
     """
 
     kind: str
@@ -35,10 +39,13 @@ class Person:
     scene_props: Primitives
     keypoints: np.ndarray
     box: np.ndarray
+    pose_index: int = -1
 
 
-def sample_shape(config: SyntheticConfig, rng: np.random.Generator) -> BodyShape:
-    child = rng.random() < config.child_fraction
+def sample_shape(config: SyntheticConfig, rng: np.random.Generator,
+                 child: bool = False) -> BodyShape:
+    """A random body; a child's for `child`, else a child's with `config.child_fraction`."""
+    child = rng.random() < config.child_fraction or child
     stature = rng.uniform(1.0, 1.45) if child else float(np.clip(rng.normal(1.71, 0.09), 1.5, 2.0))
     return BodyShape(stature=stature, bulk=float(np.clip(rng.normal(1.0, 0.1), 0.8, 1.35)),
                      looseness=rng.uniform(0.0, 0.3) if rng.random() < 0.4 else 0.0,
@@ -49,20 +56,27 @@ def sample_shape(config: SyntheticConfig, rng: np.random.Generator) -> BodyShape
 
 
 def make_person(kind: str, shape: BodyShape, xy, heading: float, surface_z: float,
-                rng: np.random.Generator) -> Person:
-    """Poses `shape`, turns it to `heading`, stands its lowest point on `surface_z` at `xy`."""
-    posed = sample_pose(kind, shape, rng)
-    joints = skeleton(shape, posed.pose)
-    body = Primitives.concat([body_primitives(shape, posed.pose, joints), posed.carried])
-    everything = Primitives.concat([body, posed.scene])
+                rng: np.random.Generator, given_pose: np.ndarray | None = None,
+                pose_index: int = -1) -> Person:
+    """Poses `shape` (a sampled pose of `kind`, or `given_pose` [14, 3] scaled to the body), turns
+    it to `heading` and stands its lowest point on `surface_z` at `xy` (lifted in a flight
+    phase)."""
+    if given_pose is None:
+        posed = sample_pose(kind, shape, rng)
+        joints = skeleton(shape, posed.pose)
+        carried, scene, lift = posed.carried, posed.scene, posed.lift
+    else:
+        joints = given_skeleton(shape, given_pose)
+        carried, scene, lift = Primitives.empty(), Primitives.empty(), 0.0
+    body = Primitives.concat([body_primitives(shape, joints), carried])
+    everything = Primitives.concat([body, scene])
     lowest = np.min(everything.centres()[:, 2] - everything.half_extents_along(np.eye(3))[:, 2])
-    lift = rng.uniform(0.0, 0.06) if kind == "running" else 0.0
     shift = np.array([xy[0], xy[1], surface_z - lowest + lift])
     rot = rot_z(heading)
     body = body.transformed(rot, shift)
-    return Person(kind=kind, shape=shape, prims=body,
-                  scene_props=posed.scene.transformed(rot, shift),
-                  keypoints=keypoint_array(joints) @ rot.T + shift, box=tight_box(body, heading))
+    return Person(kind=kind, shape=shape, prims=body, scene_props=scene.transformed(rot, shift),
+                  keypoints=keypoint_array(joints) @ rot.T + shift, box=tight_box(body, heading),
+                  pose_index=pose_index)
 
 
 def _footprint(person: Person) -> tuple:
@@ -72,10 +86,12 @@ def _footprint(person: Person) -> tuple:
 
 
 def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.random.Generator,
-                 tries: int = 200) -> list[Person]:
+                 poses: np.ndarray | None = None, tries: int = 200) -> list[Person]:
     """Places `num_humans` people at skewed log-uniform distances, some in groups.
 
-    A person that finds no free walkable spot in `tries` attempts is left out.
+    With `poses` ([P, 14, 3], checked by `given_poses.check_poses`) every person takes one of
+    them, drawn at random, instead of a sampled activity. A person that finds no free walkable spot
+    in `tries` attempts is left out.
     """
     kinds, weights = zip(*config.pose_weights)
     unknown = set(kinds) - set(POSE_KINDS)
@@ -87,8 +103,9 @@ def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.ran
     d_lo, d_hi = config.human_distance
     people: list[Person] = []
     for _ in range(rng.integers(lo, hi + 1)):
-        kind = str(rng.choice(kinds, p=p))
-        shape = sample_shape(config, rng)
+        kind = GIVEN if poses is not None else str(rng.choice(kinds, p=p))
+        index = int(rng.integers(len(poses))) if poses is not None else -1
+        shape = sample_shape(config, rng, child=kind in CHILD_KINDS)
         grouped = bool(people) and rng.random() < config.group_probability
         for _ in range(tries):
             if grouped:
@@ -104,7 +121,8 @@ def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.ran
             gap = np.linalg.norm(xy - np.asarray(sensor_xy))
             if not d_lo <= gap <= d_hi or not street.is_walkable(*xy):
                 continue
-            person = make_person(kind, shape, xy, heading, street.surface_z(*xy), rng)
+            person = make_person(kind, shape, xy, heading, street.surface_z(*xy), rng,
+                                 None if poses is None else poses[index], index)
             footprint = _footprint(person)
             if street.footprints.overlaps(footprint, margin=0.05):
                 continue

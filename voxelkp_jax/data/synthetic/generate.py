@@ -9,6 +9,7 @@ import numpy as np
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, FrameRecord
 from voxelkp_jax.data.synthetic.config import SyntheticConfig
 from voxelkp_jax.data.synthetic.crowd import place_people
+from voxelkp_jax.data.synthetic.given_poses import check_poses
 from voxelkp_jax.data.synthetic.labels import count_points_in_boxes, keypoint_visibility
 from voxelkp_jax.data.synthetic.lidar import Scan, scan
 from voxelkp_jax.data.synthetic.primitives import Primitives
@@ -22,7 +23,10 @@ class SyntheticFrame:
 
     Attributes:
       record: the frame record.
-      pose_kind: [M] str, pose of each human box ("" for other classes).
+      pose_kind: [M] str, pose of each human box ("given" for a given pose, "" for other
+        classes).
+      pose_index: [M] int, the given pose each human box is drawn in (-1 for sampled poses and
+        other classes).
       stature: [M] float, standing height of each human box (0 for other classes).
       true_keypoints: [M, 14, 3] float32, the true joints, also where the label says missing.
       points_in_box: [M] returns inside each box.
@@ -33,6 +37,7 @@ class SyntheticFrame:
 
     record: FrameRecord
     pose_kind: np.ndarray
+    pose_index: np.ndarray
     stature: np.ndarray
     true_keypoints: np.ndarray
     points_in_box: np.ndarray
@@ -53,21 +58,30 @@ def dataset_frame_seed(dataset_seed: int, index: int) -> int:
     return dataset_seed * 2 ** 32 + index
 
 
-def generate_frame(seed: int, config: SyntheticConfig | None = None) -> FrameRecord:
-    """A Waymo-like LiDAR frame with labelled humans and vehicles; same seed, same frame."""
-    return generate_synthetic_frame(seed, config).record
+def generate_frame(seed: int, config: SyntheticConfig | None = None,
+                   poses: np.ndarray | None = None) -> FrameRecord:
+    """A Waymo-like LiDAR frame with labelled humans and vehicles; same seed, same frame.
+
+    `poses` ([P, 14, 3] keypoints in the project order, metres, any position and heading), when
+    given, replace the sampled activities: each person is drawn in one of them (at random, scaled
+    to the body, placed as usual), its body built around the given joints, which become its
+    keypoint labels.
+    """
+    return generate_synthetic_frame(seed, config, poses).record
 
 
-def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None) -> SyntheticFrame:
+def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None,
+                             poses: np.ndarray | None = None) -> SyntheticFrame:
     """`generate_frame` with the generator's extra knowledge (see `SyntheticFrame`)."""
     config = SyntheticConfig() if config is None else config
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    poses = None if poses is None else check_poses(poses)
     layout_rng, people_rng, sensor_rng, label_rng = (np.random.default_rng(s) for s in
                                                      np.random.SeedSequence(int(seed)).spawn(4))
     sensor = np.asarray(config.lidar.position, float)
     street = build_street(config, layout_rng)
-    people = place_people(street, config, sensor[:2], people_rng)
+    people = place_people(street, config, sensor[:2], people_rng, poses)
 
     objects = [(HUMAN, p.prims, p.box) for p in people]
     objects += [(VEHICLE, v.prims, v.box) for v in street.vehicles]
@@ -106,6 +120,7 @@ def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None) -
     return SyntheticFrame(
         record=record,
         pose_kind=np.array([p.kind for p in people] + [""] * (m - n_people))[keep],
+        pose_index=np.array([p.pose_index for p in people] + [-1] * (m - n_people), int)[keep],
         stature=np.array([p.shape.stature for p in people] + [0.0] * (m - n_people))[keep],
         true_keypoints=true_kp[keep].astype(np.float32), points_in_box=counts[keep],
         lowest_return=lowest[keep], scan=result,
