@@ -19,9 +19,10 @@ def _hand_made() -> np.ndarray:
     """Left arm hanging with the forearm level (elbow 90, elevation 0), right arm level out to the
     side with the forearm up (elbow 90, elevation 90); left knee straight, right thigh level with
     the shank down (knee 90); upright trunk."""
-    at = {"left_shoulder": (0, 0.2, 1.4), "left_elbow": (0, 0.2, 1.1), "left_wrist": (0.3, 0.2, 1.1),
-          "right_shoulder": (0, -0.2, 1.4), "right_elbow": (0, -0.5, 1.4),
-          "right_wrist": (0, -0.5, 1.7), "left_hip": (0, 0.1, 0.9), "left_knee": (0, 0.1, 0.5),
+    at = {"left_shoulder": (0, 0.2, 1.4), "left_elbow": (0, 0.2, 1.1),
+          "left_wrist": (0.3, 0.2, 1.1), "right_shoulder": (0, -0.2, 1.4),
+          "right_elbow": (0, -0.5, 1.4), "right_wrist": (0, -0.5, 1.7), "left_hip": (0, 0.1, 0.9),
+          "left_knee": (0, 0.1, 0.5),
           "left_ankle": (0, 0.1, 0.1), "right_hip": (0, -0.1, 0.9), "right_knee": (0.4, -0.1, 0.9),
           "right_ankle": (0.4, -0.1, 0.5), "nose": (0.1, 0, 1.6), "head_center": (0, 0, 1.6)}
     return np.array([at[name] for name in NAMES], float)
