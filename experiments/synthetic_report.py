@@ -1,7 +1,8 @@
 """How Waymo-like are the procedural frames? Points per human against distance, points, voxels and
-neighbours per frame, and generation time, next to the Waymo reference figures.
+neighbours per frame, and generation time, next to the Waymo reference figures; and how varied the
+poses are: per activity, percentiles of elbow and knee flexion, arm elevation and trunk lean.
 
-    python -m experiments.synthetic_report --frames 20 --seed 0 [--json PATH]
+    python -m experiments.synthetic_report --frames 20 --seed 0 [--pose-samples 200] [--json PATH]
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ import numpy as np
 
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.synthetic import SyntheticConfig, generate_synthetic_frame
+from voxelkp_jax.data.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
 from voxelkp_jax.data.synthetic.faithfulness import (WAYMO, distance_table, falloff_exponent,
                                                      human_rows,
                                                      voxel_stats)
 
 
-def measure(frames: int, seed: int, config: SyntheticConfig) -> dict:
+def measure(frames: int, seed: int, config: SyntheticConfig, pose_samples: int = 200) -> dict:
     generated, seconds, per_frame = [], [], []
     for i in range(frames):
         start = time.perf_counter()
@@ -46,7 +48,8 @@ def measure(frames: int, seed: int, config: SyntheticConfig) -> dict:
         "max_seconds_per_frame": float(np.max(seconds)),
         "ray_primitive_pairs_per_frame": float(pairs.mean()),
     }
-    return {"summary": summary, "by_distance": distance_table(rows), "waymo": WAYMO}
+    return {"summary": summary, "by_distance": distance_table(rows), "waymo": WAYMO,
+            "poses": repertoire_summary(config, pose_samples, seed)}
 
 
 def _print(result: dict) -> None:
@@ -66,6 +69,20 @@ def _print(result: dict) -> None:
         ref = result["waymo"].get(key, "")
         shown = f"{value:.3g}" if isinstance(value, float) else str(value)
         print(f"| {key} | {shown} | {ref if ref == '' else f'{ref:g}'} |")
+    print()
+    print_poses(result["poses"])
+
+
+def print_poses(poses: dict) -> None:
+    """The pose-diversity table of `repertoire_summary`."""
+    shown = "/".join(f"p{p}" for p in PERCENTILES)
+    print(f"Pose repertoire: degrees, {shown} over sampled people, both sides pooled (published "
+          "gait data: elbow flexion running about 80-110, walking 10-40)")
+    print("| activity | share | " + " | ".join(name.replace("_", " ") for name in ANGLES) + " |")
+    print("|" + "---|" * (len(ANGLES) + 2))
+    for kind, row in poses.items():
+        cells = ("/".join(f"{v:.0f}" for v in row[name]) for name in ANGLES)
+        print(f"| {kind} | {100 * row['share']:.0f} % | " + " | ".join(cells) + " |")
 
 
 def main(argv=None) -> dict:
@@ -74,11 +91,15 @@ def main(argv=None) -> dict:
     parser.add_argument("--frames", type=int, default=20,
                         help="frames to generate (seeds seed..seed+frames-1)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pose-samples", type=int, default=200,
+                        help="people sampled per activity for the pose summary")
     parser.add_argument("--json", help="also write the result as JSON to this path")
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error("--frames must be at least 1")
-    result = measure(args.frames, args.seed, SyntheticConfig())
+    if args.pose_samples < 1:
+        parser.error("--pose-samples must be at least 1")
+    result = measure(args.frames, args.seed, SyntheticConfig(), args.pose_samples)
     _print(result)
     if args.json:
         write_text_atomic(args.json, json.dumps(result, indent=1))

@@ -1,12 +1,14 @@
 """The pose repertoire: joint angles on hand-made poses, joint limits of every activity, running
-arms in phase with the legs and growing with speed, determinism."""
+arms in phase with the legs and growing with speed, determinism, the report's pose summary."""
 
 import numpy as np
 import pytest
 
+from experiments import synthetic_report
+from voxelkp_jax.data.synthetic import SyntheticConfig
 from voxelkp_jax.data.synthetic.body import BodyShape, keypoint_array, skeleton
 from voxelkp_jax.data.synthetic.diversity import (angle_percentiles, limb_angles,
-                                                  sample_repertoire)
+                                                  repertoire_summary, sample_repertoire)
 from voxelkp_jax.data.synthetic.gaits import run_pose
 from voxelkp_jax.data.synthetic.poses import POSE_KINDS
 from voxelkp_jax.data.synthetic.primitives import rot_x, rot_z
@@ -123,3 +125,16 @@ def test_the_repertoire_is_deterministic_and_varied():
     running = angle_percentiles(sample_repertoire("running", 80, seed=0))
     assert 10 <= walking["elbow_flexion"][1] <= 40 and 80 <= running["elbow_flexion"][1] <= 110
     assert running["knee_flexion"][2] > walking["knee_flexion"][2]
+
+
+def test_synthetic_report_prints_the_pose_repertoire(capsys):
+    summary = repertoire_summary(SyntheticConfig(), count=20, seed=0)
+    synthetic_report.print_poses(summary)
+    printed = capsys.readouterr().out
+    assert set(summary) == set(POSE_KINDS)
+    assert sum(row["share"] for row in summary.values()) == pytest.approx(1.0)
+    for kind, row in summary.items():
+        p10, p50, p90 = row["elbow_flexion"]
+        assert 0 <= p10 <= p50 <= p90 <= 150
+        cells = "/".join(f"{v:.0f}" for v in row["elbow_flexion"])
+        assert f"| {kind} | {100 * row['share']:.0f} % | {cells} |" in printed

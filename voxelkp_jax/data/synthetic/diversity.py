@@ -63,3 +63,13 @@ def sample_repertoire(kind: str, count: int, seed: int,
         shape = sample_shape(config, rng, child=kind in CHILD_KINDS)
         poses.append(keypoint_array(skeleton(shape, sample_pose(kind, shape, rng).pose)))
     return np.stack(poses).reshape(count, NUM_KEYPOINTS, 3)
+
+
+def repertoire_summary(config: SyntheticConfig, count: int, seed: int) -> dict[str, dict]:
+    """Per activity of `config.pose_weights`: its share of people and the `PERCENTILES` of each
+    angle over `count` sampled people."""
+    weights = dict(config.pose_weights)
+    total = sum(weights.values())
+    return {kind: {"share": weights[kind] / total,
+                   **angle_percentiles(sample_repertoire(kind, count, seed + i, config))}
+            for i, kind in enumerate(weights)}
