@@ -84,6 +84,14 @@ def _weight(kernel, c_in, c_out):
     return jax.random.normal(jax.random.key(kernel[0] * 1000 + c_in), (*kernel, c_in, c_out)) * 0.05
 
 
+def _summed_output(forward):
+    """`(features, weight, voxels, *rest) -> sum of forward's output`: its gradient in (features,
+    weight) is the backward pass under an all-ones cotangent."""
+    def loss(features, weight, voxels, *rest):
+        return jnp.sum(forward(voxels.replace(features=features), weight, *rest))
+    return loss
+
+
 def subm_rows(x, kernel: int, channels, repeats: int, with_index: bool, backward: bool
               ) -> list[dict]:
     """neighbor_table, then subm_conv forward (table given / built inside) and forward+backward."""
@@ -103,9 +111,7 @@ def subm_rows(x, kernel: int, channels, repeats: int, with_index: bool, backward
             rows.append(_row(f"subm_conv {name} fwd + neighbor_table", x, c, c, pairs, flops,
                              *timed(with_table, v, w, repeats=repeats)))
         if backward:
-            cotangent = jnp.ones((x.capacity, c))
-            loss = lambda f, w, v, t: jnp.sum(forward(v.replace(features=f), w, t) * cotangent)
-            grad = jax.grad(loss, argnums=(0, 1))
+            grad = jax.grad(_summed_output(forward), argnums=(0, 1))
             rows.append(_row(f"subm_conv {name} fwd+bwd", x, c, c, pairs, 3 * flops,
                              *timed(grad, v.features, w, v, table, repeats=repeats)))
     return rows
@@ -126,7 +132,7 @@ def strided_rows(x, name: str, c_in: int, c_out: int, repeats: int, backward: bo
     rows = [_row(f"sparse_conv {name} fwd", x, c_in, c_out, pairs, flops,
                  *timed(forward, v, w, repeats=repeats))]
     if backward:
-        grad = jax.grad(lambda f, w, v: jnp.sum(forward(v.replace(features=f), w)), argnums=(0, 1))
+        grad = jax.grad(_summed_output(forward), argnums=(0, 1))
         rows.append(_row(f"sparse_conv {name} fwd+bwd", x, c_in, c_out, pairs, 3 * flops,
                          *timed(grad, v.features, w, v, repeats=repeats)))
     return rows

@@ -24,7 +24,14 @@ from tqdm import tqdm
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, write_dataset
 from voxelkp_jax.data.waymo_v2 import (
-    ALL_LASERS, TOP, SegmentCounts, WaymoFileError, WaymoSegment, list_segments, missing_files)
+    ALL_LASERS,
+    TOP,
+    SegmentCounts,
+    WaymoFileError,
+    WaymoSegment,
+    list_segments,
+    missing_files,
+)
 from voxelkp_jax.data.waymo_v2_files import COMPONENTS, EGO_MOTION_COMPONENTS
 
 COLUMNS = (  # (SegmentCounts field, table heading)
@@ -69,7 +76,7 @@ def format_table(rows: dict[str, SegmentCounts]) -> str:
     widths = [max(len(row[i]) for row in table) for i in range(len(headings))]
     # Segment names left-aligned, numbers right-aligned.
     lines = [" | ".join([row[0].ljust(widths[0])]
-                        + [cell.rjust(w) for cell, w in zip(row[1:], widths[1:])])
+                        + [cell.rjust(w) for cell, w in zip(row[1:], widths[1:], strict=True)])
              for row in table]
     lines.insert(1, "-+-".join("-" * w for w in widths))
     return "\n".join(lines)

@@ -34,9 +34,10 @@ def load_config(path: str | None) -> SyntheticConfig:
         values = json.loads(Path(path).read_text())
         return SyntheticConfig.from_dict(values)
     except FileNotFoundError:
-        raise SystemExit(f"--config {path}: no such file")
+        raise SystemExit(f"--config {path}: no such file") from None
     except (json.JSONDecodeError, TypeError, ValueError) as e:
-        raise SystemExit(f"--config {path}: not a valid SyntheticConfig JSON object ({e})")
+        raise SystemExit(
+            f"--config {path}: not a valid SyntheticConfig JSON object ({e})") from None
 
 
 def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1):

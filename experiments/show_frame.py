@@ -14,8 +14,11 @@ import argparse
 from pathlib import Path
 
 from voxelkp_jax.data.frame import Dataset, FrameFileError
-from voxelkp_jax.metrics.predictions import (PredictionFileError, read_prediction,
-                                             read_prediction_dir)
+from voxelkp_jax.metrics.predictions import (
+    PredictionFileError,
+    read_prediction,
+    read_prediction_dir,
+)
 from voxelkp_jax.viz import Skeletons, frame_figure, save_png
 
 
@@ -54,12 +57,12 @@ def main(argv=None) -> Path:
         if args.pred is not None:
             prediction = Skeletons.of(load_prediction(args.pred, frame.frame_id))
     except (FrameFileError, PredictionFileError) as e:
-        raise SystemExit(str(e))
+        raise SystemExit(str(e)) from None
     try:
         fig = frame_figure(frame, prediction, humans=args.humans, max_closeups=args.closeups,
                            extent=args.extent)
     except ValueError as e:
-        raise SystemExit(str(e))
+        raise SystemExit(str(e)) from None
     save_png(fig, args.out, dpi=args.dpi)
     print(f"| frame | points | labelled humans | predictions | png |\n|---|---|---|---|---|\n"
           f"| {frame.frame_id} | {frame.num_points} | {len(Skeletons.of_frame(frame))} | "

@@ -21,5 +21,5 @@ def human(x, y, visibility=2, heading=0.0, offset=(0.0, 0.0, 0.0), size=(0.6, 0.
 def poses(*humans) -> Poses:
     if not humans:
         return Poses.empty(K)
-    boxes, keypoints, visibility = zip(*humans)
+    boxes, keypoints, visibility = zip(*humans, strict=True)
     return Poses.create(np.stack(boxes), np.stack(keypoints), np.stack(visibility))

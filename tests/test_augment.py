@@ -2,8 +2,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-from tiny_scenes import make_scene
 
+from tiny_scenes import make_scene
 from voxelkp_jax.data import global_augment, object_augment
 from voxelkp_jax.data.augment import AugmentConfig, train_augmentation
 from voxelkp_jax.data.box_geometry import first_box_of_point, points_in_boxes, world_to_box
@@ -46,11 +46,12 @@ def test_mirror_mirrors_box_frame_and_swaps_sides(axis):
     forward = np.stack([np.cos(frame.boxes[:, 6]), np.sin(frame.boxes[:, 6])], -1) * sign[:2]
     heading = np.stack([np.cos(out.boxes[:, 6]), np.sin(out.boxes[:, 6])], -1)
     np.testing.assert_allclose(heading, forward, atol=1e-6)
-    # In the box frame a mirror negates the lateral axis; the person's left slot is the old right one.
+    # In the box frame a mirror negates the lateral axis; the person's left slot is the old right
+    # one.
     expected = _keypoints_local(frame)[:, MIRROR_SLOTS] * [1, -1, 1]
     np.testing.assert_allclose(_keypoints_local(out), expected, atol=ATOL)
     np.testing.assert_array_equal(out.visibility, frame.visibility[:, MIRROR_SLOTS])
-    for before, after in zip(_points_local(frame), _points_local(out)):
+    for before, after in zip(_points_local(frame), _points_local(out), strict=True):
         np.testing.assert_allclose(after, before * [1, -1, 1], atol=ATOL)
     assert out.num_points == frame.num_points
     twice = global_augment.mirror(out, axis)
@@ -62,7 +63,7 @@ def test_rotation_keeps_box_frame_coordinates():
     frame = make_scene(1)
     out = global_augment.rotate(frame, 2.5)
     np.testing.assert_allclose(_keypoints_local(out), _keypoints_local(frame), atol=ATOL)
-    for before, after in zip(_points_local(frame), _points_local(out)):
+    for before, after in zip(_points_local(frame), _points_local(out), strict=True):
         np.testing.assert_allclose(after, before, atol=ATOL)
     np.testing.assert_allclose(np.linalg.norm(out.points[:, :2], axis=1),
                                np.linalg.norm(frame.points[:, :2], axis=1), atol=ATOL)
@@ -73,7 +74,7 @@ def test_scaling_scales_box_frame_coordinates():
     frame = make_scene(2)
     out = global_augment.scale(frame, 1.04)
     np.testing.assert_allclose(_keypoints_local(out), _keypoints_local(frame) * 1.04, atol=ATOL)
-    for before, after in zip(_points_local(frame), _points_local(out)):
+    for before, after in zip(_points_local(frame), _points_local(out), strict=True):
         np.testing.assert_allclose(after, before * 1.04, atol=ATOL)
     np.testing.assert_allclose(out.boxes[:, 3:6], frame.boxes[:, 3:6] * 1.04, rtol=1e-6)
     with pytest.raises(ValueError, match="positive"):
@@ -89,9 +90,9 @@ def test_object_transform_moves_every_object_about_its_own_centre():
     np.testing.assert_allclose(out.boxes[:, 3:6], frame.boxes[:, 3:6] * factors[:, None], rtol=1e-6)
     np.testing.assert_allclose(np.angle(np.exp(1j * (out.boxes[:, 6] - frame.boxes[:, 6]))), angles,
                                atol=1e-6)
-    np.testing.assert_allclose(_keypoints_local(out), _keypoints_local(frame) * factors[:, None, None],
-                               atol=ATOL)
-    for j, (before, after) in enumerate(zip(_points_local(frame), _points_local(out))):
+    np.testing.assert_allclose(_keypoints_local(out),
+                               _keypoints_local(frame) * factors[:, None, None], atol=ATOL)
+    for j, (before, after) in enumerate(zip(_points_local(frame), _points_local(out), strict=True)):
         assert len(before) == len(after) == 40
         np.testing.assert_allclose(after, before * factors[j], atol=ATOL)
     _assert_keypoints_inside(out)
@@ -119,23 +120,27 @@ def test_random_object_transforms_touch_every_object(transform):
     out = transform(frame, np.random.default_rng(0))
     changed = np.any(np.abs(out.boxes - frame.boxes) > 1e-6, axis=1)
     assert changed.all()
-    for before, after in zip(_points_local(frame), _points_local(out)):
+    for before, after in zip(_points_local(frame), _points_local(out), strict=True):
         assert len(after) == len(before)
 
 
 def test_frustum_dropout_cuts_only_slices_near_faces():
     frame = make_scene(6, num_humans=5, points_per_human=400)
-    out = object_augment.frustum_dropout(frame, np.random.default_rng(1), prob=1.0, max_fraction=0.2)
+    out = object_augment.frustum_dropout(frame, np.random.default_rng(1), prob=1.0,
+                                         max_fraction=0.2)
     assert out.num_points < frame.num_points
     owner = first_box_of_point(frame.points[:, :3], frame.boxes)
-    kept = np.isin(frame.points[:, 3], out.points[:, 3])  # intensities are distinct: they name points
+    # Intensities are distinct, so they name points.
+    kept = np.isin(frame.points[:, 3], out.points[:, 3])
     assert kept[owner < 0].all()
     axis, side = np.array([2, 2, 1, 1]), np.array([1, -1, 1, -1])
     for j in range(frame.num_boxes):
         local = world_to_box(frame.points[owner == j, :3], frame.boxes[j])
-        depth = side * local[:, axis] / frame.boxes[j, 3:6][axis]  # 0.5 at the face, 0 at the centre
+        # 0.5 at the face, 0 at the centre.
+        depth = side * local[:, axis] / frame.boxes[j, 3:6][axis]
         k = kept[owner == j]
-        assert np.all(k[np.all(depth < 0.5 - 0.2, axis=1)]), "a point deeper than any cut was dropped"
+        deep = np.all(depth < 0.5 - 0.2, axis=1)
+        assert np.all(k[deep]), "a point deeper than any cut was dropped"
         # Every dropped point is beyond, in some direction, all the kept points.
         deepest_kept = depth[k].max(axis=0)
         assert np.all(np.any(depth[~k] > deepest_kept, axis=1))
@@ -185,8 +190,8 @@ def test_train_augmentation_is_deterministic_and_keeps_keypoints_in_their_boxes(
         # The combined factor of each box is its size ratio; up to it (and a mirror), keypoints keep
         # their box-frame position.
         ratio = (out.boxes[:, 3] / frame.boxes[:, 3])[:, None, None]
-        np.testing.assert_allclose(out.boxes[:, 3:6] / frame.boxes[:, 3:6], ratio[:, :, 0].repeat(3, 1),
-                                   rtol=1e-5)
+        np.testing.assert_allclose(out.boxes[:, 3:6] / frame.boxes[:, 3:6],
+                                   ratio[:, :, 0].repeat(3, 1), rtol=1e-5)
         local = _keypoints_local(frame) * ratio
         mirrored = local[:, MIRROR_SLOTS] * [1, -1, 1]
         got = _keypoints_local(out)

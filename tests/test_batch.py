@@ -1,15 +1,18 @@
+import operator
+
 import chex
 import jax
 import numpy as np
 import pytest
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-from tiny_scenes import make_scene
 
+from tiny_scenes import make_scene
 from voxelkp_jax import sparse
 from voxelkp_jax.data.batch import BatchConfig, Batcher
 
-CONFIG = BatchConfig(point_range=(-10.0, -10.0, -1.0, 10.0, 10.0, 3.0), voxel_size=(0.5, 0.5, 0.5),
-                     max_points_per_voxel=1000, voxel_capacity=256, point_capacity=400, max_objects=3)
+CONFIG = BatchConfig(point_range=(-10.0, -10.0, -1.0, 10.0, 10.0, 3.0),
+                     voxel_size=(0.5, 0.5, 0.5), max_points_per_voxel=1000,
+                     voxel_capacity=256, point_capacity=400, max_objects=3)
 
 
 def _frames(n):
@@ -100,7 +103,7 @@ def test_device_slices_build_valid_batches(batcher):
     split = batch.split_for_devices(2)
     assert split.voxel_features.shape == (2, 2, 256, 5)
     for d in range(2):
-        part = jax.tree.map(lambda x: x[d], split)
+        part = jax.tree.map(operator.itemgetter(d), split)
         np.testing.assert_array_equal(np.asarray(sparse.to_dense(part.sparse_voxels())),
                                       whole[2 * d:2 * d + 2])
     mesh = Mesh(np.array(devices), ("data",))

@@ -2,8 +2,14 @@ import numpy as np
 import pytest
 
 from voxelkp_jax.boxes import bev_corners
-from voxelkp_jax.data.box_geometry import (bev_overlap, box_to_world, first_box_of_point,
-                                           points_in_boxes, world_to_box, wrap_angle)
+from voxelkp_jax.data.box_geometry import (
+    bev_overlap,
+    box_to_world,
+    first_box_of_point,
+    points_in_boxes,
+    world_to_box,
+    wrap_angle,
+)
 
 
 def _random_boxes(rng, n, spread=3.0):
@@ -74,8 +80,8 @@ def test_bev_overlap_matches_vertex_and_edge_reference():
 
 @pytest.mark.parametrize("offset,overlaps", [(0.69, True), (0.72, False)])
 def test_bev_overlap_of_rotated_boxes_whose_bounding_boxes_overlap(offset, overlaps):
-    # Two unit squares turned 45 degrees, displaced along the diagonal: their edges meet at an offset
-    # of sqrt(2)/2 per axis, while their axis-aligned bounding boxes overlap up to sqrt(2).
+    # Two unit squares turned 45 degrees, displaced along the diagonal: their edges meet at an
+    # offset of sqrt(2)/2 per axis, while their axis-aligned bounding boxes overlap up to sqrt(2).
     a = np.array([[0, 0, 0, 1, 1, 1, np.pi / 4]])
     b = np.array([[offset, offset, 0, 1, 1, 1, -np.pi / 4]])
     assert bev_overlap(a, b)[0, 0] == overlaps

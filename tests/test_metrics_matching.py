@@ -5,13 +5,18 @@ import itertools
 import numpy as np
 import pytest
 
-from metrics_frames import C, K, PATTERN, human, poses
-from voxelkp_jax.metrics import (Poses, box_iou_matcher, iou_3d_matrix, mean_error_matcher,
-                                 pair_objects)
+from metrics_frames import PATTERN, C, K, human, poses
+from voxelkp_jax.metrics import (
+    Poses,
+    box_iou_matcher,
+    iou_3d_matrix,
+    mean_error_matcher,
+    pair_objects,
+)
 
 
 def _pairs(matching):
-    return sorted(zip(matching.gt.tolist(), matching.pr.tolist()))
+    return sorted(zip(matching.gt.tolist(), matching.pr.tolist(), strict=True))
 
 
 def test_close_prediction_matches_and_far_one_does_not():
@@ -119,10 +124,10 @@ def _best_partial_matching(score, allowed):
     for size in range(1, min(num_gt, num_pr) + 1):
         for rows in itertools.combinations(range(num_gt), size):
             for cols in itertools.permutations(range(num_pr), size):
-                if all(allowed[r, c] for r, c in zip(rows, cols)):
-                    total = sum(score[r, c] for r, c in zip(rows, cols))
+                if all(allowed[r, c] for r, c in zip(rows, cols, strict=True)):
+                    total = sum(score[r, c] for r, c in zip(rows, cols, strict=True))
                     if total > best + 1e-12:
-                        best, best_pairs = total, sorted(zip(rows, cols))
+                        best, best_pairs = total, sorted(zip(rows, cols, strict=True))
     return best_pairs
 
 
@@ -159,7 +164,8 @@ def test_mean_error_matcher_agrees_with_brute_force(num_gt, num_pr):
             vis[:, 0] = 2  # every ground truth has a visible keypoint: stage 1 has nothing to do
             return poses(*(human(x, y, visibility=v, heading=rng.uniform(-np.pi, np.pi),
                                  offset=rng.normal(0, 0.05, 3))
-                           for (x, y), v in zip(rng.uniform(-0.15, 0.15, (n, 2)), vis)))
+                           for (x, y), v in zip(rng.uniform(-0.15, 0.15, (n, 2)), vis,
+                                                strict=True)))
         gt, pr = frame(num_gt), frame(num_pr)
         cost, allowed = _reference_mean_error(gt, pr)
         assert _pairs(mean_error_matcher(gt, pr)) == _best_partial_matching(C - cost, allowed)

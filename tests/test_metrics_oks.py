@@ -9,7 +9,8 @@ import pytest
 from voxelkp_jax.keypoints import OKS_SCALES
 from voxelkp_jax.metrics import object_keypoint_similarity, oks_average_precision, oks_precisions
 
-# A copy of the official fixture (shared/fixtures), kept in the repo so the test can never be skipped.
+# A copy of the official fixture (shared/fixtures), kept in the repo so the test can never be
+# skipped.
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "waymo_oks_testdata.json"
 COCO_SCALES = np.array([.26, .25, .25, .35, .35, .79, .79, .72, .72, .62, .62, 1.07, 1.07, .87, .87,
                         .89, .89]) / 5
@@ -41,7 +42,7 @@ def test_all_60_official_cases_agree():
 
 def test_all_official_cases_in_one_batch_match_one_by_one():
     cases = _fixture_cases()
-    arrays = [np.concatenate(parts) for parts in zip(*(_as_arrays(s) for s in cases))]
+    arrays = [np.concatenate(parts) for parts in zip(*(_as_arrays(s) for s in cases), strict=True)]
     np.testing.assert_allclose(object_keypoint_similarity(*arrays, COCO_SCALES),
                                [s["oks"] for s in cases], rtol=1e-9, atol=1e-12)
 

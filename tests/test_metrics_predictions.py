@@ -5,9 +5,15 @@ import json
 import numpy as np
 import pytest
 
-from voxelkp_jax.metrics import (FramePrediction, PredictionFileError, prediction_filename,
-                                 read_prediction, read_prediction_dir, visibility_from_scores,
-                                 write_prediction)
+from voxelkp_jax.metrics import (
+    FramePrediction,
+    PredictionFileError,
+    prediction_filename,
+    read_prediction,
+    read_prediction_dir,
+    visibility_from_scores,
+    write_prediction,
+)
 
 
 def _prediction(frame_id="seg_1", num=2, with_scores=True):

@@ -80,7 +80,7 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
 
     variables = {
         "params": treedef.unflatten([random_param(path, leaf, key)
-                                     for (path, leaf), key in zip(paths, keys)]),
+                                     for (path, leaf), key in zip(paths, keys, strict=True)]),
         "batch_stats": jax.tree_util.tree_map_with_path(
             lambda path, leaf: jnp.full(leaf.shape, "var" in jax.tree_util.keystr(path),
                                         leaf.dtype),

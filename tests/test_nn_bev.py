@@ -15,7 +15,7 @@ C, B = 3, 2
 def pyramid(seed):
     rng = np.random.default_rng(seed)
     xs, dense = [], []
-    for shape, n in zip(SHAPES, (40, 10, 4)):
+    for shape, n in zip(SHAPES, (40, 10, 4), strict=True):
         grid = np.zeros((B, *shape, C), np.float32)
         flat = rng.choice(B * np.prod(shape), size=n, replace=False)
         coords = np.column_stack(np.unravel_index(flat, (B, *shape))).astype(np.int32)

@@ -4,8 +4,8 @@ import time
 import jax
 import numpy as np
 import pytest
-from tiny_scenes import make_scene
 
+from tiny_scenes import make_scene
 from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.box_geometry import points_in_boxes
 from voxelkp_jax.data.frame import HUMAN, write_dataset
@@ -35,8 +35,8 @@ def test_epochs_are_seeded_permutations():
     assert not np.array_equal(epochs[0], epochs[1])
     np.testing.assert_array_equal(epochs[1], InputIterator(FRAMES, _positions, batch_size=2, seed=3)
                                   .epoch_order(1))
-    assert not np.array_equal(InputIterator(FRAMES, _positions, batch_size=2, seed=4).epoch_order(0),
-                              epochs[0])
+    other_seed = InputIterator(FRAMES, _positions, batch_size=2, seed=4)
+    assert not np.array_equal(other_seed.epoch_order(0), epochs[0])
     in_order = InputIterator(FRAMES, _positions, batch_size=2, seed=3, shuffle=False)
     np.testing.assert_array_equal(in_order.epoch_order(5), np.arange(10))
 
@@ -56,7 +56,8 @@ def test_processes_get_disjoint_equal_slices():
 
 
 def _same(a, b):
-    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    leaves = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    return all(np.array_equal(x, y) for x, y in leaves)
 
 
 def test_restore_resumes_on_the_exact_next_batch():
@@ -77,7 +78,7 @@ def test_restore_resumes_on_the_exact_next_batch():
     with make() as it:
         it.restore(state)
         resumed = _take(it, 3)
-    for a, b in zip(uninterrupted[4:], resumed):
+    for a, b in zip(uninterrupted[4:], resumed, strict=True):
         assert _same(a, b)
     assert not _same(uninterrupted[0], uninterrupted[3])
     assert uninterrupted[0].box_mask.any()
@@ -131,7 +132,8 @@ def test_prefetch_runs_ahead_and_close_stops_the_thread():
     it = InputIterator(source, _positions, batch_size=1, seed=0, prefetch=3)
     next(it)
     deadline = time.monotonic() + 10
-    while source.reads < 4 and time.monotonic() < deadline:  # one consumed, three waiting in the queue
+    # One consumed, three waiting in the queue.
+    while source.reads < 4 and time.monotonic() < deadline:
         time.sleep(0.01)
     assert source.reads >= 4
     assert "voxelkp-input" in [t.name for t in threading.enumerate()]
@@ -150,7 +152,8 @@ def test_training_transform_keeps_labelled_humans_and_is_seeded():
     assert pasted.num_boxes > 3  # pasted humans joined the three
     assert not points_in_boxes(pasted.points[:, :3], vehicle).any()
     bare = training_transform(POINT_RANGE, augment=None)(frame, np.random.default_rng(5))
-    assert bare.num_boxes == 3 and bare.num_points == frame.num_points - 40  # the vehicle's points went
+    # The vehicle's points went with it.
+    assert bare.num_boxes == 3 and bare.num_points == frame.num_points - 40
     transform = training_transform(POINT_RANGE, database=database)
     for out in (pasted, transform(frame, np.random.default_rng(5))):
         assert np.all(out.box_class == HUMAN) and out.has_keypoints.all()
@@ -168,7 +171,7 @@ def test_dataset_and_on_the_fly_sources_with_parallel_frame_workers(tmp_path):
                            frame_workers=workers, num_epochs=1) as it:
             runs.append(list(it))
     assert len(runs[0]) == 2
-    for a, b in zip(*runs):
+    for a, b in zip(*runs, strict=True):
         assert _same(a, b)
     generated = OnTheFlyFrames(lambda seed: make_scene(seed), 4, first_seed=20)
     assert generated[1].frame_id == "scene21"

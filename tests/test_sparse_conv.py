@@ -5,7 +5,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax import lax
 
 from voxelkp_jax import sparse
 from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites
@@ -40,7 +39,7 @@ def test_subm_conv_matches_dense_conv_at_active_sites(shape, kernel, dilation):
     dil = sparse.neighbors.as_tuple(dilation, len(shape), "dilation")
     out = subm_conv(x, weight, bias, dilation=dilation)
     dense = dense_conv(x, x.features, weight, stride=(1,) * len(shape),
-                       padding=[k // 2 * d for k, d in zip(kernel, dil)], dilation=dil)
+                       padding=[k // 2 * d for k, d in zip(kernel, dil, strict=True)], dilation=dil)
     expected = np.where(x.mask[:, None], read_sites(dense, x.coords) + bias, 0)
     np.testing.assert_allclose(out.features, expected, rtol=1e-5, atol=1e-5)
     np.testing.assert_array_equal(out.coords, x.coords)

@@ -56,9 +56,9 @@ def test_lower_bound_finds_the_first_key_not_below_the_query_within_its_row():
     row_start = keys.row_starts(sorted_hi, batch_size * 4 * 5)
     got = keys.lower_bound(sorted_lo, row_start, jnp.where(valid, query_hi, 0),
                            jnp.asarray(coords[:, -1]), max_row_length=6)
-    pairs = list(zip(np.asarray(sorted_hi).tolist(), np.asarray(sorted_lo).tolist()))
-    want = [sum(p < (h, l) for p in pairs) for h, l in zip(np.asarray(query_hi).tolist(),
-                                                           coords[:, -1].tolist())]
+    pairs = list(zip(np.asarray(sorted_hi).tolist(), np.asarray(sorted_lo).tolist(), strict=True))
+    want = [sum(p < (hi, lo) for p in pairs) for hi, lo in zip(np.asarray(query_hi).tolist(),
+                                                           coords[:, -1].tolist(), strict=True)]
     np.testing.assert_array_equal(np.asarray(got)[valid], np.asarray(want)[valid])
 
 

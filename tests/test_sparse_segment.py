@@ -31,7 +31,7 @@ def test_segment_softmax_normalises_each_segment_over_valid_rows():
         e = np.exp(logits[rows] - logits[rows].max(0))
         want[rows] = e / e.sum(0)
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
-    grad = jax.grad(lambda l: jnp.sum(sparse.segment_softmax(l, ids, 8, mask) * jnp.arange(2.0)))(
+    grad = jax.grad(lambda x: jnp.sum(sparse.segment_softmax(x, ids, 8, mask) * jnp.arange(2.0)))(
         jnp.asarray(logits))
     assert np.isfinite(np.asarray(grad)).all() and not np.asarray(grad)[~mask].any()
 
@@ -39,7 +39,7 @@ def test_segment_softmax_normalises_each_segment_over_valid_rows():
 def _collapse_reference(xs, scales, offsets, weights, shape):
     sums = collections.defaultdict(float)
     dropped = 0
-    for x, s, o, w in zip(xs, scales, offsets, weights):
+    for x, s, o, w in zip(xs, scales, offsets, weights, strict=True):
         coords, mask, features = map(np.asarray, (x.coords, x.mask, x.features))
         w = np.broadcast_to(np.asarray(w), mask.shape)
         for row in np.flatnonzero(mask):

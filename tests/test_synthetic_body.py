@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 
 from voxelkp_jax.data.synthetic import SyntheticConfig
-from voxelkp_jax.data.synthetic.body import (BodyShape, Pose, body_primitives, keypoint_array,
-                                             skeleton, two_link)
+from voxelkp_jax.data.synthetic.body import (
+    BodyShape,
+    Pose,
+    body_primitives,
+    keypoint_array,
+    skeleton,
+    two_link,
+)
 from voxelkp_jax.data.synthetic.crowd import make_person, sample_shape
 from voxelkp_jax.data.synthetic.labels import in_box, tight_box
 from voxelkp_jax.data.synthetic.poses import POSE_KINDS, sample_pose

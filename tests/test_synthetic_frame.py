@@ -9,11 +9,15 @@ import pytest
 
 from experiments import make_synthetic
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, Dataset
-from voxelkp_jax.data.synthetic import (LidarConfig, SyntheticConfig, dataset_frame_seed,
-                                        generate_frame,
-                                        generate_synthetic_frame)
-from voxelkp_jax.data.synthetic.crowd import make_person
+from voxelkp_jax.data.synthetic import (
+    LidarConfig,
+    SyntheticConfig,
+    dataset_frame_seed,
+    generate_frame,
+    generate_synthetic_frame,
+)
 from voxelkp_jax.data.synthetic.body import BodyShape
+from voxelkp_jax.data.synthetic.crowd import make_person
 from voxelkp_jax.data.synthetic.faithfulness import WAYMO, falloff_exponent, human_rows, voxel_stats
 from voxelkp_jax.data.synthetic.labels import in_box, keypoint_visibility
 from voxelkp_jax.data.synthetic.lidar import scan
@@ -54,7 +58,8 @@ def test_record_layout_and_classes(coarse_frames):
 def test_labels_agree_with_the_geometry(coarse_frames):
     for f in coarse_frames:
         r = f.record
-        for box, kp, vis, true in zip(r.boxes, r.keypoints, r.visibility, f.true_keypoints):
+        humans = zip(r.boxes, r.keypoints, r.visibility, f.true_keypoints, strict=True)
+        for box, kp, vis, true in humans:
             labelled = vis > VIS_MISSING
             np.testing.assert_array_equal(kp[labelled], true[labelled])
             np.testing.assert_array_equal(kp[~labelled],
@@ -63,7 +68,7 @@ def test_labels_agree_with_the_geometry(coarse_frames):
                           box.astype(np.float64) + [0, 0, 0, 1e-4, 1e-4, 1e-4, 0]).all()
         humans = r.box_class == HUMAN
         assert np.all((r.boxes[humans, 5] > 0.5) & (r.boxes[humans, 5] < 2.3))
-        assert np.all((r.boxes[r.box_class == VEHICLE, 3] > 3.0))
+        assert np.all(r.boxes[r.box_class == VEHICLE, 3] > 3.0)
 
 
 def test_some_keypoints_are_missing_and_some_occluded(coarse_frames):
@@ -186,6 +191,6 @@ def test_worker_processes_write_the_same_dataset(tmp_path):
     serial = make_synthetic.make_dataset(str(tmp_path / "one"), 3, 4, config, workers=1)
     parallel = make_synthetic.make_dataset(str(tmp_path / "two"), 3, 4, config, workers=2)
     assert serial.frame_ids == parallel.frame_ids and serial.info == parallel.info
-    for a, b in zip(serial, parallel):
+    for a, b in zip(serial, parallel, strict=True):
         np.testing.assert_array_equal(a.points, b.points)
         np.testing.assert_array_equal(a.keypoints, b.keypoints)

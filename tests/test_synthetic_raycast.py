@@ -8,9 +8,16 @@ import pytest
 
 from voxelkp_jax.data.synthetic import LidarConfig
 from voxelkp_jax.data.synthetic.lidar import culled_pairs, scan
-from voxelkp_jax.data.synthetic.primitives import (BOX, CAPSULE, CYLINDER, ELLIPSOID, KIND_NAMES,
-                                                   Primitives,
-                                                   rot_x, rot_z)
+from voxelkp_jax.data.synthetic.primitives import (
+    BOX,
+    CAPSULE,
+    CYLINDER,
+    ELLIPSOID,
+    KIND_NAMES,
+    Primitives,
+    rot_x,
+    rot_z,
+)
 from voxelkp_jax.data.synthetic.raycast import GROUND, NO_HIT, Ground, nearest_hits, surface_normals
 
 ORIGIN = np.zeros(3)

@@ -9,16 +9,33 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from scipy.spatial.transform import Rotation
-from waymo_v2_segment import (
-    BOXES, HKP, INT8, INT32, LASERS, SEG, column_azimuth, frame_pose, hkp_locations,
-    in_no_label_zone, points_on_pixels, pose_matrix, project, row_major, top_pixel_poses,
-    write_segment)
 
 from experiments import convert_waymo
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
 from voxelkp_jax.data.waymo_range_image import (
-    beam_inclinations, range_image_to_points, rotate_by_euler)
+    beam_inclinations,
+    range_image_to_points,
+    rotate_by_euler,
+)
 from voxelkp_jax.data.waymo_v2 import WaymoFileError, WaymoSegment, list_segments
+from waymo_v2_segment import (
+    BOXES,
+    HKP,
+    INT8,
+    INT32,
+    LASERS,
+    SEG,
+    column_azimuth,
+    frame_pose,
+    hkp_locations,
+    in_no_label_zone,
+    points_on_pixels,
+    pose_matrix,
+    project,
+    row_major,
+    top_pixel_poses,
+    write_segment,
+)
 
 
 def test_decode_hand_computed_pixel():
@@ -111,7 +128,7 @@ def test_ego_motion_correction():
     ordered = row_major(points, rows, cols, width)
     pixel = np.sort(rows * width + cols)
     expected = []
-    for point, p in zip(ordered, pixel):
+    for point, p in zip(ordered, pixel, strict=True):
         pose = pose_matrix(*poses[p // width, p % width, :3], poses[p // width, p % width, 3:])
         expected.append((np.linalg.inv(world_from_frame) @ pose @ np.append(point[:3], 1.0))[:3])
     np.testing.assert_allclose(corrected[:, :3], expected, atol=2e-4)
@@ -136,7 +153,7 @@ def test_frames_points_and_ids_in_timestamp_order(tmp_path, monkeypatch):
     # 15 lidar rows in row groups of 3, frames spread over them: each group is read exactly once.
     assert sorted(groups_read) == [0, 1, 2, 3, 4]
     assert [f.frame_id for f in frames] == [f"{SEG}_1000", f"{SEG}_2000", f"{SEG}_3000"]
-    for frame, ts in zip(frames, (1000, 2000, 3000)):
+    for frame, ts in zip(frames, (1000, 2000, 3000), strict=True):
         expected = np.concatenate([images[ts, laser, ret][1] for laser in LASERS for ret in (1, 2)])
         np.testing.assert_allclose(frame.points, expected, rtol=1e-6, atol=5e-5)
     assert segment.counts.frames == 3
@@ -152,7 +169,7 @@ def test_segment_ego_motion_correction_of_top_lidar(tmp_path):
     expected = []
     for ret in (1, 2):
         _, points, pixels = images[1000, 1, ret]
-        for point, pixel in zip(points, pixels):
+        for point, pixel in zip(points, pixels, strict=True):
             p = poses[pixel // width, pixel % width]
             world = pose_matrix(*p[:3], p[3:]) @ np.append(point[:3], 1.0)
             expected.append([*(np.linalg.inv(frame_pose(1000)) @ world)[:3], *point[3:]])

@@ -23,14 +23,17 @@ def make_scene(seed=0, num_humans=3, points_per_human=40, num_background=60, wit
     m = len(boxes)
     local = rng.uniform(-0.45, 0.45, (m, points_per_human, 3)) * boxes[:, None, 3:6]
     object_xyz = box_to_world(local, boxes[:, None]).reshape(-1, 3)
-    background = np.stack([rng.uniform(-20, 20, num_background), rng.uniform(12, 20, num_background),
+    background = np.stack([rng.uniform(-20, 20, num_background),
+                           rng.uniform(12, 20, num_background),
                            rng.uniform(0, 2, num_background)], axis=1)
     xyz = np.concatenate([object_xyz, background])
     points = np.concatenate([xyz, rng.uniform(0, 1, (len(xyz), 2))], axis=1)
-    keypoints = box_to_world(rng.uniform(-0.4, 0.4, (m, 14, 3)) * boxes[:, None, 3:6], boxes[:, None])
+    keypoints = box_to_world(rng.uniform(-0.4, 0.4, (m, 14, 3)) * boxes[:, None, 3:6],
+                             boxes[:, None])
     visibility = rng.integers(0, 3, (m, 14))
     has_keypoints = np.array(classes) == HUMAN
     visibility[~has_keypoints] = 0
-    keypoints[visibility == 0] = np.broadcast_to(boxes[:, None, :3], keypoints.shape)[visibility == 0]
-    return FrameRecord.create(frame_id or f"scene{seed}", points, boxes, np.array(classes), keypoints,
-                              visibility, has_keypoints)
+    missing = visibility == 0
+    keypoints[missing] = np.broadcast_to(boxes[:, None, :3], keypoints.shape)[missing]
+    return FrameRecord.create(frame_id or f"scene{seed}", points, boxes, np.array(classes),
+                              keypoints, visibility, has_keypoints)

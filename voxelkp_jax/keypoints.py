@@ -1,7 +1,8 @@
-"""The 14 Waymo laser keypoints: order, type ids, part groups, bones and OKS scales (SPEC section 1).
+"""The 14 Waymo laser keypoints: order, type ids, part groups, bones and OKS scales
+(SPEC section 1).
 
-Plain NumPy constants shared by data, training and metrics. Metric functions take these as defaults but
-accept any number of keypoints.
+Plain NumPy constants shared by data, training and metrics. Metric functions take these as defaults
+but accept any number of keypoints.
 """
 
 import numpy as np

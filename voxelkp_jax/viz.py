@@ -43,13 +43,13 @@ class Skeletons:
         return int(np.shape(self.boxes)[0])
 
     @classmethod
-    def of_frame(cls, frame: FrameRecord) -> "Skeletons":
+    def of_frame(cls, frame: FrameRecord) -> Skeletons:
         """The frame's labelled humans (boxes with keypoints)."""
         sel = (frame.box_class == HUMAN) & frame.has_keypoints
         return cls(frame.boxes[sel], frame.keypoints[sel], frame.visibility[sel])
 
     @classmethod
-    def of(cls, prediction) -> "Skeletons":
+    def of(cls, prediction) -> Skeletons:
         """From anything with `boxes`, `keypoints` and `visibility` (e.g. a `FramePrediction`)."""
         return cls(np.asarray(prediction.boxes, float), np.asarray(prediction.keypoints, float),
                    np.asarray(prediction.visibility))
@@ -79,7 +79,7 @@ def draw_bev(ax, points: np.ndarray, boxes: np.ndarray, box_class: np.ndarray, t
     z = np.clip(points[near, 2], -1.0, 4.0)
     ax.scatter(points[near, 0], points[near, 1], c=z, s=0.3 if extent < 40 else 0.1, cmap="viridis",
                linewidths=0, rasterized=True)
-    for box, cls in zip(boxes, box_class):
+    for box, cls in zip(boxes, box_class, strict=True):
         colour = TRUTH_COLOUR if cls == HUMAN else OTHER_BOX_COLOUR
         _box_outline(ax, box, colour, lw=0.8)
     _bev_skeletons(ax, truth, TRUTH_COLOUR)
@@ -107,7 +107,7 @@ def _bones(visibility: np.ndarray):
 
 
 def _bev_skeletons(ax, skeletons: Skeletons, colour) -> None:
-    for kp, vis in zip(skeletons.keypoints, skeletons.visibility):
+    for kp, vis in zip(skeletons.keypoints, skeletons.visibility, strict=True):
         for a, b in _bones(vis):
             ax.plot(kp[[a, b], 0], kp[[a, b], 1], color=colour, lw=0.6)
 

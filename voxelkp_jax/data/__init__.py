@@ -1,1 +1,2 @@
-"""Frame records, data sources (procedural LiDAR humans, Waymo v2 Parquet), augmentation and batching."""
+"""Frame records, data sources (procedural LiDAR humans, Waymo v2 Parquet), augmentation and
+batching."""

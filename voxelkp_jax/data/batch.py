@@ -89,7 +89,7 @@ class Batch:
             coords=coords.reshape(b * cap, 4), mask=jnp.reshape(self.voxel_mask, (b * cap,)),
             spatial_shape=self.spatial_shape, batch_size=b)
 
-    def split_for_devices(self, num_devices: int) -> "Batch":
+    def split_for_devices(self, num_devices: int) -> Batch:
         """Reshapes the leading axis B to [num_devices, B / num_devices] (pmap-style layouts)."""
         if self.batch_size % num_devices:
             raise ValueError(f"a batch of {self.batch_size} frames does not split over "

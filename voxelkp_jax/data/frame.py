@@ -1,8 +1,9 @@
 """The frame record every data source produces, and its files on disk.
 
-A frame is stored as one `.npz` file (read with `allow_pickle=False`); a dataset is a folder of frames
-plus `index.json`, which lists the frame ids in order and describes where the data came from. Files are
-written to a temporary name and renamed, so a crash never leaves a half-written frame or index.
+A frame is stored as one `.npz` file (read with `allow_pickle=False`); a dataset is a folder of
+frames plus `index.json`, which lists the frame ids in order and describes where the data came
+from. Files are written to a temporary name and renamed, so a crash never leaves a half-written
+frame or index.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ class FrameRecord:
 
     @classmethod
     def create(cls, frame_id: str, points, boxes=None, box_class=None, keypoints=None,
-               visibility=None, has_keypoints=None) -> "FrameRecord":
+               visibility=None, has_keypoints=None) -> FrameRecord:
         """Builds a validated record, casting to the stored dtypes; missing labels mean no boxes."""
         boxes = np.zeros((0, 7)) if boxes is None else boxes
         m = np.shape(boxes)[0]
@@ -75,8 +76,8 @@ class FrameRecord:
             has_keypoints = np.asarray(visibility).max(axis=-1, initial=0) > 0
         arrays = dict(points=points, boxes=boxes, box_class=box_class, keypoints=keypoints,
                       visibility=visibility, has_keypoints=has_keypoints)
-        record = cls(frame_id=str(frame_id),
-                     **{k: np.asarray(v).astype(cls.DTYPES[k], copy=False) for k, v in arrays.items()})
+        typed = {k: np.asarray(v).astype(cls.DTYPES[k], copy=False) for k, v in arrays.items()}
+        record = cls(frame_id=str(frame_id), **typed)
         record.validate()
         return record
 
@@ -88,16 +89,17 @@ class FrameRecord:
     def num_boxes(self) -> int:
         return int(self.boxes.shape[0])
 
-    def replace(self, **changes) -> "FrameRecord":
+    def replace(self, **changes) -> FrameRecord:
         """A copy with some fields changed, validated."""
         record = dataclasses.replace(self, **changes)
         record.validate()
         return record
 
-    def select_boxes(self, keep: np.ndarray) -> "FrameRecord":
+    def select_boxes(self, keep: np.ndarray) -> FrameRecord:
         """Keeps the boxes (and their keypoint rows) where `keep` [M] bool is true."""
         keep = np.asarray(keep, bool)
-        return self.replace(**{k: getattr(self, k)[keep] for k in self.ARRAY_FIELDS if k != "points"})
+        per_box = (k for k in self.ARRAY_FIELDS if k != "points")
+        return self.replace(**{k: getattr(self, k)[keep] for k in per_box})
 
     def validate(self) -> None:
         """Raises ValueError naming the field when a shape, dtype or value is wrong."""
@@ -105,21 +107,25 @@ class FrameRecord:
         m = self.boxes.shape[0] if self.boxes.ndim == 2 else -1
         expected = {
             "points": (None, 5), "boxes": (None, 7), "box_class": (m,),
-            "keypoints": (m, NUM_KEYPOINTS, 3), "visibility": (m, NUM_KEYPOINTS), "has_keypoints": (m,),
+            "keypoints": (m, NUM_KEYPOINTS, 3), "visibility": (m, NUM_KEYPOINTS),
+            "has_keypoints": (m,),
         }
         for name, shape in expected.items():
             value = getattr(self, name)
             if not isinstance(value, np.ndarray) or value.dtype != self.DTYPES[name]:
-                raise ValueError(f"{where}: {name} must be a {np.dtype(self.DTYPES[name])} array, got "
-                                 f"{type(value).__name__} {getattr(value, 'dtype', '')}")
-            if value.ndim != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape)):
+                raise ValueError(f"{where}: {name} must be a {np.dtype(self.DTYPES[name])} array, "
+                                 f"got {type(value).__name__} {getattr(value, 'dtype', '')}")
+            if value.ndim != len(shape) or any(
+                    s is not None and s != v for s, v in zip(shape, value.shape, strict=True)):
                 want = "[" + ", ".join("N" if s is None else str(s) for s in shape) + "]"
                 raise ValueError(f"{where}: {name} has shape {list(value.shape)}, expected {want}")
         for name in ("points", "boxes", "keypoints"):
             if not np.isfinite(getattr(self, name)).all():
-                raise ValueError(f"{where}: {name} holds NaN or infinite values; drop or fix those rows")
+                raise ValueError(f"{where}: {name} holds NaN or infinite values; drop or fix those "
+                                 "rows")
         if np.any((self.visibility < 0) | (self.visibility > 2)):
-            raise ValueError(f"{where}: visibility values must be 0 (missing), 1 (occluded) or 2 (visible)")
+            raise ValueError(f"{where}: visibility values must be 0 (missing), 1 (occluded) or 2 "
+                             "(visible)")
         if np.any((self.box_class < 0) | (self.box_class >= len(CLASS_NAMES))):
             raise ValueError(f"{where}: box_class must index CLASS_NAMES {CLASS_NAMES}")
         if np.any(self.boxes[:, 3:6] <= 0):
@@ -133,8 +139,9 @@ class FrameRecord:
                 np.savez(f, frame_id=np.array(self.frame_id), **arrays)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "FrameRecord":
-        """Reads a record written by `save`; raises FrameFileError naming the file on any problem."""
+    def load(cls, path: str | os.PathLike) -> FrameRecord:
+        """Reads a record written by `save`; raises FrameFileError naming the file on any
+        problem."""
         path = Path(path)
         if not path.is_file():
             raise FrameFileError(f"{path}: no such frame file")
@@ -148,7 +155,8 @@ class FrameRecord:
         except FrameFileError:
             raise
         except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
-            raise FrameFileError(f"{path}: corrupt or truncated frame file ({e}); rewrite it") from e
+            raise FrameFileError(f"{path}: corrupt or truncated frame file ({e}); "
+                                 "rewrite it") from e
         try:
             return cls.create(frame_id, **fields)
         except ValueError as e:
@@ -172,7 +180,8 @@ class Dataset:
         except (json.JSONDecodeError, KeyError, TypeError) as e:
             raise FrameFileError(f"{index_path}: corrupt dataset index ({e})") from e
         if len(self.frame_ids) != len(self.files):
-            raise FrameFileError(f"{index_path}: {len(self.frame_ids)} frame ids but {len(self.files)} files")
+            raise FrameFileError(f"{index_path}: {len(self.frame_ids)} frame ids but "
+                                 f"{len(self.files)} files")
 
     def __len__(self) -> int:
         return len(self.frame_ids)
@@ -200,6 +209,7 @@ def write_dataset(root: str | os.PathLike, frames: Iterable[FrameRecord],
         frame.save(root / name)
         frame_ids.append(frame.frame_id)
         files.append(name)
-    index = {"version": INDEX_VERSION, "frame_ids": frame_ids, "files": files, "info": dict(info or {})}
+    index = {"version": INDEX_VERSION, "frame_ids": frame_ids, "files": files,
+             "info": dict(info or {})}
     write_text_atomic(root / INDEX_FILE, json.dumps(index, indent=1))
     return Dataset(root)

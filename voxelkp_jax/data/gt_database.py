@@ -83,7 +83,7 @@ class GTDatabase:
                          **{k.name: getattr(self, k.name) for k in dataclasses.fields(self)})
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "GTDatabase":
+    def load(cls, path: str | os.PathLike) -> GTDatabase:
         """Reads a database written by `save`; a problem raises FrameFileError naming the file."""
         path = Path(path)
         if not path.is_file():

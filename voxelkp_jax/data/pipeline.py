@@ -163,7 +163,7 @@ class InputIterator:
     def _following(self, epoch: int, index: int) -> tuple[int, int]:
         return (epoch, index + 1) if index + 1 < self.batches_per_epoch else (epoch + 1, 0)
 
-    def __iter__(self) -> "InputIterator":
+    def __iter__(self) -> InputIterator:
         return self
 
     def __next__(self):
@@ -185,7 +185,7 @@ class InputIterator:
         """Stops the background thread and drops prefetched batches; the position stays."""
         self._stop_worker()
 
-    def __enter__(self) -> "InputIterator":
+    def __enter__(self) -> InputIterator:
         return self
 
     def __exit__(self, *exc) -> None:

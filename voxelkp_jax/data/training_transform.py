@@ -19,13 +19,15 @@ from voxelkp_jax.data import filters
 from voxelkp_jax.data.augment import AugmentConfig, Transform, compose, train_augmentation
 from voxelkp_jax.data.gt_database import GroundTruthSampler, GTDatabase
 
+DEFAULT_AUGMENT = AugmentConfig()
+
 
 def _without_rng(step):
     return lambda frame, rng: step(frame)
 
 
 def training_transform(point_range: Sequence[float],
-                       augment: AugmentConfig | None = AugmentConfig(),
+                       augment: AugmentConfig | None = DEFAULT_AUGMENT,
                        database: GTDatabase | None = None, *, max_pasted: int = 10,
                        min_pasted_points: int = 5) -> Transform:
     """The training transform for frames voxelized over `point_range`.

@@ -24,11 +24,19 @@ import numpy as np
 from voxelkp_jax.data import waymo_v2_files as files
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, FrameRecord
 from voxelkp_jax.data.waymo_range_image import (
-    beam_inclinations, pixels_with_return, range_image_to_points)
-from voxelkp_jax.data.waymo_v2_range_rows import RangeImageRows
+    beam_inclinations,
+    pixels_with_return,
+    range_image_to_points,
+)
 from voxelkp_jax.data.waymo_v2_files import WaymoFileError, list_segments, missing_files
+from voxelkp_jax.data.waymo_v2_range_rows import RangeImageRows
 from voxelkp_jax.keypoints import (
-    NUM_KEYPOINTS, SLOT_OF_WAYMO_TYPE, VIS_OCCLUDED, VIS_VISIBLE, WAYMO_TYPE_IDS)
+    NUM_KEYPOINTS,
+    SLOT_OF_WAYMO_TYPE,
+    VIS_OCCLUDED,
+    VIS_VISIBLE,
+    WAYMO_TYPE_IDS,
+)
 
 __all__ = ["ALL_LASERS", "LASER_NAMES", "TOP", "SegmentCounts", "SegmentLabels", "WaymoFileError",
            "WaymoSegment", "list_segments", "missing_files", "read_calibration", "read_labels",
@@ -72,7 +80,7 @@ class SegmentCounts:
     keypoint_objects_without_box: int = 0
     keypoint_labels_of_other_types: int = 0
 
-    def __iadd__(self, other: "SegmentCounts") -> "SegmentCounts":
+    def __iadd__(self, other: SegmentCounts) -> SegmentCounts:
         for field in dataclasses.fields(self):
             setattr(self, field.name, getattr(self, field.name) + getattr(other, field.name))
         return self
@@ -112,7 +120,7 @@ def read_labels(box_path: Path, hkp_path: Path, segment: str) -> SegmentLabels:
     box_types = files.numbers(boxes, files.BOX_TYPE, np.int64, box_path)[order]
 
     box_of_key = {}
-    for i, key in enumerate(zip(timestamps.tolist(), object_ids)):
+    for i, key in enumerate(zip(timestamps.tolist(), object_ids, strict=True)):
         if key in box_of_key:
             raise WaymoFileError(f"{box_path}: object {key[1]!r} has two boxes at timestamp "
                                  f"{key[0]}")
@@ -120,7 +128,7 @@ def read_labels(box_path: Path, hkp_path: Path, segment: str) -> SegmentLabels:
 
     hkp = files.read_component(hkp_path, "lidar_hkp", segment)
     hkp_keys = zip(files.numbers(hkp, files.KEY_TIMESTAMP, np.int64, hkp_path).tolist(),
-                   hkp.column(files.KEY_OBJECT).to_pylist())
+                   hkp.column(files.KEY_OBJECT).to_pylist(), strict=True)
     box_of_row = np.array([box_of_key.get(key, -1) for key in hkp_keys], np.int64)
     matched = box_of_row[box_of_row >= 0]
     twice = _repeated(matched)
@@ -206,7 +214,7 @@ def read_vehicle_poses(path: Path, segment: str) -> dict[int, np.ndarray]:
         raise WaymoFileError(f"{path}: {files.VEHICLE_POSE!r} must hold 16 numbers per row (a "
                              "row-major 4x4 transform)")
     poses = files.flat_list(table, files.VEHICLE_POSE, np.float64, path).reshape(-1, 4, 4)
-    return dict(zip(timestamps.tolist(), poses))
+    return dict(zip(timestamps.tolist(), poses, strict=True))
 
 
 class WaymoSegment:
@@ -277,7 +285,7 @@ class WaymoSegment:
         if self.ego_motion_correction:
             self._pixel_poses.close()
 
-    def __enter__(self) -> "WaymoSegment":
+    def __enter__(self) -> WaymoSegment:
         return self
 
     def __exit__(self, *exc_info) -> None:
@@ -300,7 +308,8 @@ class WaymoSegment:
         self.counts.frames_without_keypoints_skipped += len(self.timestamps) - len(wanted)
         pixel_poses = (self._pixel_poses.images(wanted) if self.ego_motion_correction
                        else itertools.repeat({}))
-        for frame_ts, images, poses in zip(wanted, self._lidar.images(wanted), pixel_poses):
+        per_frame = zip(wanted, self._lidar.images(wanted), pixel_poses, strict=True)
+        for frame_ts, images, poses in per_frame:
             points = np.concatenate([
                 self._decode(frame_ts, laser, images[laser, r], poses.get((laser, 1)))
                 for laser in self.lasers for r in self.returns])

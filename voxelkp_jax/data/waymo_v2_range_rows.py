@@ -40,7 +40,7 @@ class RangeImageRows:
         self.timestamps = np.unique(timestamps)
 
         rows_of_key = {}
-        for row, key in enumerate(zip(timestamps.tolist(), laser_names.tolist())):
+        for row, key in enumerate(zip(timestamps.tolist(), laser_names.tolist(), strict=True)):
             rows_of_key.setdefault(key, []).append(row)
         for frame_ts in self.timestamps.tolist():
             for laser in self.lasers:
@@ -66,7 +66,7 @@ class RangeImageRows:
                 frames_left[group] = frames_left.get(group, 0) + 1
         value_columns = [c for pair in self._columns.values() for c in pair]
         cache = {}
-        for frame_ts, groups in zip(timestamps, groups_of_frame):
+        for frame_ts, groups in zip(timestamps, groups_of_frame, strict=True):
             for group in groups - cache.keys():
                 cache[group] = self._parquet.read_row_group(group, columns=value_columns)
             yield {(laser, r): self._image(cache, frame_ts, laser, r)

@@ -18,8 +18,15 @@ import numpy as np
 
 from voxelkp_jax import keypoints as keypoint_defaults
 from voxelkp_jax.metrics.keypoints import (
-    DEFAULT_OKS_THRESHOLDS, DEFAULT_PCK_THRESHOLDS, PEM_PENALTY, mpjpe_terms,
-    object_keypoint_similarity, oks_above, pck_terms, pem_terms)
+    DEFAULT_OKS_THRESHOLDS,
+    DEFAULT_PCK_THRESHOLDS,
+    PEM_PENALTY,
+    mpjpe_terms,
+    object_keypoint_similarity,
+    oks_above,
+    pck_terms,
+    pem_terms,
+)
 from voxelkp_jax.metrics.matching import MATCHERS, PairedPoses, Poses, match, pair_objects
 
 
@@ -123,10 +130,10 @@ class KeypointMetrics:
             result[f"MPJPE/{name}"] = ratio(self._sums["mpjpe"][g], self._sums["mpjpe_weight"][g])
             result[f"PEM/{name}"] = ratio(self._sums["pem"][g], self._sums["pem_weight"][g])
             precisions = [ratio(n, self._sums["oks_objects"][g]) for n in self._oks_above[g]]
-            for threshold, precision in zip(self.oks_thresholds, precisions):
+            for threshold, precision in zip(self.oks_thresholds, precisions, strict=True):
                 result[f"OKS/{name} P @ {threshold:.2f}"] = precision
             result[f"OKS/{name} AP"] = float(np.mean(precisions)) if precisions else float("nan")
-            for threshold, hits in zip(self.pck_thresholds, self._pck_hits[g]):
+            for threshold, hits in zip(self.pck_thresholds, self._pck_hits[g], strict=True):
                 result[f"PCK/{name} @ {threshold:.2f}"] = ratio(hits, self._sums["pck_weight"][g])
         result.update({f"COUNT/{name}": count for name, count in self._counts.items()})
         return result

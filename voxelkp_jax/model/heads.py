@@ -46,7 +46,7 @@ def fused_head_init(names: tuple[str, ...]) -> Initializer:
         keys = jax.random.split(key, len(names))
         return jnp.concatenate(
             [(nn.initializers.lecun_normal() if name == "hm" else kaiming_normal)(
-                k, slice_shape, dtype) for name, k in zip(names, keys)], axis=-1)
+                k, slice_shape, dtype) for name, k in zip(names, keys, strict=True)], axis=-1)
     return init
 
 

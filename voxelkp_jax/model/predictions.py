@@ -73,7 +73,7 @@ class HeadGrid:
 
     @classmethod
     def from_voxelization(cls, point_range: Sequence[float], voxel_size: Sequence[float]
-                          ) -> "HeadGrid":
+                          ) -> HeadGrid:
         """The head grid of a model fed voxels of `voxel_size` over `point_range` (x0, y0, z0,
         x1, y1, z1)."""
         return cls(origin=(float(point_range[0]), float(point_range[1])),

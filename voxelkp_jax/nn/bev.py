@@ -90,7 +90,7 @@ def _fuse_3d(xs: Sequence[SparseVoxels], scales: Sequence[int], out_capacity: in
     sorted (b, z, y, x)."""
     depth, height, width = xs[0].spatial_shape
     folded = []
-    for r, (x, scale) in enumerate(zip(xs, scales)):
+    for r, (x, scale) in enumerate(zip(xs, scales, strict=True)):
         zyx = x.coords[:, 1:] * scale + r
         inside = x.mask & jnp.all(zyx < jnp.array((depth, height, width)), axis=1)
         fold_y = jnp.where(inside, zyx[:, 0] * height + zyx[:, 1], depth * height)

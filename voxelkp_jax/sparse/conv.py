@@ -10,8 +10,13 @@ import jax
 import jax.numpy as jnp
 
 from voxelkp_jax.sparse.gather_matmul import gather_matmul, symmetric_gather_matmul
-from voxelkp_jax.sparse.neighbors import (as_tuple, half_neighbor_table, kernel_map, output_shape,
-                                          strided_output_sites)
+from voxelkp_jax.sparse.neighbors import (
+    as_tuple,
+    half_neighbor_table,
+    kernel_map,
+    output_shape,
+    strided_output_sites,
+)
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
 

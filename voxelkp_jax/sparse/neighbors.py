@@ -19,8 +19,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from voxelkp_jax.sparse.keys import (lower_bound, pack_hi, pack_keys, row_starts, sort_keys,
-                                     sort_rows, unique_slots, unpack_hi)
+from voxelkp_jax.sparse.keys import (
+    lower_bound,
+    pack_hi,
+    pack_keys,
+    row_starts,
+    sort_keys,
+    sort_rows,
+    unique_slots,
+    unpack_hi,
+)
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
 
@@ -45,8 +53,8 @@ def kernel_map(x: SparseVoxels, out_coords: jax.Array, out_mask: jax.Array, *,
       num_lead_taps: search only the first this many taps of the leading axes (row-major), giving
         the first `num_lead_taps * kernel_size[-1]` taps; all of them when None.
     Returns:
-      [M, K] int32, K = prod(kernel_size) (or fewer, see `num_lead_taps`), row of `x` or `cap` where the input site is empty,
-      outside the grid, or the output site is invalid.
+      [M, K] int32, K = prod(kernel_size) (or fewer, see `num_lead_taps`), row of `x` or `cap`
+      where the input site is empty, outside the grid, or the output site is invalid.
     """
     cap, dims = x.capacity, x.num_dims
     kernel, stride, padding, dilation = (np.array(v) for v in
@@ -91,7 +99,7 @@ def half_neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int],
     dilation = as_tuple(dilation, x.num_dims, "dilation")
     num_lead_taps = math.prod(kernel[:-1]) // 2 + 1
     table = kernel_map(x, x.coords, x.mask, kernel_size=kernel, stride=(1,) * x.num_dims,
-                       padding=tuple(k // 2 * d for k, d in zip(kernel, dilation)),
+                       padding=tuple(k // 2 * d for k, d in zip(kernel, dilation, strict=True)),
                        dilation=dilation, num_lead_taps=num_lead_taps)
     return table[:, :math.prod(kernel) // 2]
 
@@ -117,7 +125,8 @@ def neighbor_table(x: SparseVoxels, kernel_size: int | Sequence[int],
 def output_shape(spatial_shape, kernel_size, stride, padding, dilation) -> tuple[int, ...]:
     """spconv's output extent per axis: `(in + 2p - d(k - 1) - 1) // s + 1`."""
     shape = tuple((n + 2 * p - d * (k - 1) - 1) // s + 1
-                  for n, k, s, p, d in zip(spatial_shape, kernel_size, stride, padding, dilation))
+                  for n, k, s, p, d in zip(spatial_shape, kernel_size, stride, padding, dilation,
+                                           strict=True))
     if min(shape) < 1:
         raise ValueError(f"kernel {kernel_size} stride {stride} padding {padding} dilation "
                          f"{dilation} leaves no output on grid {tuple(spatial_shape)}")

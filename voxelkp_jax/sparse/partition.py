@@ -117,7 +117,7 @@ def box_partition(coords: jax.Array, mask: jax.Array, *, spatial_shape: Sequence
     box_shape = tuple(min(int(b), s) for b, s in zip(box_size, spatial_shape, strict=True))
     if min(box_shape) < 1:
         raise ValueError(f"box_size must be positive per axis, got {tuple(box_size)}")
-    grid = tuple(math.ceil(s / b) for s, b in zip(spatial_shape, box_shape))
+    grid = tuple(math.ceil(s / b) for s, b in zip(spatial_shape, box_shape, strict=True))
     capacity = coords.shape[0]
     num_boxes = min(capacity, batch_size * math.prod(grid))
 

@@ -72,7 +72,7 @@ def bev_collapse(xs: Sequence[SparseVoxels], *, scales: Sequence[int], offsets: 
     batch_size = xs[0].batch_size
 
     rows, features, valid = [], [], []
-    for x, scale, offset, weight in zip(xs, scales, offsets, weights):
+    for x, scale, offset, weight in zip(xs, scales, offsets, weights, strict=True):
         weight = jnp.asarray(weight, x.features.dtype)
         chex.assert_rank(weight, {0, 1})
         yx = x.coords[:, 2:] * scale + offset

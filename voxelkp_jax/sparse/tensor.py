@@ -46,12 +46,12 @@ class SparseVoxels:
     def num_channels(self) -> int:
         return self.features.shape[-1]
 
-    def replace(self, **changes) -> "SparseVoxels":
+    def replace(self, **changes) -> SparseVoxels:
         return dataclasses.replace(self, **changes)
 
     @classmethod
     def from_coords(cls, coords, features, *, spatial_shape: Sequence[int], batch_size: int,
-                    capacity: int) -> "SparseVoxels":
+                    capacity: int) -> SparseVoxels:
         """Pads unpadded valid rows to `capacity`, keeping their order.
 
         Args:

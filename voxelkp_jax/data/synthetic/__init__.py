@@ -6,8 +6,13 @@ scan).
 """
 
 from voxelkp_jax.data.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.synthetic.generate import (SyntheticFrame, dataset_frame_seed, frame_id_of,
-                                                 generate_frame, generate_synthetic_frame)
+from voxelkp_jax.data.synthetic.generate import (
+                                                 SyntheticFrame,
+                                                 dataset_frame_seed,
+                                                 frame_id_of,
+                                                 generate_frame,
+                                                 generate_synthetic_frame,
+)
 from voxelkp_jax.data.synthetic.lidar import LidarConfig
 
 __all__ = ["LidarConfig", "SyntheticConfig", "SyntheticFrame", "dataset_frame_seed", "frame_id_of",

@@ -77,7 +77,7 @@ class SyntheticConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "SyntheticConfig":
+    def from_dict(cls, values: dict[str, Any]) -> SyntheticConfig:
         values = dict(values)
         if "lidar" in values:
             lidar = dict(values["lidar"])

@@ -77,7 +77,7 @@ def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.ran
 
     A person that finds no free walkable spot in `tries` attempts is left out.
     """
-    kinds, weights = zip(*config.pose_weights)
+    kinds, weights = zip(*config.pose_weights, strict=True)
     unknown = set(kinds) - set(POSE_KINDS)
     if unknown:
         raise ValueError(f"unknown pose kinds {sorted(unknown)} in pose_weights; "

@@ -71,7 +71,7 @@ def distance_table(rows: HumanRows, bins=DISTANCE_BINS) -> list[dict]:
     """Per distance bin: humans, mean and median points, mean distance, lowest own return (m above
     the surface), share of labelled keypoints that are visible."""
     table = []
-    for lo, hi in zip(bins[:-1], bins[1:]):
+    for lo, hi in zip(bins[:-1], bins[1:], strict=True):
         sel = (rows.distance >= lo) & (rows.distance < hi)
         n = int(sel.sum())
         table.append({

@@ -12,8 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.primitives import Primitives
-from voxelkp_jax.data.synthetic.primitives import BACKGROUND
+from voxelkp_jax.data.synthetic.primitives import BACKGROUND, Primitives
 from voxelkp_jax.data.synthetic.raycast import GROUND, Ground, Hits, nearest_hits, surface_normals
 
 

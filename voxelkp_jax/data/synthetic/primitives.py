@@ -65,13 +65,13 @@ class Primitives:
         return int(self.kind.shape[0])
 
     @classmethod
-    def empty(cls) -> "Primitives":
+    def empty(cls) -> Primitives:
         return cls(np.zeros(0, np.int8), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3)),
                    np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros(0, np.float32),
                    np.zeros(0, np.float32))
 
     @classmethod
-    def _one(cls, kind, p0, p1, rot, size, reflectivity, porosity) -> "Primitives":
+    def _one(cls, kind, p0, p1, rot, size, reflectivity, porosity) -> Primitives:
         if reflectivity < 0 or not 0 <= porosity < 1:
             raise ValueError("reflectivity must be >= 0 and porosity in [0, 1), "
                              f"got {reflectivity}, {porosity}")
@@ -81,45 +81,45 @@ class Primitives:
                    np.array([reflectivity], np.float32), np.array([porosity], np.float32))
 
     @classmethod
-    def ellipsoid(cls, centre, radii, rot=None, reflectivity=0.3, porosity=0.0) -> "Primitives":
+    def ellipsoid(cls, centre, radii, rot=None, reflectivity=0.3, porosity=0.0) -> Primitives:
         if np.any(np.asarray(radii) <= 0):
             raise ValueError(f"ellipsoid semi-axes must be positive, got {radii}")
         rot = np.eye(3) if rot is None else rot
         return cls._one(ELLIPSOID, centre, centre, rot, radii, reflectivity, porosity)
 
     @classmethod
-    def box(cls, centre, half, rot=None, reflectivity=0.3, porosity=0.0) -> "Primitives":
+    def box(cls, centre, half, rot=None, reflectivity=0.3, porosity=0.0) -> Primitives:
         if np.any(np.asarray(half) <= 0):
             raise ValueError(f"box half extents must be positive, got {half}")
         rot = np.eye(3) if rot is None else rot
         return cls._one(BOX, centre, centre, rot, half, reflectivity, porosity)
 
     @classmethod
-    def capsule(cls, a, b, radius, reflectivity=0.3, porosity=0.0) -> "Primitives":
+    def capsule(cls, a, b, radius, reflectivity=0.3, porosity=0.0) -> Primitives:
         return cls._segment(CAPSULE, a, b, radius, reflectivity, porosity)
 
     @classmethod
-    def cylinder(cls, a, b, radius, reflectivity=0.3, porosity=0.0) -> "Primitives":
+    def cylinder(cls, a, b, radius, reflectivity=0.3, porosity=0.0) -> Primitives:
         return cls._segment(CYLINDER, a, b, radius, reflectivity, porosity)
 
     @classmethod
-    def _segment(cls, kind, a, b, radius, reflectivity, porosity) -> "Primitives":
+    def _segment(cls, kind, a, b, radius, reflectivity, porosity) -> Primitives:
         if radius <= 0 or np.allclose(a, b):
             raise ValueError(f"{KIND_NAMES[kind]} needs a positive radius and distinct end points")
         return cls._one(kind, a, b, np.eye(3), (radius, 0.0, 0.0), reflectivity, porosity)
 
     @classmethod
-    def concat(cls, parts) -> "Primitives":
+    def concat(cls, parts) -> Primitives:
         parts = [p for p in parts if len(p)]
         if not parts:
             return cls.empty()
         return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts])
                       for f in dataclasses.fields(cls)})
 
-    def with_owner(self, owner: int) -> "Primitives":
+    def with_owner(self, owner: int) -> Primitives:
         return dataclasses.replace(self, owner=np.full(len(self), owner, np.int32))
 
-    def transformed(self, rot: np.ndarray, shift: np.ndarray) -> "Primitives":
+    def transformed(self, rot: np.ndarray, shift: np.ndarray) -> Primitives:
         """The primitives moved rigidly: x -> rot @ x + shift."""
         rot = np.asarray(rot, float)
         return dataclasses.replace(self, p0=self.p0 @ rot.T + shift, p1=self.p1 @ rot.T + shift,

@@ -184,7 +184,7 @@ def _trees(street: Street, rng) -> None:
 
 
 def _poles(street: Street, rng) -> None:
-    for sign, curb, width in _sides(street):
+    for sign, curb, _width in _sides(street):
         for x in np.arange(-EXTENT + rng.uniform(0, 20), EXTENT, rng.uniform(15.0, 35.0)):
             xy = np.array([x, curb + sign * 0.4])
             if street.footprints.overlaps((*xy, 0.3, 0.3, 0.0), margin=0.2):
