@@ -1,5 +1,5 @@
-"""Every number of SPEC section 4 on the built paper model, by shape-only evaluation at Waymo
-scale."""
+"""Every number of docs/design.md (Network, Heads) on the built paper model, by shape-only
+evaluation at Waymo scale."""
 
 import functools
 

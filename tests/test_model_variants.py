@@ -16,7 +16,7 @@ from voxelkp_jax.sparse import SparseVoxels
 SHAPE = (29, 64, 64)
 CAPACITY = 300
 
-# The rows of SPEC section 10, as overrides of the full model.
+# The rows of the paper's table (docs/design.md, Ablations), as overrides of the full model.
 VARIANTS = {
     "voxelnext_baseline": dict(ssk=False, attention="none", hybrid=False, bev="voxelnext"),
     "spatial_bev": dict(ssk=False, attention="none", hybrid=False),

@@ -230,7 +230,7 @@ def test_boxes_keypoints_join_types_and_visibility(tmp_path, hkp_type):
     assert not f1000.visibility[1].any()
     np.testing.assert_allclose(f1000.keypoints[1], np.tile([12.0, -3.0, 0.8], (14, 1)), rtol=1e-6)
 
-    # Frame 2000: the cyclist lists all 14 types in reverse; each lands in its SPEC slot.
+    # Frame 2000: the cyclist lists all 14 types in reverse; each lands in its slot.
     np.testing.assert_array_equal(f2000.box_class, [HUMAN, SIGN, HUMAN])
     np.testing.assert_array_equal(f2000.has_keypoints, [True, False, False])
     loc = hkp_locations(2000, "cyc", HKP[1][2])[::-1]

@@ -16,8 +16,8 @@ SEG = "segment-123_with_camera_labels"
 STRING, INT64, INT8, INT32 = pa.string(), pa.int64(), pa.int8(), pa.int32()
 F64, F32 = pa.float64(), pa.float32()
 
-# Keypoint type id of each of the 14 slots, copied from the SPEC section 1 table.
-SPEC_TYPE_IDS = [1, 5, 13, 6, 14, 7, 15, 8, 16, 9, 17, 10, 18, 20]
+# Keypoint type id of each of the 14 slots, copied from the table in docs/design.md, Keypoints.
+TYPE_IDS_BY_SLOT = [1, 5, 13, 6, 14, 7, 15, 8, 16, 9, 17, 10, 18, 20]
 
 
 def pose_matrix(roll, pitch, yaw, translation):
@@ -29,7 +29,7 @@ def pose_matrix(roll, pitch, yaw, translation):
 
 
 def column_azimuth(width):
-    """Vehicle-frame azimuth of each column (SPEC section 8, before subtracting the yaw)."""
+    """Vehicle-frame azimuth of each column (docs/design.md, Data; before subtracting the yaw)."""
     return (2 * (width - np.arange(width) - 0.5) / width - 1) * np.pi
 
 
@@ -96,7 +96,7 @@ BOXES = [  # (timestamp, object id, center, size, heading, Waymo box type)
 HKP = [  # (timestamp, object id, types, is_occluded); locations are generated
     # Type 3 (left eye) has no slot; a null occlusion flag reads as false (an unset proto bool).
     (1000, "ped", [1, 5, 3, 20], [None, True, False, True]),
-    (2000, "cyc", SPEC_TYPE_IDS[::-1], [i % 3 == 0 for i in range(14)]),
+    (2000, "cyc", TYPE_IDS_BY_SLOT[::-1], [i % 3 == 0 for i in range(14)]),
     (3000, "ghost", [1, 13], [False, False]),  # no box: dropped and counted
 ]
 

@@ -1,5 +1,5 @@
 """The 14 Waymo laser keypoints: order, type ids, part groups, bones and OKS scales
-(SPEC section 1).
+(docs/design.md, Keypoints).
 
 Plain NumPy constants shared by data, training and metrics. Metric functions take these as defaults
 but accept any number of keypoints.

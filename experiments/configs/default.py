@@ -1,4 +1,5 @@
-"""Shared base config: the paper's VoxelKP on Waymo (SPEC sections 2 and 4). Other configs start
+"""Shared base config: the paper's VoxelKP on Waymo (docs/design.md, Voxelization and
+Network). Other configs start
 here and change only what differs. The returned config is locked: a misspelt key raises instead of
 being silently added, on the command line (`--config.model.atention=box`) and in code.
 """
@@ -7,7 +8,8 @@ import ml_collections
 
 
 def data_config() -> ml_collections.ConfigDict:
-    """Voxelization (SPEC section 2): grid 1504 x 1504 x 60, sparse shape (61, 1504, 1504)."""
+    """Voxelization (docs/design.md, Voxelization): grid 1504 x 1504 x 60, sparse shape
+    (61, 1504, 1504)."""
     return ml_collections.ConfigDict(dict(
         point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0),   # x0, y0, z0, x1, y1, z1 (metres)
         voxel_size=(0.1, 0.1, 0.1),
@@ -17,8 +19,8 @@ def data_config() -> ml_collections.ConfigDict:
 
 
 def model_config() -> ml_collections.ConfigDict:
-    """The network (SPEC section 4); every paper ablation is one of the switches marked
-    [ablation]."""
+    """The network (docs/design.md, Network and Heads); every paper ablation is one of the
+    switches marked [ablation]."""
     return ml_collections.ConfigDict(dict(
         stem_channels=32,                 # conv_input and conv1
         conv2_channels=64,
@@ -45,7 +47,8 @@ def model_config() -> ml_collections.ConfigDict:
         # Rows kept after each strided conv, the fused BEV and the neck's dilating conv. A
         # procedural full-range frame (150k points, 59k voxels) needs conv2 156k, conv3 97k, conv4
         # 25k, conv5 7.7k, conv6 1.8k, neck 15k (`experiments.bench_model` prints these counts);
-        # the sizes below leave room for the denser real frames (~91k voxels, SPEC section 2).
+        # the sizes below leave room for the denser real frames (~91k voxels, docs/design.md,
+        # Voxelization).
         capacities=dict(conv2=250_000, conv3=150_000, conv4=45_000, conv5=16_000, conv6=5_000,
                         bev=20_000, neck=30_000),
         bn_momentum=0.99,                 # Flax sense; PyTorch momentum 0.01

@@ -1,4 +1,4 @@
-"""The training augmentation: per-object transforms, then whole-scene ones (SPEC section 8).
+"""The training augmentation: per-object transforms, then whole-scene ones (docs/design.md, Data).
 
 Every step is a pure function `(FrameRecord, np.random.Generator) -> FrameRecord`; all randomness
 comes from the generator passed in, so a frame's augmentation is fixed by its seed. The defaults are
@@ -65,7 +65,7 @@ def compose(transforms: Sequence[Transform]) -> Transform:
 
 
 def train_augmentation(config: AugmentConfig = AugmentConfig()) -> Transform:
-    """The augmentation of SPEC section 8 with `config`'s numbers.
+    """The augmentation of docs/design.md, Data, with `config`'s numbers.
 
     Order: object rotation, object scaling, frustum dropout, inter-object noise, point jitter
     (while the objects stand where the labels put them), then mirror, rotation and scaling of the

@@ -25,7 +25,7 @@ from voxelkp_jax.keypoints import NUM_KEYPOINTS
 
 @dataclasses.dataclass(frozen=True)
 class BatchConfig:
-    """Voxelization (SPEC section 2) and padding sizes of a batch."""
+    """Voxelization (docs/design.md, Voxelization) and padding sizes of a batch."""
 
     point_range: tuple[float, ...] = (-75.2, -75.2, -2.0, 75.2, 75.2, 4.0)
     voxel_size: tuple[float, ...] = (0.1, 0.1, 0.1)

@@ -1,4 +1,4 @@
-"""Training-time filters of a frame's points and boxes (SPEC section 8).
+"""Training-time filters of a frame's points and boxes (docs/design.md, Data).
 
 What happens to each kind of object when training:
 - Boxes without keypoint labels (vehicles, signs, humans nobody labelled): their points are removed,

@@ -1,4 +1,5 @@
-"""Whole-scene augmentations: mirror, rotation about the sensor's z axis, scaling (SPEC section 8).
+"""Whole-scene augmentations: mirror, rotation about the sensor's z axis, scaling
+(docs/design.md, Data).
 
 Each moves points, boxes and keypoints together, so every keypoint keeps its place in its box's
 frame (scaled by the factor for scaling). A mirror is the one exception, and on purpose: a mirrored

@@ -1,4 +1,4 @@
-"""Per-object augmentations, applied to every box about its own centre (SPEC section 8).
+"""Per-object augmentations, applied to every box about its own centre (docs/design.md, Data).
 
 Each object owns the points inside its box; a point inside two overlapping boxes belongs to the
 first (`box_geometry.first_box_of_point`), so no point moves twice. Points outside every box never

@@ -1,4 +1,4 @@
-"""The whole per-frame training processing (SPEC section 8), as one `(frame, rng) -> frame`
+"""The whole per-frame training processing (docs/design.md, Data), as one `(frame, rng) -> frame`
 transform.
 
 Order, and why:

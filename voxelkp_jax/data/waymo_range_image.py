@@ -1,4 +1,4 @@
-"""Waymo range images to vehicle-frame points (SPEC section 8), vectorised NumPy.
+"""Waymo range images to vehicle-frame points (docs/design.md, Data), vectorised NumPy.
 
 A range image is `[H, W, C]` with channels (range, intensity, elongation, no-label-zone flag, ...).
 Row `i` looks along the beam inclination `inclinations[i]` (row 0 is the highest beam), column `w`

@@ -1,4 +1,4 @@
-"""Waymo Open Dataset v2 (Parquet) to frame records, with pyarrow only (SPEC section 8).
+"""Waymo Open Dataset v2 (Parquet) to frame records, with pyarrow only (docs/design.md, Data).
 
 A `WaymoSegment` reads a segment's `lidar_calibration`, `lidar_box` and `lidar_hkp` files whole
 (they are small) and only the key columns of its `lidar` file; `frames()` then decodes the range

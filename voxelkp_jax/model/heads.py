@@ -1,4 +1,4 @@
-"""The 2D neck and the prediction heads (SPEC section 4)."""
+"""The 2D neck and the prediction heads (docs/design.md, Network and Heads)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""VoxelKP assembled from config: stem, four stages, BEV fusion, neck and heads (SPEC section 4).
+"""VoxelKP assembled from config: stem, four stages, BEV fusion, neck and heads
+(docs/design.md, Network).
 
     variables = model.init(rng, voxels)                  # voxels: SparseVoxels, (b, z, y, x)
     predictions = model.apply(variables, voxels)        # eval: running batch statistics
@@ -31,7 +32,8 @@ from voxelkp_jax.sparse import SparseVoxels
 # Block layouts of the four stages conv3..conv6. "attn" becomes the configured attention kind (or is
 # dropped without attention); "ssk" becomes a residual block when SSK is off.
 BLOCK_LAYOUTS = {
-    # The released code (SPEC section 4): SSK everywhere, attention alternating in conv5 and conv6.
+    # The released code (docs/design.md, Network): SSK everywhere, attention alternating in conv5
+    # and conv6.
     "released": ("ssk,ssk", "ssk,ssk", "ssk,attn,ssk,attn", "ssk,attn,ssk,attn"),
     # The paper's text: SSK in the first two stages, attention (with residual blocks) in the last
     # two.

@@ -1,4 +1,5 @@
-"""Box self-attention and stratified attention inside a pre-norm transformer block (SPEC section 4).
+"""Box self-attention and stratified attention inside a pre-norm transformer block
+(docs/design.md, Network).
 
 Attention runs on the packed layout of a partition (`voxelkp_jax.sparse.partition`): each box's
 voxels sit in one row of a [num_boxes, box_volume] table, so the softmax over a box's variable-size

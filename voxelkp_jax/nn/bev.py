@@ -1,5 +1,5 @@
-"""From the 3D backbone to the 2D head grid (SPEC section 4): spatially aware multi-scale BEV
-fusion, the VoxelNeXt collapse, and the naive-3D ablation that skips the projection.
+"""From the 3D backbone to the 2D head grid (docs/design.md, Network): spatially aware multi-scale
+BEV fusion, the VoxelNeXt collapse, and the naive-3D ablation that skips the projection.
 
 Scale r (r = 0, 1, 2 for conv4, conv5, conv6) moves a voxel's (y, x) to (y * 2^r + o_r, x * 2^r +
 o_r) on the finest input's grid, with o_r = r in the spatially aware fusion (so scales never share a

@@ -1,4 +1,5 @@
-"""Residual and sparse selective kernel (SSK) blocks on submanifold convs (SPEC section 4)."""
+"""Residual and sparse selective kernel (SSK) blocks on submanifold convs
+(docs/design.md, Network)."""
 
 from __future__ import annotations
 

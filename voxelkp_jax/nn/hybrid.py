@@ -1,4 +1,5 @@
-"""Hybrid feature learning: a per-voxel MLP branch beside a stage's blocks (SPEC section 4)."""
+"""Hybrid feature learning: a per-voxel MLP branch beside a stage's blocks
+(docs/design.md, Network)."""
 
 from __future__ import annotations
 

@@ -3,8 +3,8 @@
 Waymo reference figures (Waymo Open Dataset keypoint labels, top LiDAR): about 384 points per
 labelled human at a mean distance of 14.5 m; points on a person fall off about as 1/d^2 beyond 8 m;
 the legs of a person closer than about 7 m are below the lowest beam (-17.6 degrees from 2.2 m);
-about 150k points per full-range frame, and on the SPEC's ray-cast frame about 91k non-empty 0.1 m
-voxels with 7.6 active 3x3x3 neighbours each.
+about 150k points per full-range frame, and on the ray-cast frame of docs/design.md (Voxelization)
+about 91k non-empty 0.1 m voxels with 7.6 active 3x3x3 neighbours each.
 """
 
 from __future__ import annotations
