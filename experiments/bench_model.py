@@ -4,11 +4,10 @@
     python -m experiments.bench_model --config=experiments/configs/synthetic_demo.py \
         --config.model.attention=stratified
 
-The input is a procedural Waymo-like frame (`voxelkp_jax.data.synthetic.generate_frame`, about 160k
-points at full range), voxelized with the config's `data` settings and repeated `--batch` times.
-Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs in train
-mode
-(batch statistics updated). Times are medians over `--repeats` runs after compilation.
+The input is a procedural Waymo-like frame (`voxelkp_jax.data.sources.synthetic.generate_frame`,
+about 160k points at full range), voxelized with the config's `data` settings and repeated `--batch`
+times. Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs
+in train mode (batch statistics updated). Times are medians over `--repeats` runs after compilation.
 """
 
 from __future__ import annotations
@@ -25,7 +24,7 @@ from ml_collections import config_flags
 
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.synthetic import generate_frame
+from voxelkp_jax.data.sources.synthetic import generate_frame
 from voxelkp_jax.model.voxelkp import STAGE_NAMES, build_model
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",

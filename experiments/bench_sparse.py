@@ -2,12 +2,13 @@
 
     python -m experiments.bench_sparse [--quick] [--json PATH] [--seed 4] [--repeats 5]
 
-The frame is a procedural LiDAR scan (`voxelkp_jax.data.synthetic.generate_frame`: 64 beams, ground,
-buildings, vehicles, people; about 140k points) voxelized at 0.1 m on the Waymo range, so neighbour
-counts come from scanned surfaces, not from uniform random voxels. Reported per op: compile time,
-median run time over `--repeats` runs (wall clock), voxels per second, and GFLOP/s counting only
-active (output, input, tap) pairs (forward+backward counts three times the forward). The scaling
-rows use the frame's `n` voxels nearest the sensor (25k, 50k) and two frames' union capped at 150k.
+The frame is a procedural LiDAR scan (`voxelkp_jax.data.sources.synthetic.generate_frame`: 64 beams,
+ground, buildings, vehicles, people; about 140k points) voxelized at 0.1 m on the Waymo range, so
+neighbour counts come from scanned surfaces, not from uniform random voxels. Reported per op:
+compile time, median run time over `--repeats` runs (wall clock), voxels per second, and GFLOP/s
+counting only active (output, input, tap) pairs (forward+backward counts three times the forward).
+The scaling rows use the frame's `n` voxels nearest the sensor (25k, 50k) and two frames' union
+capped at 150k.
 `--quick` measures the 3x3x3 64-channel ops on the one frame (about a minute).
 """
 
@@ -25,7 +26,7 @@ import numpy as np
 
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.synthetic import generate_frame
+from voxelkp_jax.data.sources.synthetic import generate_frame
 from voxelkp_jax.sparse.neighbors import kernel_map, output_shape, strided_output_sites
 
 WAYMO = dict(point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0), voxel_size=(0.1, 0.1, 0.1),

@@ -23,8 +23,10 @@ from tqdm import tqdm
 
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, write_dataset
-from voxelkp_jax.data.waymo_v2 import (
+from voxelkp_jax.data.sources.waymo import (
     ALL_LASERS,
+    COMPONENTS,
+    EGO_MOTION_COMPONENTS,
     TOP,
     SegmentCounts,
     WaymoFileError,
@@ -32,7 +34,6 @@ from voxelkp_jax.data.waymo_v2 import (
     list_segments,
     missing_files,
 )
-from voxelkp_jax.data.waymo_v2_files import COMPONENTS, EGO_MOTION_COMPONENTS
 
 COLUMNS = (  # (SegmentCounts field, table heading)
     ("frames", "frames"),

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 import voxelkp_jax
 from voxelkp_jax.data.frame import write_dataset
-from voxelkp_jax.data.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
 
 
 def _frame(index: int, seed: int, config: SyntheticConfig):
@@ -42,7 +42,7 @@ def load_config(path: str | None) -> SyntheticConfig:
 
 def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1):
     """Generates and writes `frames` frames in `workers` processes (same result for any count)."""
-    info = {"source": "synthetic", "generator": "voxelkp_jax.data.synthetic",
+    info = {"source": "synthetic", "generator": "voxelkp_jax.data.sources.synthetic",
             "version": voxelkp_jax.__version__, "seed": seed, "frames": frames,
             "frame_seed": "seed * 2**32 + index", "config": config.to_dict()}
     make = functools.partial(_frame, seed=seed, config=config)

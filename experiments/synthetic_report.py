@@ -13,8 +13,8 @@ import time
 import numpy as np
 
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.synthetic import SyntheticConfig, generate_synthetic_frame
-from voxelkp_jax.data.synthetic.faithfulness import (
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig, generate_synthetic_frame
+from voxelkp_jax.data.sources.synthetic.faithfulness import (
     WAYMO,
     distance_table,
     falloff_exponent,

@@ -6,7 +6,11 @@ import pytest
 from tiny_scenes import make_scene
 from voxelkp_jax.data.box_geometry import bev_overlap, points_in_boxes
 from voxelkp_jax.data.frame import FrameFileError
-from voxelkp_jax.data.gt_database import GroundTruthSampler, GTDatabase, build_gt_database
+from voxelkp_jax.data.transforms.gt_database import (
+    GroundTruthSampler,
+    GTDatabase,
+    build_gt_database,
+)
 
 
 def _database(num_frames=6):

@@ -9,9 +9,9 @@ from tiny_scenes import make_scene
 from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.box_geometry import points_in_boxes
 from voxelkp_jax.data.frame import HUMAN, write_dataset
-from voxelkp_jax.data.gt_database import build_gt_database
 from voxelkp_jax.data.pipeline import InputIterator, OnTheFlyFrames
-from voxelkp_jax.data.training_transform import training_transform
+from voxelkp_jax.data.transforms.gt_database import build_gt_database
+from voxelkp_jax.data.transforms.training_transform import training_transform
 
 POINT_RANGE = (-10.0, -10.0, -1.0, 10.0, 10.0, 3.0)
 FRAMES = [make_scene(seed, num_humans=1 + seed % 3) for seed in range(10)]

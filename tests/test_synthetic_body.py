@@ -4,8 +4,8 @@ stature, tight boxes."""
 import numpy as np
 import pytest
 
-from voxelkp_jax.data.synthetic import SyntheticConfig
-from voxelkp_jax.data.synthetic.body import (
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig
+from voxelkp_jax.data.sources.synthetic.body import (
     BodyShape,
     Pose,
     body_primitives,
@@ -13,10 +13,10 @@ from voxelkp_jax.data.synthetic.body import (
     skeleton,
     two_link,
 )
-from voxelkp_jax.data.synthetic.crowd import make_person, sample_shape
-from voxelkp_jax.data.synthetic.labels import in_box, tight_box
-from voxelkp_jax.data.synthetic.poses import POSE_KINDS, sample_pose
-from voxelkp_jax.data.synthetic.primitives import Primitives, rot_x, rot_z
+from voxelkp_jax.data.sources.synthetic.crowd import make_person, sample_shape
+from voxelkp_jax.data.sources.synthetic.labels import in_box, tight_box
+from voxelkp_jax.data.sources.synthetic.poses import POSE_KINDS, sample_pose
+from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_x, rot_z
 from voxelkp_jax.keypoints import NAMES
 
 LIMBS = {"thigh": ("hip", "knee"), "shank": ("knee", "ankle"), "upper_arm": ("shoulder", "elbow"),

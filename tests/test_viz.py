@@ -5,7 +5,7 @@ import pytest
 
 from experiments import show_frame
 from voxelkp_jax.data.frame import write_dataset
-from voxelkp_jax.data.synthetic import LidarConfig, SyntheticConfig, generate_frame
+from voxelkp_jax.data.sources.synthetic import LidarConfig, SyntheticConfig, generate_frame
 from voxelkp_jax.metrics.predictions import FramePrediction, write_prediction
 from voxelkp_jax.viz import PREDICTION_COLOUR, Skeletons, box_corners_bev, frame_figure, save_png
 

@@ -21,8 +21,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from voxelkp_jax.data.augment import Transform
 from voxelkp_jax.data.frame import FrameRecord
+from voxelkp_jax.data.transforms.augment import Transform
 
 _FRAME_STREAM, _BATCH_STREAM = 0, 1
 _POLL_SECONDS = 0.05

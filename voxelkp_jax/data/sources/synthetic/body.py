@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.primitives import Primitives, rot_x, rot_y, rot_z
+from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_x, rot_y, rot_z
 from voxelkp_jax.keypoints import NAMES
 
 ADULT_STATURE = 1.75

@@ -14,7 +14,7 @@ import dataclasses
 import numpy as np
 
 from voxelkp_jax.data.frame import HUMAN
-from voxelkp_jax.data.synthetic.generate import SyntheticFrame
+from voxelkp_jax.data.sources.synthetic.generate import SyntheticFrame
 from voxelkp_jax.keypoints import PART_GROUPS, VIS_VISIBLE
 
 WAYMO = {

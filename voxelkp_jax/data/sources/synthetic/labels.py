@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.primitives import Primitives
-from voxelkp_jax.data.synthetic.raycast import Ground, nearest_hits
+from voxelkp_jax.data.sources.synthetic.primitives import Primitives
+from voxelkp_jax.data.sources.synthetic.raycast import Ground, nearest_hits
 from voxelkp_jax.keypoints import VIS_OCCLUDED, VIS_VISIBLE
 
 

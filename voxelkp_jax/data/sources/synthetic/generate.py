@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, FrameRecord
-from voxelkp_jax.data.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.synthetic.crowd import place_people
-from voxelkp_jax.data.synthetic.labels import count_points_in_boxes, keypoint_visibility
-from voxelkp_jax.data.synthetic.lidar import Scan, scan
-from voxelkp_jax.data.synthetic.primitives import Primitives
-from voxelkp_jax.data.synthetic.scene import build_street
+from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
+from voxelkp_jax.data.sources.synthetic.crowd import place_people
+from voxelkp_jax.data.sources.synthetic.labels import count_points_in_boxes, keypoint_visibility
+from voxelkp_jax.data.sources.synthetic.lidar import Scan, scan
+from voxelkp_jax.data.sources.synthetic.primitives import Primitives
+from voxelkp_jax.data.sources.synthetic.scene import build_street
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, VIS_MISSING
 
 

@@ -6,12 +6,17 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.body import BodyShape, body_primitives, keypoint_array, skeleton
-from voxelkp_jax.data.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.synthetic.labels import tight_box
-from voxelkp_jax.data.synthetic.poses import POSE_KINDS, sample_pose
-from voxelkp_jax.data.synthetic.primitives import Primitives, rot_z
-from voxelkp_jax.data.synthetic.scene import Street
+from voxelkp_jax.data.sources.synthetic.body import (
+    BodyShape,
+    body_primitives,
+    keypoint_array,
+    skeleton,
+)
+from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
+from voxelkp_jax.data.sources.synthetic.labels import tight_box
+from voxelkp_jax.data.sources.synthetic.poses import POSE_KINDS, sample_pose
+from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_z
+from voxelkp_jax.data.sources.synthetic.scene import Street
 
 _BAGS = ("none", "backpack", "shoulder_bag", "hand_bag")
 _MOVING = ("walking", "running", "cycling")

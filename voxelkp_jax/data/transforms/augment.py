@@ -14,8 +14,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from voxelkp_jax.data import global_augment, object_augment
 from voxelkp_jax.data.frame import FrameRecord
+from voxelkp_jax.data.transforms import global_augment, object_augment
 
 Transform = Callable[[FrameRecord, np.random.Generator], FrameRecord]
 

@@ -15,9 +15,14 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 
-from voxelkp_jax.data import filters
-from voxelkp_jax.data.augment import AugmentConfig, Transform, compose, train_augmentation
-from voxelkp_jax.data.gt_database import GroundTruthSampler, GTDatabase
+from voxelkp_jax.data.transforms import filters
+from voxelkp_jax.data.transforms.augment import (
+    AugmentConfig,
+    Transform,
+    compose,
+    train_augmentation,
+)
+from voxelkp_jax.data.transforms.gt_database import GroundTruthSampler, GTDatabase
 
 DEFAULT_AUGMENT = AugmentConfig()
 

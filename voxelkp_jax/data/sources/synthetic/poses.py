@@ -11,8 +11,8 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.body import BodyShape, Pose
-from voxelkp_jax.data.synthetic.primitives import Primitives
+from voxelkp_jax.data.sources.synthetic.body import BodyShape, Pose
+from voxelkp_jax.data.sources.synthetic.primitives import Primitives
 
 
 @dataclasses.dataclass(frozen=True)

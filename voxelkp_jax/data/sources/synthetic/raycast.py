@@ -12,7 +12,13 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.primitives import BOX, CAPSULE, CYLINDER, ELLIPSOID, Primitives
+from voxelkp_jax.data.sources.synthetic.primitives import (
+    BOX,
+    CAPSULE,
+    CYLINDER,
+    ELLIPSOID,
+    Primitives,
+)
 
 GROUND = -1  # primitive index of a ground hit
 NO_HIT = -2  # primitive index of a ray that hits nothing

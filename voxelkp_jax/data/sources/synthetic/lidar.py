@@ -12,8 +12,14 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.primitives import BACKGROUND, Primitives
-from voxelkp_jax.data.synthetic.raycast import GROUND, Ground, Hits, nearest_hits, surface_normals
+from voxelkp_jax.data.sources.synthetic.primitives import BACKGROUND, Primitives
+from voxelkp_jax.data.sources.synthetic.raycast import (
+    GROUND,
+    Ground,
+    Hits,
+    nearest_hits,
+    surface_normals,
+)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -21,15 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from voxelkp_jax.data import waymo_v2_files as files
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, FrameRecord
-from voxelkp_jax.data.waymo_range_image import (
+from voxelkp_jax.data.sources.waymo import files
+from voxelkp_jax.data.sources.waymo.files import WaymoFileError, list_segments, missing_files
+from voxelkp_jax.data.sources.waymo.range_image import (
     beam_inclinations,
     pixels_with_return,
     range_image_to_points,
 )
-from voxelkp_jax.data.waymo_v2_files import WaymoFileError, list_segments, missing_files
-from voxelkp_jax.data.waymo_v2_range_rows import RangeImageRows
+from voxelkp_jax.data.sources.waymo.range_rows import RangeImageRows
 from voxelkp_jax.keypoints import (
     NUM_KEYPOINTS,
     SLOT_OF_WAYMO_TYPE,
@@ -307,7 +307,7 @@ class WaymoSegment:
         wanted = (self.keypoint_timestamps if keypoint_frames_only else self.timestamps).tolist()
         self.counts.frames_without_keypoints_skipped += len(self.timestamps) - len(wanted)
         pixel_poses = (self._pixel_poses.images(wanted) if self.ego_motion_correction
-                       else itertools.repeat({}))
+                       else itertools.repeat({}, len(wanted)))
         per_frame = zip(wanted, self._lidar.images(wanted), pixel_poses, strict=True)
         for frame_ts, images, poses in per_frame:
             points = np.concatenate([

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from voxelkp_jax.data.synthetic.lidar import LidarConfig
+from voxelkp_jax.data.sources.synthetic.lidar import LidarConfig
 
 DEFAULT_POSE_WEIGHTS = (("standing", 0.28), ("walking", 0.34), ("running", 0.07), ("cycling", 0.12),
                         ("crouching", 0.07), ("sitting", 0.12))
