@@ -25,7 +25,7 @@ from ml_collections import config_flags
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
-from voxelkp_jax.model.voxelkp import STAGE_NAMES, build_model
+from voxelkp_jax.model import STAGE_NAMES, build_model
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
                                           "model config file")

@@ -1,0 +1,21 @@
+"""VoxelKP assembled from config, and the predictions it hands to training and decoding.
+
+    model = build_model(config.model)          # VoxelKP, a Flax module
+    predictions = model.apply(variables, voxels)   # Predictions on the head grid
+"""
+
+from voxelkp_jax.model.heads import Heads, Neck
+from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
+from voxelkp_jax.model.voxelkp import (
+    ATTENTION_KINDS,
+    BLOCK_LAYOUTS,
+    STAGE_NAMES,
+    VoxelKP,
+    build_model,
+    stage_blocks,
+)
+
+__all__ = [
+    "ATTENTION_KINDS", "BLOCK_LAYOUTS", "HEAD_STRIDE", "HEAD_WIDTHS", "HeadGrid", "Heads", "Neck",
+    "Predictions", "STAGE_NAMES", "VoxelKP", "build_model", "stage_blocks",
+]
