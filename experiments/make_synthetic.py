@@ -26,8 +26,8 @@ from tqdm import tqdm
 
 import voxelkp_jax
 from voxelkp_jax.data.frame import write_dataset
-from voxelkp_jax.data.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
-from voxelkp_jax.data.synthetic.given_poses import check_poses
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
+from voxelkp_jax.data.sources.synthetic.given_poses import check_poses
 
 
 def _frame(index: int, seed: int, config: SyntheticConfig, poses: np.ndarray | None):
@@ -41,9 +41,10 @@ def load_config(path: str | None) -> SyntheticConfig:
         values = json.loads(Path(path).read_text())
         return SyntheticConfig.from_dict(values)
     except FileNotFoundError:
-        raise SystemExit(f"--config {path}: no such file")
+        raise SystemExit(f"--config {path}: no such file") from None
     except (json.JSONDecodeError, TypeError, ValueError) as e:
-        raise SystemExit(f"--config {path}: not a valid SyntheticConfig JSON object ({e})")
+        raise SystemExit(
+            f"--config {path}: not a valid SyntheticConfig JSON object ({e})") from None
 
 
 def load_poses(path: str | None) -> np.ndarray | None:
@@ -53,16 +54,16 @@ def load_poses(path: str | None) -> np.ndarray | None:
     try:
         return check_poses(np.load(path, allow_pickle=False))
     except FileNotFoundError:
-        raise SystemExit(f"--poses {path}: no such file")
+        raise SystemExit(f"--poses {path}: no such file") from None
     except (OSError, EOFError, ValueError) as e:
-        raise SystemExit(f"--poses {path}: not a [P, 14, 3] keypoint array ({e})")
+        raise SystemExit(f"--poses {path}: not a [P, 14, 3] keypoint array ({e})") from None
 
 
 def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1,
                  poses: np.ndarray | None = None, poses_source: str | None = None):
     """Generates and writes `frames` frames in `workers` processes (same result for any count);
     with `poses` ([P, 14, 3], read from `poses_source`) every person takes one of them."""
-    info = {"source": "synthetic", "generator": "voxelkp_jax.data.synthetic",
+    info = {"source": "synthetic", "generator": "voxelkp_jax.data.sources.synthetic",
             "version": voxelkp_jax.__version__, "seed": seed, "frames": frames,
             "frame_seed": "seed * 2**32 + index", "config": config.to_dict()}
     if poses is not None:

@@ -14,11 +14,15 @@ import time
 import numpy as np
 
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.synthetic import SyntheticConfig, generate_synthetic_frame
-from voxelkp_jax.data.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
-from voxelkp_jax.data.synthetic.faithfulness import (WAYMO, distance_table, falloff_exponent,
-                                                     human_rows,
-                                                     voxel_stats)
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig, generate_synthetic_frame
+from voxelkp_jax.data.sources.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
+from voxelkp_jax.data.sources.synthetic.faithfulness import (
+    WAYMO,
+    distance_table,
+    falloff_exponent,
+    human_rows,
+    voxel_stats,
+)
 
 
 def measure(frames: int, seed: int, config: SyntheticConfig, pose_samples: int = 200) -> dict:

@@ -7,15 +7,19 @@ import pytest
 
 from experiments import make_synthetic
 from voxelkp_jax.data.frame import HUMAN, Dataset
-from voxelkp_jax.data.synthetic import LidarConfig, SyntheticConfig, generate_synthetic_frame
-from voxelkp_jax.data.synthetic.body import BodyShape, Pose, keypoint_array, skeleton
-from voxelkp_jax.data.synthetic.crowd import GIVEN, make_person
-from voxelkp_jax.data.synthetic.diversity import sample_repertoire
-from voxelkp_jax.data.synthetic.given_poses import check_poses, given_skeleton
-from voxelkp_jax.data.synthetic.lidar import scan
-from voxelkp_jax.data.synthetic.primitives import CAPSULE, ELLIPSOID, rot_z
-from voxelkp_jax.data.synthetic.raycast import Ground
-from voxelkp_jax.data.synthetic.solids import body_primitives
+from voxelkp_jax.data.sources.synthetic import (
+    LidarConfig,
+    SyntheticConfig,
+    generate_synthetic_frame,
+)
+from voxelkp_jax.data.sources.synthetic.body import BodyShape, Pose, keypoint_array, skeleton
+from voxelkp_jax.data.sources.synthetic.crowd import GIVEN, make_person
+from voxelkp_jax.data.sources.synthetic.diversity import sample_repertoire
+from voxelkp_jax.data.sources.synthetic.given_poses import check_poses, given_skeleton
+from voxelkp_jax.data.sources.synthetic.lidar import scan
+from voxelkp_jax.data.sources.synthetic.primitives import CAPSULE, ELLIPSOID, rot_z
+from voxelkp_jax.data.sources.synthetic.raycast import Ground
+from voxelkp_jax.data.sources.synthetic.solids import body_primitives
 from voxelkp_jax.keypoints import NAMES
 
 COARSE = SyntheticConfig(num_humans=(5, 7), lidar=LidarConfig(num_azimuths=600))

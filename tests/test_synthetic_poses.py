@@ -5,13 +5,17 @@ import numpy as np
 import pytest
 
 from experiments import synthetic_report
-from voxelkp_jax.data.synthetic import SyntheticConfig
-from voxelkp_jax.data.synthetic.body import BodyShape, keypoint_array, skeleton
-from voxelkp_jax.data.synthetic.diversity import (angle_percentiles, limb_angles,
-                                                  repertoire_summary, sample_repertoire)
-from voxelkp_jax.data.synthetic.gaits import run_pose
-from voxelkp_jax.data.synthetic.poses import POSE_KINDS
-from voxelkp_jax.data.synthetic.primitives import rot_x, rot_z
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig
+from voxelkp_jax.data.sources.synthetic.body import BodyShape, keypoint_array, skeleton
+from voxelkp_jax.data.sources.synthetic.diversity import (
+    angle_percentiles,
+    limb_angles,
+    repertoire_summary,
+    sample_repertoire,
+)
+from voxelkp_jax.data.sources.synthetic.gaits import run_pose
+from voxelkp_jax.data.sources.synthetic.poses import POSE_KINDS
+from voxelkp_jax.data.sources.synthetic.primitives import rot_x, rot_z
 from voxelkp_jax.keypoints import NAMES
 
 K = {name: k for k, name in enumerate(NAMES)}
@@ -113,7 +117,7 @@ def test_faster_runs_have_longer_strides_higher_knees_and_more_lean():
         return stride, a["knee_flexion"].max(), np.median(a["trunk_lean"])
 
     jog, sprint = measures(0.0), measures(1.0)
-    assert all(fast > slow for fast, slow in zip(sprint, jog)), (jog, sprint)
+    assert all(fast > slow for fast, slow in zip(sprint, jog, strict=True)), (jog, sprint)
     assert sprint[1] > 115 and jog[1] < 100
 
 
