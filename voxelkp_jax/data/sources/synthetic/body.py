@@ -112,6 +112,7 @@ class BodyShape:
         return 0.152 * self.stature
 
 
+SOLE_RADIUS = 0.035  # of the heel-toe capsule, at unit scale: the sole sits this far below it
 ELBOW_MAX_FLEX = np.deg2rad(150.0)
 KNEE_MAX_FLEX = np.deg2rad(150.0)
 
@@ -171,7 +172,7 @@ def two_link(root, target, l1: float, l2: float, bend,
 
 def foot_points(shape: BodyShape, ankle: np.ndarray, forward: np.ndarray):
     """(heel, toe) [3] of a foot whose sole runs along the unit vector `forward` below `ankle`."""
-    sole = np.array([0.0, 0.0, -(shape.ankle_height - 0.035 * shape.scale)])
+    sole = np.array([0.0, 0.0, -(shape.ankle_height - SOLE_RADIUS * shape.scale)])
     return (ankle + sole - 0.22 * shape.foot * forward, ankle + sole + 0.7 * shape.foot * forward)
 
 

@@ -11,11 +11,10 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import BodyShape, Pose, skeleton
+from voxelkp_jax.data.sources.synthetic.body import SOLE_RADIUS, BodyShape, Pose, skeleton
 from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_y, rot_z
 
 ARM_FIELDS = ("shoulder_flex", "shoulder_abduction", "elbow_flex", "wrist_targets", "elbow_hints")
-SOLE_RADIUS = 0.035  # of the heel-toe capsule, at unit scale
 
 
 @dataclasses.dataclass(frozen=True)

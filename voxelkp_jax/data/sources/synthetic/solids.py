@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import SIDES, BodyShape, unit
+from voxelkp_jax.data.sources.synthetic.body import SIDES, SOLE_RADIUS, BodyShape, unit
 from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_y
 
 
@@ -55,7 +55,7 @@ def body_primitives(shape: BodyShape, joints: dict[str, np.ndarray]) -> Primitiv
     # Limb segments: (from joint, to joint, radius at unit girth, clothed, reflectivity).
     segments = (("shoulder", "elbow", 0.045, True, s.top), ("elbow", "wrist", 0.037, True, s.top),
                 ("wrist", "hand", 0.028, False, s.skin), ("hip", "knee", 0.075, True, s.bottom),
-                ("knee", "ankle", 0.052, True, s.bottom), ("heel", "toe", 0.035, False, 0.12))
+                ("knee", "ankle", 0.052, True, s.bottom), ("heel", "toe", SOLE_RADIUS, False, 0.12))
     for side in SIDES:
         for a, b, radius, clothed, reflectivity in segments:
             girth = thick if clothed else s.scale
