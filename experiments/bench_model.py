@@ -20,9 +20,10 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from absl import app, flags
+from absl import flags
 from ml_collections import config_flags
 
+from experiments import cli
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.synthetic import generate_frame
@@ -31,9 +32,9 @@ from voxelkp_jax.model.voxelkp import STAGE_NAMES, build_model
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
                                           "model config file")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
-_BATCH = flags.DEFINE_integer("batch", 1, "frames per batch")
-_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement")
-_SEED = flags.DEFINE_integer("seed", 0, "procedural frame seed")
+_BATCH = flags.DEFINE_integer("batch", 1, "frames per batch", lower_bound=1)
+_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1)
+_SEED = flags.DEFINE_integer("seed", 0, "procedural frame seed", lower_bound=0)
 _BACKWARD = flags.DEFINE_boolean("backward", True, "also measure forward+backward")
 
 COMPONENTS = {"stem": ("conv_input", "conv1", "conv2"), **{s: (s,) for s in STAGE_NAMES},
@@ -144,6 +145,8 @@ def format_table(result: dict) -> str:
 
 def main(argv):
     del argv
+    if _JSON.value:
+        cli.output_file(_JSON.value)
     result = benchmark(_CONFIG.value, batch=_BATCH.value, repeats=_REPEATS.value, seed=_SEED.value,
                        backward=_BACKWARD.value)
     print(format_table(result))
@@ -152,4 +155,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run_absl(main)

@@ -13,7 +13,6 @@ rows use the frame's `n` voxels nearest the sensor (25k, 50k) and two frames' un
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import statistics
@@ -23,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import cli
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.synthetic import generate_frame
@@ -165,15 +165,14 @@ def format_table(result: dict) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.ArgumentParser(__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="3x3x3 64-channel ops only (~1 min)")
-    parser.add_argument("--json", help="also write the results to this JSON file")
-    parser.add_argument("--seed", type=int, default=4,
+    parser.add_argument("--json", type=cli.output_file,
+                        help="also write the results to this JSON file")
+    parser.add_argument("--seed", type=cli.non_negative_int, default=4,
                         help="procedural frame seed (4: about 82k voxels, the closest to Waymo)")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs per op")
+    parser.add_argument("--repeats", type=cli.positive_int, default=5, help="timed runs per op")
     args = parser.parse_args(argv)
-    if args.repeats < 1:
-        parser.error("--repeats must be at least 1")
     result = run(args.seed, args.repeats, args.quick)
     print(format_table(result))
     if args.json:
@@ -181,4 +180,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -45,8 +45,8 @@ def describe(error: BaseException) -> str:
 
 
 def fail(message: str) -> None:
-    """Prints `<command>: error: <message>` on stderr and exits with status 2."""
-    print(f"{command_name()}: error: {message}", file=sys.stderr)
+    """Prints `<command>: error: <message>` on stderr, on one line, and exits with status 2."""
+    print(f"{command_name()}: error: {' '.join(message.split())}", file=sys.stderr)
     sys.exit(EXIT_USER_ERROR)
 
 
@@ -60,12 +60,33 @@ def run(main: Callable[[list[str]], object], argv: Sequence[str] | None = None) 
     except USER_ERRORS as e:
         if debug:
             raise
-        fail(" ".join(describe(e).split()))
+        fail(describe(e))
     except KeyboardInterrupt:
         if debug:
             raise
         print(f"{command_name()}: interrupted", file=sys.stderr)
         sys.exit(EXIT_INTERRUPTED)
+
+
+def run_absl(main: Callable[[list[str]], object]) -> None:
+    """`run` for a command whose flags absl parses (`main` as for `absl.app.run`): a bad flag
+    value is reported in one line too."""
+    from absl import app, flags
+
+    flags.DEFINE_boolean("debug", False, "show the traceback of an error instead of one line")
+
+    def parse_flags(argv: list[str]) -> list[str]:
+        try:
+            return flags.FLAGS(argv)
+        except flags.Error as e:
+            fail(f"{e}; see --helpfull")
+
+    run(lambda argv: app.run(main, [sys.argv[0], *argv], flags_parser=parse_flags))
+
+
+class FlagValueError(argparse.ArgumentTypeError, ValueError):
+    """A flag value out of range: argparse shows its message at parse time, and `run` reports it
+    when a command checks a value itself (as absl commands do)."""
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -79,7 +100,7 @@ class ArgumentParser(argparse.ArgumentParser):
                           help="show the traceback of an error instead of one line")
 
     def error(self, message: str):
-        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message}; see --help\n")
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def _bounded(kind: type, description: str, low: float, high: float = math.inf,
@@ -91,10 +112,10 @@ def _bounded(kind: type, description: str, low: float, high: float = math.inf,
         try:
             value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {description}, got {text!r}") from None
+            raise FlagValueError(f"expected {description}, got {text!r}") from None
         below = value <= low if low_open else value < low
         if not math.isfinite(value) or below or value > high:
-            raise argparse.ArgumentTypeError(f"expected {description}, got {text!r}")
+            raise FlagValueError(f"expected {description}, got {text!r}")
         return value
 
     parse.__name__ = description
@@ -124,16 +145,16 @@ def _output(kind: str) -> Callable[[str], str]:
     def parse(text: str) -> str:
         path = Path(text)
         if path.exists() and path.is_dir() != (kind == "folder"):
-            raise argparse.ArgumentTypeError(
+            raise FlagValueError(
                 f"{text} exists and is not a {kind}; choose another path")
         existing = _nearest_existing(path.parent)
         if not existing.is_dir():
-            raise argparse.ArgumentTypeError(
+            raise FlagValueError(
                 f"{text}: {existing} is a file, so nothing can be written under it; choose "
                 "another path")
         target = path if path.exists() else existing
         if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)):
-            raise argparse.ArgumentTypeError(
+            raise FlagValueError(
                 f"{text}: {target} is not writable; choose another path or fix its permissions")
         return text
 

@@ -21,10 +21,12 @@ from collections.abc import Iterator
 
 from tqdm import tqdm
 
+from experiments import cli
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, write_dataset
 from voxelkp_jax.data.waymo_v2 import (
-    ALL_LASERS, TOP, SegmentCounts, WaymoFileError, WaymoSegment, list_segments, missing_files)
+    ALL_LASERS, RETURNS, TOP, SegmentCounts, WaymoFileError, WaymoSegment, list_segments,
+    missing_files)
 from voxelkp_jax.data.waymo_v2_files import COMPONENTS, EGO_MOTION_COMPONENTS
 
 COLUMNS = (  # (SegmentCounts field, table heading)
@@ -40,25 +42,28 @@ COLUMNS = (  # (SegmentCounts field, table heading)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawTextHelpFormatter)
+    parser = cli.ArgumentParser(__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--root", required=True,
                         help="folder holding {split}/{component}/{segment}.parquet")
     parser.add_argument("--split", default="validation", help="training, validation or testing")
-    parser.add_argument("--out", required=True, help="dataset folder to write")
-    parser.add_argument("--segments", type=int, default=None,
+    parser.add_argument("--out", required=True, type=cli.output_folder,
+                        help="dataset folder to write")
+    parser.add_argument("--segments", type=cli.positive_int, default=None,
                         help="convert only the first N segments (sorted by name)")
     parser.add_argument("--keypoint-frames-only", action=argparse.BooleanOptionalAction,
                         default=True, help="keep only frames with keypoint labels (default: yes)")
-    parser.add_argument("--lasers", type=int, nargs="+", default=list(ALL_LASERS),
+    parser.add_argument("--lasers", type=int, nargs="+", choices=ALL_LASERS,
+                        default=list(ALL_LASERS),
                         help="Waymo laser names: 1 TOP, 2 FRONT, 3 SIDE_LEFT, 4 SIDE_RIGHT, 5 REAR")
-    parser.add_argument("--returns", type=int, nargs="+", default=[1], help="range image returns")
+    parser.add_argument("--returns", type=int, nargs="+", choices=RETURNS, default=[1],
+                        help="range image returns")
     parser.add_argument("--ego-motion-correction", action="store_true",
                         help="correct the TOP lidar with its per-pixel poses (needs lidar_pose and "
                              "vehicle_pose)")
     parser.add_argument("--drop-no-label-zone", action="store_true",
                         help="drop the points in Waymo's no-label zones (OpenPCDet's default)")
-    parser.add_argument("--json", default=None, help="also write the summary table as JSON here")
+    parser.add_argument("--json", default=None, type=cli.output_file,
+                        help="also write the summary table as JSON here")
     return parser.parse_args(argv)
 
 
@@ -130,4 +135,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -9,7 +9,6 @@ in the same form, e.g. `{"num_humans": [5, 15], "lidar": {"max_range": 50.0}}`).
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import multiprocessing
@@ -19,6 +18,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 import voxelkp_jax
+from experiments import cli
 from voxelkp_jax.data.frame import write_dataset
 from voxelkp_jax.data.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
 
@@ -30,13 +30,12 @@ def _frame(index: int, seed: int, config: SyntheticConfig):
 def load_config(path: str | None) -> SyntheticConfig:
     if path is None:
         return SyntheticConfig()
+    text = Path(path).read_text()
     try:
-        values = json.loads(Path(path).read_text())
-        return SyntheticConfig.from_dict(values)
-    except FileNotFoundError:
-        raise SystemExit(f"--config {path}: no such file")
+        return SyntheticConfig.from_dict(json.loads(text))
     except (json.JSONDecodeError, TypeError, ValueError) as e:
-        raise SystemExit(f"--config {path}: not a valid SyntheticConfig JSON object ({e})")
+        raise ValueError(f"--config {path}: not a valid SyntheticConfig JSON object ({e}); see "
+                         "SyntheticConfig.to_dict() for the fields") from e
 
 
 def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1):
@@ -53,17 +52,15 @@ def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, work
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", required=True,
+    parser = cli.ArgumentParser(__doc__)
+    parser.add_argument("--out", required=True, type=cli.output_folder,
                         help="dataset folder to write (frames/ and index.json)")
-    parser.add_argument("--frames", type=int, required=True)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=1, help="generator processes")
+    parser.add_argument("--frames", type=cli.positive_int, required=True)
+    parser.add_argument("--seed", type=cli.non_negative_int, default=0)
+    parser.add_argument("--workers", type=cli.positive_int, default=1,
+                        help="generator processes")
     parser.add_argument("--config", help="JSON file with SyntheticConfig fields to change")
     args = parser.parse_args(argv)
-    if args.frames < 1 or args.workers < 1 or args.seed < 0:
-        parser.error("--frames and --workers must be at least 1 and --seed non-negative")
     config = load_config(args.config)
     start = time.perf_counter()
     dataset = make_dataset(args.out, args.frames, args.seed, config, args.workers)
@@ -75,4 +72,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -21,30 +21,33 @@ import sys
 import numpy as np
 from tqdm import tqdm
 
+from experiments import cli
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.frame import HUMAN, Dataset, FrameFileError, FrameRecord
+from voxelkp_jax.data.frame import HUMAN, Dataset, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
 from voxelkp_jax.metrics import (DEFAULT_PCK_THRESHOLDS, MATCHERS, PEM_PENALTY, FramePrediction,
                                  KeypointMetrics, Poses, PredictionFileError, read_prediction_dir)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawTextHelpFormatter)
+    parser = cli.ArgumentParser(__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--gt", required=True, help="dataset folder with the ground-truth frames")
     parser.add_argument("--pred", required=True, help="folder of prediction JSON files")
-    parser.add_argument("--out", default=None, help="write scores.md and scores.json here")
-    parser.add_argument("--json", default=None, help="write the JSON result to this file")
+    parser.add_argument("--out", default=None, type=cli.output_folder,
+                        help="write scores.md and scores.json here")
+    parser.add_argument("--json", default=None, type=cli.output_file,
+                        help="write the JSON result to this file")
     parser.add_argument("--matcher", choices=MATCHERS, default="mean_error",
                         help="mean_error: official PEM matcher (default); box_iou: 3D IoU "
                              "Hungarian, the paper's protocol for MPJPE and OKS")
-    parser.add_argument("--pem-penalty", type=float, default=PEM_PENALTY, help="PEM's C in metres")
-    parser.add_argument("--iou-threshold", type=float, default=0.5,
+    parser.add_argument("--pem-penalty", type=cli.non_negative_float, default=PEM_PENALTY,
+                        help="PEM's C in metres")
+    parser.add_argument("--iou-threshold", type=cli.positive_fraction, default=0.5,
                         help="IoU a box_iou match needs")
-    parser.add_argument("--visibility-threshold", type=float, default=None,
+    parser.add_argument("--visibility-threshold", type=cli.fraction, default=None,
                         help="recompute visibility codes from the files' visibility_score "
                              "(2 where >= T)")
-    parser.add_argument("--pck-thresholds", type=float, nargs="+",
+    parser.add_argument("--pck-thresholds", type=cli.positive_float, nargs="+",
                         default=list(DEFAULT_PCK_THRESHOLDS), help="PCK thresholds in metres")
     return parser.parse_args(argv)
 
@@ -122,21 +125,16 @@ def _json_safe(value):
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    try:
-        dataset = Dataset(args.gt)
-        predictions = read_prediction_dir(args.pred, NUM_KEYPOINTS,
-                                          known_frame_ids=dataset.frame_ids)
-        if args.visibility_threshold is not None:
-            lacking = [fid for fid, p in predictions.items() if p.visibility_score is None]
-            if lacking:
-                raise PredictionFileError(f"--visibility-threshold needs visibility_score in every "
-                                          f"prediction file; frame {lacking[0]!r} has none")
-        metrics = KeypointMetrics(args.matcher, pem_penalty=args.pem_penalty,
-                                  iou_threshold=args.iou_threshold,
-                                  pck_thresholds=args.pck_thresholds)
-        result = score(dataset, predictions, metrics, args.visibility_threshold)
-    except (FrameFileError, PredictionFileError) as e:
-        raise SystemExit(f"error: {e}") from e
+    dataset = Dataset(args.gt)
+    predictions = read_prediction_dir(args.pred, NUM_KEYPOINTS, known_frame_ids=dataset.frame_ids)
+    if args.visibility_threshold is not None:
+        lacking = [fid for fid, p in predictions.items() if p.visibility_score is None]
+        if lacking:
+            raise PredictionFileError(f"--visibility-threshold needs visibility_score in every "
+                                      f"prediction file; frame {lacking[0]!r} has none")
+    metrics = KeypointMetrics(args.matcher, pem_penalty=args.pem_penalty,
+                              iou_threshold=args.iou_threshold, pck_thresholds=args.pck_thresholds)
+    result = score(dataset, predictions, metrics, args.visibility_threshold)
     result.update({"gt": str(args.gt), "pred": str(args.pred)})
     rows = table_rows(result, args.pck_thresholds)
     result["table"] = rows
@@ -152,4 +150,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -10,10 +10,10 @@ one whose frame id matches the frame is drawn.
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from voxelkp_jax.data.frame import Dataset, FrameFileError
+from experiments import cli
+from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.metrics.predictions import (PredictionFileError, read_prediction,
                                              read_prediction_dir)
 from voxelkp_jax.viz import Skeletons, frame_figure, save_png
@@ -23,43 +23,41 @@ def load_prediction(path: str, frame_id: str):
     if Path(path).is_dir():
         predictions = read_prediction_dir(path)
         if frame_id not in predictions:
-            raise SystemExit(f"--pred {path}: no prediction for frame {frame_id!r}")
+            raise PredictionFileError(f"--pred {path}: no prediction for frame {frame_id!r}; "
+                                      "pass the prediction folder of this dataset")
         return predictions[frame_id]
     prediction = read_prediction(path)
     if prediction.frame_id != frame_id:
-        raise SystemExit(f"--pred {path}: holds frame {prediction.frame_id!r}, not {frame_id!r}")
+        raise PredictionFileError(f"--pred {path}: holds frame {prediction.frame_id!r}, not "
+                                  f"{frame_id!r}; pass that frame's --index or its own file")
     return prediction
 
 
 def main(argv=None) -> Path:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = cli.ArgumentParser(__doc__)
     parser.add_argument("--data", required=True, help="dataset folder (with index.json)")
-    parser.add_argument("--index", type=int, default=0, help="position of the frame in the dataset")
+    parser.add_argument("--index", type=cli.non_negative_int, default=0,
+                        help="position of the frame in the dataset")
     parser.add_argument("--pred", help="prediction file or folder to overlay")
-    parser.add_argument("--humans", type=int, nargs="*",
+    parser.add_argument("--humans", type=cli.non_negative_int, nargs="*",
                         help="labelled humans to close up (default: most points)")
-    parser.add_argument("--closeups", type=int, default=3,
+    parser.add_argument("--closeups", type=cli.non_negative_int, default=3,
                         help="number of close-ups when --humans is not given")
-    parser.add_argument("--extent", type=float, help="half width of the bird's-eye view, metres")
-    parser.add_argument("--dpi", type=int, default=100)
-    parser.add_argument("--out", required=True, help="PNG file to write")
+    parser.add_argument("--extent", type=cli.positive_float,
+                        help="half width of the bird's-eye view, metres")
+    parser.add_argument("--dpi", type=cli.positive_int, default=100)
+    parser.add_argument("--out", required=True, type=cli.output_file, help="PNG file to write")
     args = parser.parse_args(argv)
-    try:
-        dataset = Dataset(args.data)
-        if not 0 <= args.index < len(dataset):
-            raise SystemExit(f"--index {args.index}: the dataset has {len(dataset)} frames")
-        frame = dataset[args.index]
-        prediction = None
-        if args.pred is not None:
-            prediction = Skeletons.of(load_prediction(args.pred, frame.frame_id))
-    except (FrameFileError, PredictionFileError) as e:
-        raise SystemExit(str(e))
-    try:
-        fig = frame_figure(frame, prediction, humans=args.humans, max_closeups=args.closeups,
-                           extent=args.extent)
-    except ValueError as e:
-        raise SystemExit(str(e))
+    dataset = Dataset(args.data)
+    if args.index >= len(dataset):
+        raise ValueError(f"--index {args.index}: the dataset has {len(dataset)} frames; choose "
+                         f"0 to {len(dataset) - 1}")
+    frame = dataset[args.index]
+    prediction = None
+    if args.pred is not None:
+        prediction = Skeletons.of(load_prediction(args.pred, frame.frame_id))
+    fig = frame_figure(frame, prediction, humans=args.humans, max_closeups=args.closeups,
+                       extent=args.extent)
     save_png(fig, args.out, dpi=args.dpi)
     print(f"| frame | points | labelled humans | predictions | png |\n|---|---|---|---|---|\n"
           f"| {frame.frame_id} | {frame.num_points} | {len(Skeletons.of_frame(frame))} | "
@@ -68,4 +66,4 @@ def main(argv=None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

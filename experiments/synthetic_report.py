@@ -6,12 +6,12 @@ neighbours per frame, and generation time, next to the Waymo reference figures.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
 
+from experiments import cli
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.synthetic import SyntheticConfig, generate_synthetic_frame
 from voxelkp_jax.data.synthetic.faithfulness import (WAYMO, distance_table, falloff_exponent,
@@ -69,15 +69,13 @@ def _print(result: dict) -> None:
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=20,
+    parser = cli.ArgumentParser(__doc__)
+    parser.add_argument("--frames", type=cli.positive_int, default=20,
                         help="frames to generate (seeds seed..seed+frames-1)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", help="also write the result as JSON to this path")
+    parser.add_argument("--seed", type=cli.non_negative_int, default=0)
+    parser.add_argument("--json", type=cli.output_file,
+                        help="also write the result as JSON to this path")
     args = parser.parse_args(argv)
-    if args.frames < 1:
-        parser.error("--frames must be at least 1")
     result = measure(args.frames, args.seed, SyntheticConfig())
     _print(result)
     if args.json:
@@ -86,4 +84,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

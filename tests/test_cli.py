@@ -59,7 +59,7 @@ def test_parser_error_is_one_line(capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1
-    assert "error: argument --n: expected a positive integer, got '0'; see --help" in err
+    assert "error: argument --n: expected a positive integer, got '0' (see --help)" in err
 
 
 @pytest.mark.parametrize("kind, good, bad", [

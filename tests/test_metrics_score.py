@@ -10,9 +10,9 @@ import pytest
 
 from experiments import score
 from metrics_frames import human, poses
-from voxelkp_jax.data.frame import VEHICLE, FrameRecord, write_dataset
-from voxelkp_jax.metrics import (FramePrediction, KeypointMetrics, Poses, prediction_filename,
-                                 write_prediction)
+from voxelkp_jax.data.frame import VEHICLE, FrameFileError, FrameRecord, write_dataset
+from voxelkp_jax.metrics import (FramePrediction, KeypointMetrics, Poses, PredictionFileError,
+                                 prediction_filename, write_prediction)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,13 +90,13 @@ def test_bad_prediction_folders_name_the_file(tiny):
     tmp_path, _ = tiny
     args = ["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred")]
     _write_prediction(tmp_path / "pred", "zzz", [human(0, 0)])
-    with pytest.raises(SystemExit, match="zzz.json: frame id 'zzz' is not in the ground truth"):
+    with pytest.raises(PredictionFileError, match="zzz.json: frame id 'zzz' is not in the gro"):
         score.main(args)
     (tmp_path / "pred" / "zzz.json").write_text('{"frame_id": "a"}')
-    with pytest.raises(SystemExit, match="zzz.json: missing keys"):
+    with pytest.raises(PredictionFileError, match="zzz.json: missing keys"):
         score.main(args)
     (tmp_path / "pred" / "zzz.json").unlink()
-    with pytest.raises(SystemExit, match="no dataset index"):
+    with pytest.raises(FrameFileError, match="no dataset index"):
         score.main(["--gt", str(tmp_path / "pred"), "--pred", str(tmp_path / "pred")])
 
 

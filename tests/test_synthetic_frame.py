@@ -168,7 +168,7 @@ def test_make_synthetic_writes_a_dataset(tmp_path):
     assert config.num_humans == (1, 3) and config.lidar.num_azimuths == 300
     expected = generate_frame(dataset_frame_seed(7, 2), config)
     np.testing.assert_array_equal(ds[2].points, expected.points)
-    with pytest.raises(SystemExit, match="no such file"):
+    with pytest.raises(FileNotFoundError, match="nope"):
         make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1", "--config",
                              str(tmp_path / "nope")])
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from experiments import show_frame
-from voxelkp_jax.data.frame import write_dataset
+from voxelkp_jax.data.frame import FrameFileError, write_dataset
 from voxelkp_jax.data.synthetic import LidarConfig, SyntheticConfig, generate_frame
-from voxelkp_jax.metrics.predictions import FramePrediction, write_prediction
+from voxelkp_jax.metrics.predictions import FramePrediction, PredictionFileError, write_prediction
 from voxelkp_jax.viz import PREDICTION_COLOUR, Skeletons, box_corners_bev, frame_figure, save_png
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -76,9 +76,9 @@ def test_show_frame_command(tmp_path, frame):
     empty = FramePrediction("another-frame", np.zeros((0, 7)), np.zeros(0), np.zeros((0, 14, 3)),
                             np.zeros((0, 14), np.int8))
     write_prediction(other, empty)
-    with pytest.raises(SystemExit, match="another-frame"):
+    with pytest.raises(PredictionFileError, match="another-frame"):
         show_frame.main(["--data", str(tmp_path / "ds"), "--pred", str(other), "--out", str(out)])
-    with pytest.raises(SystemExit, match="frames"):
+    with pytest.raises(ValueError, match="the dataset has 1 frames"):
         show_frame.main(["--data", str(tmp_path / "ds"), "--index", "5", "--out", str(out)])
-    with pytest.raises(SystemExit, match="index"):
+    with pytest.raises(FrameFileError, match="no dataset index"):
         show_frame.main(["--data", str(tmp_path / "missing"), "--out", str(out)])

@@ -14,7 +14,7 @@ from waymo_v2_segment import (
     in_no_label_zone, points_on_pixels, pose_matrix, project, row_major, top_pixel_poses,
     write_segment)
 
-from experiments import convert_waymo
+from experiments import cli, convert_waymo
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
 from voxelkp_jax.data.waymo_range_image import (
     beam_inclinations, range_image_to_points, rotate_by_euler)
@@ -323,7 +323,17 @@ def test_converter_end_to_end(tmp_path, capsys):
     assert Dataset(tmp_path / "two").frame_ids[2:] == ["z_later_segment_1000",
                                                        "z_later_segment_2000"]
 
+
+
+def test_converter_names_a_missing_component_in_one_line(tmp_path, capsys):
+    write_segment(tmp_path / "waymo")
     (tmp_path / "waymo" / "validation" / "lidar_calibration" / f"{SEG}.parquet").unlink()
+    argv = ["--root", str(tmp_path / "waymo"), "--out", str(tmp_path / "none")]
     with pytest.raises(WaymoFileError, match="1 component files are missing.*lidar_calibration/"):
-        convert_waymo.main(["--root", str(tmp_path / "waymo"), "--out", str(tmp_path / "none")])
+        convert_waymo.main(argv)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(convert_waymo.main, argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1
+    assert "error: 1 component files are missing" in err and "Traceback" not in err
     assert not (tmp_path / "none").exists()

@@ -30,13 +30,14 @@ from voxelkp_jax.data.waymo_v2_files import WaymoFileError, list_segments, missi
 from voxelkp_jax.keypoints import (
     NUM_KEYPOINTS, SLOT_OF_WAYMO_TYPE, VIS_OCCLUDED, VIS_VISIBLE, WAYMO_TYPE_IDS)
 
-__all__ = ["ALL_LASERS", "LASER_NAMES", "TOP", "SegmentCounts", "SegmentLabels", "WaymoFileError",
-           "WaymoSegment", "list_segments", "missing_files", "read_calibration", "read_labels",
-           "read_vehicle_poses"]
+__all__ = ["ALL_LASERS", "LASER_NAMES", "RETURNS", "TOP", "SegmentCounts", "SegmentLabels",
+           "WaymoFileError", "WaymoSegment", "list_segments", "missing_files", "read_calibration",
+           "read_labels", "read_vehicle_poses"]
 
 LASER_NAMES = {1: "TOP", 2: "FRONT", 3: "SIDE_LEFT", 4: "SIDE_RIGHT", 5: "REAR"}
 ALL_LASERS = tuple(LASER_NAMES)
 TOP = 1
+RETURNS = (1, 2)  # the first and second return of each range image
 
 # Waymo `Label.Type`: 1 vehicle, 2 pedestrian, 3 sign, 4 cyclist; 0 (unknown) and others are OTHER.
 CLASS_OF_BOX_TYPE = {1: VEHICLE, 2: HUMAN, 3: SIGN, 4: HUMAN}
@@ -237,7 +238,7 @@ class WaymoSegment:
         self.lasers = tuple(int(laser) for laser in lasers)
         self.returns = tuple(int(r) for r in returns)
         for name, chosen, allowed in (("lasers", self.lasers, LASER_NAMES),
-                                      ("returns", self.returns, (1, 2))):
+                                      ("returns", self.returns, RETURNS)):
             if not chosen or len(set(chosen)) != len(chosen) or not set(chosen) <= set(allowed):
                 raise ValueError(f"{name} {list(chosen)} must be distinct values of "
                                  f"{list(allowed)}")

@@ -1,0 +1,129 @@
+"""Every command meets bad input with one line on stderr and a non-zero status, never a traceback.
+
+One case per command runs as `python -m experiments.NAME` (the `__main__` wiring); the other cases
+call `cli.run(NAME.main, argv)` in this process, the same path without the interpreter start.
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from absl import flags
+from waymo_v2_segment import SEG, write_segment
+
+from experiments import (bench_model, bench_sparse, cli, convert_waymo, make_synthetic, score,
+                         show_frame, synthetic_report)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run_command(name: str, argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", f"experiments.{name}", *argv], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=120)
+
+
+def _assert_one_line_error(status: int, err: str, expected: str) -> None:
+    assert status != 0, err
+    assert err.endswith("\n") and err.count("\n") == 1, err
+    assert "Traceback" not in err and ": error: " in err and expected in err, err
+
+
+@pytest.fixture
+def places(tmp_path):
+    """A Waymo root with one segment, an empty root, a plain file and a tiny dataset."""
+    write_segment(tmp_path / "waymo")
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "a_file").write_text("not a folder")
+    make_synthetic.main(["--out", str(tmp_path / "ds"), "--frames", "1", "--config",
+                         str(_tiny_config(tmp_path))])
+    (tmp_path / "pred").mkdir()
+    return tmp_path
+
+
+def _tiny_config(tmp_path: Path) -> Path:
+    path = tmp_path / "tiny.json"
+    path.write_text('{"num_humans": [1, 1], "lidar": {"num_azimuths": 200}}')
+    return path
+
+
+def _corrupt_box_file(root: Path) -> None:
+    path = root / "waymo" / "validation" / "lidar_box" / f"{SEG}.parquet"
+    path.write_bytes(path.read_bytes()[:100])
+
+
+@pytest.mark.parametrize("name, argv, expected", [
+    ("convert_waymo", ["--root", "waymo", "--out", "o"], "lidar_box/"),
+    ("make_synthetic", ["--out", "a_file/ds", "--frames", "1"], "a_file is a file"),
+    ("show_frame", ["--data", "ds", "--out", "f.png", "--dpi", "0"], "argument --dpi"),
+    ("score", ["--gt", "ds", "--pred", "pred", "--out", "a_file/scores"], "a_file is a file"),
+    ("synthetic_report", ["--frames", "0"], "argument --frames"),
+    ("bench_sparse", ["--repeats", "0"], "argument --repeats"),
+    ("bench_model", ["--batch", "0"], "flag --batch=0"),
+])
+def test_command_prints_one_line(places, name, argv, expected):
+    _corrupt_box_file(places)
+    done = _run_command(name, argv, places)
+    _assert_one_line_error(done.returncode, done.stderr, f"{name}: error: ")
+    assert expected in done.stderr
+
+
+def test_debug_shows_the_traceback(places):
+    done = _run_command("convert_waymo", ["--root", "empty", "--out", "o", "--debug"], places)
+    assert done.returncode != 0 and "Traceback" in done.stderr and "WaymoFileError" in done.stderr
+
+
+@pytest.mark.parametrize("command, argv, expected", [
+    (convert_waymo, ["--root", "empty", "--out", "o"], "empty/validation/lidar: no such folder"),
+    (convert_waymo, ["--root", "missing", "--out", "o"], "no such folder"),
+    (convert_waymo, ["--root", "waymo", "--out", "o", "--segments", "0"], "positive integer"),
+    (convert_waymo, ["--root", "waymo", "--out", "o", "--segments", "-1"], "positive integer"),
+    (convert_waymo, ["--root", "waymo", "--out", "o", "--lasers", "9"], "invalid choice: 9"),
+    (convert_waymo, ["--root", "waymo", "--out", "o", "--returns", "3"], "invalid choice: 3"),
+    (convert_waymo, ["--root", "waymo", "--out", "a_file"], "a_file exists and is not a folder"),
+    (make_synthetic, ["--out", "a_file/ds", "--frames", "1"], "a_file is a file"),
+    (make_synthetic, ["--out", "x", "--frames", "1", "--config", "a_file"], "a_file: not a"),
+    (make_synthetic, ["--out", "x", "--frames", "1", "--config", "nope"], "nope: no such file"),
+    (make_synthetic, ["--out", "x", "--frames", "0"], "positive integer"),
+    (show_frame, ["--data", "ds", "--out", "a_file/f.png"], "a_file is a file"),
+    (show_frame, ["--data", "ds", "--out", "f.png", "--closeups", "-1"], "argument --closeups"),
+    (show_frame, ["--data", "ds", "--out", "f.png", "--extent", "-5"], "argument --extent"),
+    (show_frame, ["--data", "ds", "--out", "f.png", "--index", "3"], "the dataset has 1 frames"),
+    (show_frame, ["--data", "empty", "--out", "f.png"], "no dataset index"),
+    (score, ["--gt", "ds", "--pred", "pred", "--out", "a_file"], "exists and is not a folder"),
+    (score, ["--gt", "ds", "--pred", "pred", "--json", "a_file/s.json"], "a_file is a file"),
+    (score, ["--gt", "ds", "--pred", "pred", "--pem-penalty", "-1"], "argument --pem-penalty"),
+    (score, ["--gt", "ds", "--pred", "pred", "--iou-threshold", "0"], "argument --iou-threshold"),
+    (score, ["--gt", "ds", "--pred", "pred", "--pck-thresholds", "0.1", "-1"], "--pck-thresholds"),
+    (synthetic_report, ["--json", "a_file/r.json"], "a_file is a file"),
+    (bench_sparse, ["--json", "a_file/r.json"], "a_file is a file"),
+])
+def test_bad_input_is_one_line(places, monkeypatch, capsys, command, argv, expected):
+    monkeypatch.chdir(places)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(command.main, argv)
+    _assert_one_line_error(exit_info.value.code, capsys.readouterr().err, expected)
+    assert not (places / "o").exists() and not (places / "x").exists()
+
+
+def test_corrupt_parquet_is_one_line(places, monkeypatch, capsys):
+    _corrupt_box_file(places)
+    monkeypatch.chdir(places)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(convert_waymo.main, ["--root", "waymo", "--out", "o"])
+    _assert_one_line_error(exit_info.value.code, capsys.readouterr().err,
+                           "not a readable Parquet file")
+
+
+def test_bench_model_checks_its_json_path_first(places, monkeypatch, capsys):
+    monkeypatch.chdir(places)
+    monkeypatch.setattr(bench_model, "benchmark", pytest.fail)
+    flags.FLAGS(["bench_model", "--json=a_file/r.json"])
+    try:
+        with pytest.raises(SystemExit) as exit_info:
+            cli.run(bench_model.main, [])
+    finally:
+        flags.FLAGS.unparse_flags()
+    _assert_one_line_error(exit_info.value.code, capsys.readouterr().err, "a_file is a file")
