@@ -2,7 +2,7 @@
 
 import contextlib
 import os
-import tempfile
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -16,14 +16,21 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
+    tmp = unique_sibling(path, "tmp")
+    # Created as a plain open() would (0666 less the umask): tempfile.mkstemp's 0600 would survive
+    # the rename and hide the file from other users.
+    os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
     try:
         yield tmp
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def unique_sibling(path: Path, suffix: str) -> str:
+    """A hidden name beside `path` that nothing else uses: `.{name}.{random hex}.{suffix}`."""
+    return str(path.parent / f".{path.name}.{uuid.uuid4().hex}.{suffix}")
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
