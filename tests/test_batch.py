@@ -7,9 +7,11 @@ from tiny_scenes import make_scene
 
 from voxelkp_jax import sparse
 from voxelkp_jax.data.batch import BatchConfig, Batcher
+from voxelkp_jax.data.frame import FrameRecord
 
 CONFIG = BatchConfig(point_range=(-10.0, -10.0, -1.0, 10.0, 10.0, 3.0), voxel_size=(0.5, 0.5, 0.5),
-                     max_points_per_voxel=1000, voxel_capacity=256, point_capacity=400, max_objects=3)
+                     max_points_per_voxel=1000, voxel_capacity=256, point_capacity=400,
+                     max_objects=3)
 
 
 def _frames(n):
@@ -45,7 +47,8 @@ def test_batch_matches_numpy_voxelization_and_pads_labels(batcher):
         np.testing.assert_allclose(dense[i], _dense_reference(frame.points, CONFIG), atol=1e-5)
         out_of_range = np.any((frame.points[:, :3] < CONFIG.point_range[:3])
                               | (frame.points[:, :3] >= CONFIG.point_range[3:]), axis=1).sum()
-        assert batch.voxelize_stats.points_out_of_range[i] == out_of_range > 0
+        assert batch.points_out_of_range[i] == out_of_range > 0
+        assert batch.voxelize_stats.points_out_of_range[i] == 0
         m = min(frame.num_boxes, 3)
         np.testing.assert_array_equal(batch.boxes[i, :m], frame.boxes[:m])
         np.testing.assert_array_equal(batch.keypoints[i, :m], frame.keypoints[:m])
@@ -63,14 +66,47 @@ def test_points_over_capacity_are_counted_and_batcher_compiles_once(batcher):
     a = batcher([big, small], np.random.default_rng(1))
     b = batcher([small, big], np.random.default_rng(1))
     assert batcher.traces - traces <= 1
-    assert list(a.points_over_capacity) == [big.num_points - 400, 0]
+    in_range = np.array([big.num_points, small.num_points]) - a.points_out_of_range
+    assert list(a.points_over_capacity) == [in_range[0] - 400, 0]
     stats = a.voxelize_stats
     accounted = (stats.points_kept + stats.points_out_of_range + stats.points_over_voxel_limit
                  + stats.points_in_dropped_voxels + stats.points_nonfinite)
-    np.testing.assert_array_equal(accounted, [400, small.num_points])
+    np.testing.assert_array_equal(accounted, [400, in_range[1]])
     np.testing.assert_allclose(a.voxel_features[0], b.voxel_features[1], atol=1e-5)
     again = batcher([big, small], np.random.default_rng(1))
     np.testing.assert_array_equal(again.voxel_features, a.voxel_features)
+
+
+@pytest.mark.parametrize("in_range", [300, 500])
+def test_out_of_range_points_are_cropped_before_the_capacity_subset(batcher, in_range):
+    rng = np.random.default_rng(in_range)
+    inside = rng.uniform([-9.9, -9.9, -0.9], [9.9, 9.9, 2.9], (in_range, 3))
+    outside = rng.uniform([10.1, -30, -1], [30, 30, 3], (1500, 3))  # x beyond the range
+    xyz = rng.permutation(np.concatenate([inside, outside]))
+    frame = FrameRecord.create("far", np.concatenate([xyz, np.zeros((len(xyz), 2))], axis=1))
+    batch = batcher([frame], np.random.default_rng(0))
+    kept = min(in_range, CONFIG.point_capacity)
+    assert batch.points_out_of_range[0] == 1500
+    assert batch.points_over_capacity[0] == in_range - kept
+    stats = batch.voxelize_stats
+    assert stats.points_out_of_range[0] == 0
+    assert (stats.points_kept + stats.points_over_voxel_limit + stats.points_in_dropped_voxels)[0] \
+        == kept
+
+
+def test_host_crop_and_voxelizer_share_one_range_rule():
+    rng = np.random.default_rng(0)
+    edges = np.array([-10.0, -10.0, -1.0, 10.0, 10.0, 3.0]).reshape(2, 3)
+    xyz = np.concatenate([rng.uniform(-11, 11, (500, 3)),
+                          np.repeat(edges, 3, axis=0) + rng.choice([-1e-6, 0, 1e-6], (6, 3))])
+    xyz = xyz.astype(np.float32)
+    index, inside = sparse.voxel_index(xyz, CONFIG.point_range, CONFIG.voxel_size)
+    jax_index, jax_inside = jax.jit(lambda p: sparse.voxel_index(p, CONFIG.point_range,
+                                                                  CONFIG.voxel_size))(xyz)
+    np.testing.assert_array_equal(index, jax_index)
+    np.testing.assert_array_equal(inside, jax_inside)
+    expected = np.all((xyz >= edges[0]) & (xyz < edges[1]), axis=1)
+    np.testing.assert_array_equal(inside, expected)
 
 
 def test_sparse_voxels_layout_is_frame_major(batcher):

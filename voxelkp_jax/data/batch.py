@@ -4,8 +4,10 @@ Every array has the frame as its leading axis and a static size after it (point,
 capacities come from `BatchConfig`), so the training step compiles once, and splitting B frames
 across D devices is a reshape of the leading axis (`Batch.split_for_devices`) or a sharding of it.
 Voxelization runs under jit on the CPU device, so the input pipeline never occupies the accelerator.
-Nothing is dropped silently: points over the point capacity, the voxelizer's drops and objects over
-`max_objects` are all counted per frame in the batch.
+Points outside `point_range` are cropped before the `point_capacity` subset is drawn, so they
+never take the slots of points the voxelizer would keep. Nothing is dropped silently: points out of
+range, points over the point capacity, the voxelizer's drops and objects over `max_objects` are all
+counted per frame in the batch.
 """
 
 from __future__ import annotations
@@ -55,7 +57,8 @@ class Batch:
       keypoints: [B, M, 14, 3] float32.
       visibility: [B, M, 14] int8, 0 on padding rows.
       voxelize_stats: `sparse.VoxelizeStats` of [B] int32 counts.
-      points_over_capacity: [B] int32, points left out before voxelization (over `point_capacity`).
+      points_out_of_range: [B] int32, points outside `point_range`, cropped before sampling.
+      points_over_capacity: [B] int32, in-range points left out by the `point_capacity` subset.
       objects_over_capacity: [B] int32, boxes left out (over `max_objects`).
       frame_index: [B] int32, each frame's position in its source.
       spatial_shape: static (z, y, x) of the voxel grid.
@@ -69,6 +72,7 @@ class Batch:
     keypoints: jax.Array
     visibility: jax.Array
     voxelize_stats: sparse.VoxelizeStats
+    points_out_of_range: jax.Array
     points_over_capacity: jax.Array
     objects_over_capacity: jax.Array
     frame_index: jax.Array
@@ -140,7 +144,8 @@ class Batcher:
 
         Args:
           frames: B >= 1 frame records.
-          rng: picks which points survive when a frame holds more than `point_capacity`.
+          rng: picks which points survive when a frame holds more than `point_capacity` points in
+            range.
           frame_index: [B] positions of the frames in their source (default 0..B-1).
         """
         if not frames:
@@ -151,18 +156,23 @@ class Batcher:
         chex.assert_shape(frame_index, (b,))
         points = np.zeros((b, c.point_capacity, 5), np.float32)
         point_mask = np.zeros((b, c.point_capacity), bool)
+        points_out = np.zeros(b, np.int32)
         points_over = np.zeros(b, np.int32)
         for i, frame in enumerate(frames):
-            kept = _subset_within(rng, frame.num_points, c.point_capacity)
+            _, inside = sparse.voxel_index(frame.points[:, :3], c.point_range, c.voxel_size)
+            in_range = np.flatnonzero(inside)
+            kept = in_range[_subset_within(rng, len(in_range), c.point_capacity)]
             points[i, :len(kept)] = frame.points[kept]
             point_mask[i, :len(kept)] = True
-            points_over[i] = frame.num_points - len(kept)
+            points_out[i] = frame.num_points - len(in_range)
+            points_over[i] = len(in_range) - len(kept)
         cpu_points, cpu_mask = jax.device_put((points, point_mask), self._device)
         voxelized = self._voxelize(cpu_points, cpu_mask)
         features, coords, mask, stats = jax.tree.map(np.asarray, voxelized)
         labels = _pad_objects(frames, c.max_objects)
         return Batch(voxel_features=features, voxel_coords=coords, voxel_mask=mask,
-                     voxelize_stats=stats, points_over_capacity=points_over,
+                     voxelize_stats=stats, points_out_of_range=points_out,
+                     points_over_capacity=points_over,
                      frame_index=frame_index.astype(np.int32), spatial_shape=self.spatial_shape,
                      **labels)
 

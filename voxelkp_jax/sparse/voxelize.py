@@ -67,15 +67,32 @@ def sparse_shape(point_range: Sequence[float], voxel_size: Sequence[float]) -> t
     return gz + 1, gy, gx
 
 
+def voxel_index(xyz, point_range: Sequence[float], voxel_size: Sequence[float]):
+    """The voxel of each point and whether it lies in the grid; the one in-range rule, shared by
+    the voxelizer (JAX arrays) and host-side crops (NumPy arrays), so the two always agree.
+
+    Args:
+      xyz: [N, 3] float32 point coordinates, NumPy or JAX.
+    Returns:
+      ([N, 3] int32 (x, y, z) index = floor((p - min) / voxel_size), [N] bool inside the grid).
+    """
+    xp = jnp if isinstance(xyz, jax.Array) else np
+    low = xp.asarray(point_range[:3], xp.float32)
+    index = xp.floor((xp.asarray(xyz, xp.float32) - low) / xp.asarray(voxel_size, xp.float32))
+    index = index.astype(xp.int32)
+    grid = xp.asarray(grid_shape(point_range, voxel_size))
+    inside = xp.all((index >= 0) & (index < grid), axis=1)
+    return index, inside
+
+
 def _voxelize_frame(points, point_mask, key, *, point_range, voxel_size, max_points_per_voxel,
                     capacity):
     """One frame -> (features [cap, 5], zyx [cap, 3], mask [cap], VoxelizeStats)."""
     n = points.shape[0]
-    gx, gy, gz = grid_shape(point_range, voxel_size)
+    _, gy, _ = grid_shape(point_range, voxel_size)
     finite = jnp.all(jnp.isfinite(points), axis=1)
     xyz = jnp.where(finite[:, None], points[:, :3], 0)
-    index = jnp.floor((xyz - np.array(point_range[:3])) / np.array(voxel_size)).astype(jnp.int32)
-    inside = jnp.all((index >= 0) & (index < np.array([gx, gy, gz])), axis=1)
+    index, inside = voxel_index(xyz, point_range, voxel_size)
     valid = point_mask & finite & inside
     hi = jnp.where(valid, index[:, 2] * gy + index[:, 1], INVALID_KEY)
     lo = jnp.where(valid, index[:, 0], INVALID_KEY)
