@@ -54,7 +54,7 @@ def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, work
 def main(argv=None):
     parser = cli.ArgumentParser(__doc__)
     parser.add_argument("--out", required=True, type=cli.output_folder,
-                        help="dataset folder to write (frames/ and index.json)")
+                        help="dataset folder to write (a frames folder and index.json)")
     parser.add_argument("--frames", type=cli.positive_int, required=True)
     parser.add_argument("--seed", type=cli.non_negative_int, default=0)
     parser.add_argument("--workers", type=cli.positive_int, default=1,

@@ -1,3 +1,5 @@
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -83,3 +85,62 @@ def test_atomic_write_leaves_nothing_on_crash(tmp_path):
             open(tmp, "w").write("half")
             raise RuntimeError("crash")
     assert list(tmp_path.iterdir()) == []
+
+
+def _npz_files(root):
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*.npz"))
+
+
+def test_shorter_rewrite_leaves_no_stale_frames(tmp_path):
+    write_dataset(tmp_path / "ds", [_frame(f"old{i}", seed=i) for i in range(3)])
+    ds = write_dataset(tmp_path / "ds", [_frame("new0", seed=5)])
+    assert ds.frame_ids == ["new0"] and _npz_files(tmp_path / "ds") == ds.files
+    assert ds[0].frame_id == "new0"
+
+
+def test_interrupted_rewrite_keeps_the_old_dataset_whole(tmp_path):
+    old = write_dataset(tmp_path / "ds", [_frame(f"old{i}", seed=i) for i in range(3)])
+    seen_mid_write = []
+
+    def frames():
+        for i in range(3):
+            if i == 2:  # two new frames are on disk: a reader must still see only the old ones
+                ds = Dataset(tmp_path / "ds")
+                seen_mid_write.extend(frame.frame_id for frame in ds)
+                raise RuntimeError("killed mid-way")
+            yield _frame(f"new{i}", seed=10 + i)
+
+    with pytest.raises(RuntimeError, match="killed mid-way"):
+        write_dataset(tmp_path / "ds", frames())
+    assert seen_mid_write == ["old0", "old1", "old2"]
+    after = Dataset(tmp_path / "ds")
+    assert [frame.frame_id for frame in after] == old.frame_ids
+    assert _npz_files(tmp_path / "ds") == old.files
+
+
+def test_rewrite_removes_leftovers_and_the_old_frames_folder(tmp_path):
+    root = tmp_path / "ds"
+    write_dataset(root, [_frame("a")])
+    index = json.loads((root / "index.json").read_text())
+    (root / Path(index["files"][0]).parent).rename(root / "frames")  # an older dataset's layout
+    index["files"] = ["frames/000000.npz"]
+    (root / "index.json").write_text(json.dumps(index))
+    assert Dataset(root)[0].frame_id == "a"
+    (root / "frames-0123456789ab").mkdir()  # what a killed write leaves
+    _frame("x").save(root / "frames-0123456789ab" / "000000.npz")
+    (root / "frames_mine").mkdir()  # not a name write_dataset uses: kept
+    (root / "notes.txt").write_text("kept")
+    ds = write_dataset(root, [_frame("b")])
+    assert sorted(p.name for p in root.iterdir()) == sorted(
+        ["index.json", "notes.txt", "frames_mine", Path(ds.files[0]).parent.name])
+
+
+def test_frame_file_must_hold_the_frame_its_index_lists(tmp_path):
+    ds = write_dataset(tmp_path / "ds", [_frame("f0", seed=0), _frame("f1", seed=1)])
+    a, b = (tmp_path / "ds" / f for f in ds.files)
+    a.rename(tmp_path / "swap")
+    b.rename(a)
+    (tmp_path / "swap").rename(b)
+    with pytest.raises(FrameFileError, match=r"holds frame 'f1', but .*index.json lists 'f0' at "
+                                              r"position 0"):
+        Dataset(tmp_path / "ds")[0]

@@ -1,8 +1,10 @@
 """The frame record every data source produces, and its files on disk.
 
-A frame is stored as one `.npz` file (read with `allow_pickle=False`); a dataset is a folder of frames
-plus `index.json`, which lists the frame ids in order and describes where the data came from. Files are
-written to a temporary name and renamed, so a crash never leaves a half-written frame or index.
+A frame is stored as one `.npz` file (read with `allow_pickle=False`); a dataset is a folder of
+frames plus `index.json`, which lists the frame ids in order, the file of each, and where the data
+came from. Files are written to a temporary name and renamed, so a crash never leaves a half-written
+frame or index; a dataset is (re)written into a new frames folder that the index is then swapped
+onto, so a reader sees the old dataset or the new one, never a mix.
 """
 
 from __future__ import annotations
@@ -10,6 +12,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
+import shutil
+import uuid
 import zipfile
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -25,6 +30,8 @@ HUMAN, VEHICLE, SIGN, OTHER = range(len(CLASS_NAMES))
 
 INDEX_FILE = "index.json"
 INDEX_VERSION = 1
+# Each write's frames go to `frames-{12 hex digits}/` (before that layout: `frames/`).
+FRAMES_FOLDER = re.compile(r"frames(-[0-9a-f]{12})?")
 
 
 class FrameFileError(ValueError):
@@ -172,13 +179,21 @@ class Dataset:
         except (json.JSONDecodeError, KeyError, TypeError) as e:
             raise FrameFileError(f"{index_path}: corrupt dataset index ({e})") from e
         if len(self.frame_ids) != len(self.files):
-            raise FrameFileError(f"{index_path}: {len(self.frame_ids)} frame ids but {len(self.files)} files")
+            raise FrameFileError(f"{index_path}: {len(self.frame_ids)} frame ids but "
+                                 f"{len(self.files)} files; write the dataset again")
 
     def __len__(self) -> int:
         return len(self.frame_ids)
 
     def __getitem__(self, i: int) -> FrameRecord:
-        return FrameRecord.load(self.root / self.files[i])
+        """The frame at position `i`; raises FrameFileError if its file holds another frame."""
+        path = self.root / self.files[i]
+        frame = FrameRecord.load(path)
+        if frame.frame_id != self.frame_ids[i]:
+            raise FrameFileError(f"{path}: holds frame {frame.frame_id!r}, but "
+                                 f"{self.root / INDEX_FILE} lists {self.frame_ids[i]!r} at position {i}; the dataset was "
+                                 "changed by hand or by another program, write it again")
+        return frame
 
     def __iter__(self) -> Iterator[FrameRecord]:
         return (self[i] for i in range(len(self)))
@@ -189,17 +204,50 @@ class Dataset:
 
 def write_dataset(root: str | os.PathLike, frames: Iterable[FrameRecord],
                   info: Mapping[str, Any] | None = None) -> Dataset:
-    """Writes frames as `root/frames/{i:06d}.npz` and then the index; returns the opened dataset."""
+    """Writes frames as `root/frames-{hex}/{i:06d}.npz`, then the index; returns the opened dataset.
+
+    Over an existing dataset, the new frames go to a folder of their own and only the (atomic)
+    replacement of `index.json` switches readers to them; the old frames are removed afterwards. So
+    a reader sees the old dataset or the new one, never a mix, an interrupted write leaves the old
+    dataset whole, and a shorter rewrite leaves no stale frames. A `Dataset` opened before a rewrite
+    finds its frames gone (FrameFileError): open it again. One writer per folder at a time.
+    """
     root = Path(root)
-    (root / "frames").mkdir(parents=True, exist_ok=True)
-    frame_ids, files = [], []
-    for i, frame in enumerate(frames):
-        if frame.frame_id in frame_ids:
-            raise ValueError(f"duplicate frame id {frame.frame_id!r}; frame ids must be unique")
-        name = f"frames/{i:06d}.npz"
-        frame.save(root / name)
-        frame_ids.append(frame.frame_id)
-        files.append(name)
-    index = {"version": INDEX_VERSION, "frame_ids": frame_ids, "files": files, "info": dict(info or {})}
-    write_text_atomic(root / INDEX_FILE, json.dumps(index, indent=1))
+    root.mkdir(parents=True, exist_ok=True)
+    previous = _frame_folders(root)
+    for leftover in _frame_folders(root, listed=False) - previous:  # from a killed write
+        shutil.rmtree(root / leftover)
+    folder = f"frames-{uuid.uuid4().hex[:12]}"
+    (root / folder).mkdir()
+    try:
+        frame_ids, files, seen = [], [], set()
+        for i, frame in enumerate(frames):
+            if frame.frame_id in seen:
+                raise ValueError(f"duplicate frame id {frame.frame_id!r}; frame ids must be unique")
+            seen.add(frame.frame_id)
+            name = f"{folder}/{i:06d}.npz"
+            frame.save(root / name)
+            frame_ids.append(frame.frame_id)
+            files.append(name)
+        index = {"version": INDEX_VERSION, "frame_ids": frame_ids, "files": files,
+                 "info": dict(info or {})}
+        write_text_atomic(root / INDEX_FILE, json.dumps(index, indent=1))
+    except BaseException:
+        shutil.rmtree(root / folder, ignore_errors=True)
+        raise
+    for old in previous - {folder}:
+        shutil.rmtree(root / old, ignore_errors=True)
     return Dataset(root)
+
+
+def _frame_folders(root: Path, listed: bool = True) -> set[str]:
+    """The frames folders (`FRAMES_FOLDER` names) under `root` that its index lists (`listed`), or
+    all of them."""
+    if listed:
+        try:
+            names = {Path(f).parts[0] for f in Dataset(root).files if len(Path(f).parts) == 2}
+        except FrameFileError:
+            return set()
+    else:
+        names = {p.name for p in root.iterdir()}
+    return {n for n in names if FRAMES_FOLDER.fullmatch(n) and (root / n).is_dir()}
