@@ -228,6 +228,18 @@ def test_boxes_keypoints_join_types_and_visibility(tmp_path, hkp_type):
     assert segment.counts.keypoint_boxes == 2
 
 
+def test_a_keypoint_row_of_other_types_only_is_no_keypoint_label(tmp_path):
+    others = [(2000, "ped", [2, 3], [False, False]), (3000, "thing", [4], [True])]
+    write_segment(tmp_path, hkp=HKP + others)
+    segment = WaymoSegment(tmp_path, "validation", SEG)
+    assert segment.num_frames(keypoint_frames_only=True) == 2
+    f1000, f2000, f3000 = segment.frames()
+    np.testing.assert_array_equal(f2000.has_keypoints, [True, False, False])
+    assert not f2000.visibility[2].any() and not f3000.has_keypoints.any()
+    assert segment.counts.keypoint_boxes == 2
+    assert segment.counts.keypoint_labels_of_other_types == 4
+
+
 def test_keypoint_frames_only(tmp_path):
     write_segment(tmp_path)
     segment = WaymoSegment(tmp_path, "validation", SEG)

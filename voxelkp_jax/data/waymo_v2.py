@@ -86,7 +86,8 @@ class SegmentLabels:
     Attributes:
       timestamps: [M] int64; boxes: [M, 7] float64 (cx, cy, cz, l, w, h, heading);
       box_class: [M] int32; keypoints: [M, 14, 3] float64 (box centre where missing);
-      visibility: [M, 14] int8; has_keypoints: [M] bool (the box has a `lidar_hkp` row).
+      visibility: [M, 14] int8; has_keypoints: [M] bool (the box's `lidar_hkp` row holds at least
+      one of the 14 types; a row of other types only is no keypoint label).
       keypoint_objects_without_box: `lidar_hkp` rows dropped for want of a box in their frame.
       keypoint_labels_of_other_types: keypoint labels ignored because their type has no slot.
     """
@@ -154,7 +155,7 @@ def read_labels(box_path: Path, hkp_path: Path, segment: str) -> SegmentLabels:
     visibility = np.zeros((m, NUM_KEYPOINTS), np.int8)
     visibility[label_box[keep], slot[keep]] = np.where(occluded[keep], VIS_OCCLUDED, VIS_VISIBLE)
     has_keypoints = np.zeros((m,), bool)
-    has_keypoints[matched] = True
+    has_keypoints[label_box[keep]] = True
     return SegmentLabels(
         timestamps=timestamps, boxes=box_array,
         box_class=_lookup(CLASS_OF_BOX_TYPE, box_types, OTHER).astype(np.int32),
