@@ -55,6 +55,48 @@ def test_processes_get_disjoint_equal_slices():
         InputIterator(FRAMES, _positions, batch_size=4, seed=0, process_count=3)
 
 
+def _epochs_of_batches(iterator, num_epochs):
+    """[epoch][batch] source positions of the batches `iterator` yields, checking that each batch
+    holds the frames at its positions."""
+    epochs = []
+    for _ in range(num_epochs):
+        batches = _take(iterator, iterator.batches_per_epoch)
+        for positions, _, points in batches:
+            for position, frame_points in zip(positions, points):
+                np.testing.assert_array_equal(frame_points, FRAMES[position].points)
+        epochs.append([list(positions) for positions, _, _ in batches])
+    return epochs
+
+
+@pytest.mark.parametrize("shuffle", [True, False])
+@pytest.mark.parametrize("process_count, batch_size, indices", [(3, 1, range(1, 10)),
+                                                                (2, 2, range(10))])
+def test_process_shards_of_the_yielded_batches(shuffle, process_count, batch_size, indices):
+    shards = []
+    for p in range(process_count):
+        with InputIterator(FRAMES, _positions, batch_size=batch_size, seed=5, shuffle=shuffle,
+                           indices=list(indices), process_index=p, process_count=process_count,
+                           num_epochs=3) as it:
+            shards.append(_epochs_of_batches(it, 3))
+            assert list(it) == []
+    used = len(indices) // process_count // batch_size * batch_size * process_count
+    seen = set()
+    for epoch in range(3):
+        frames = [f for shard in shards for batch in shard[epoch] for f in batch]
+        assert len(set(frames)) == len(frames) == used  # disjoint shards, equal and full
+        assert set(frames) <= set(indices)
+        seen |= set(frames)
+        if used == len(indices):
+            assert set(frames) == set(indices)  # together they cover the epoch
+    assert seen == set(indices)  # leftovers are not the same frames every epoch
+
+
+def test_without_shuffling_each_epoch_goes_on_where_the_last_stopped():
+    with InputIterator(FRAMES, _positions, batch_size=3, seed=0, shuffle=False) as it:
+        epochs = [sum(epoch, []) for epoch in _epochs_of_batches(it, 3)]
+    assert epochs == [list(range(9)), [9, *range(8)], [8, 9, *range(7)]]
+
+
 def _same(a, b):
     return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 

@@ -6,9 +6,12 @@ permutation drawn from `(seed, e)`, frame i's augmentation from `(seed, e, i)`, 
 sampling from `(seed, e, process, k)`. So a restored iterator yields exactly the batches the
 uninterrupted one would have, whatever the prefetch thread had already computed.
 
-Process p of P takes the p-th of P equal slices of each epoch's order (the few frames left over are
-skipped that epoch; with shuffling, different ones each epoch), so every process runs the same
-number of steps. The last partial batch of an epoch is skipped too: batch shapes never change.
+An epoch is `batches_per_epoch` full batches on each process; process p of P takes the p-th of P
+equal slices of the epoch's order, so every process runs the same number of steps and batch shapes
+never change. The few frames that do not fill a process's last batch are left over that epoch: with
+shuffling, different ones each epoch; without, each epoch starts where the previous one stopped
+(the order rotates through the source), so the leftovers lead the next epoch and no frame is
+left out for good.
 """
 
 from __future__ import annotations
@@ -79,7 +82,8 @@ class InputIterator:
       seed: fixes the order and all augmentation.
       transform: `(frame, rng) -> frame`, e.g. `training_transform(...)`; None for none.
       indices: source positions to use (e.g. `filters.frames_with_keypoints(source)`); default all.
-      shuffle: shuffle each epoch (False: source order).
+      shuffle: shuffle each epoch (False: source order, each epoch going on where the last
+        stopped).
       process_index, process_count: this process's slice (for multi-host, `jax.process_index()` and
         `jax.process_count()`).
       num_epochs: stop after this many epochs; None runs forever.
@@ -104,8 +108,8 @@ class InputIterator:
         self.process_index, self.process_count = process_index, process_count
         self.num_epochs, self.prefetch, self.frame_workers = num_epochs, prefetch, frame_workers
         self.indices = np.arange(len(source)) if indices is None else np.asarray(indices, np.int64)
-        self.frames_per_process = len(self.indices) // process_count
-        self.batches_per_epoch = self.frames_per_process // batch_size
+        self.batches_per_epoch = len(self.indices) // process_count // batch_size
+        self.frames_per_process = self.batches_per_epoch * batch_size  # read per epoch
         if self.batches_per_epoch == 0:
             raise ValueError(f"{len(self.indices)} frames over {process_count} processes do not "
                              f"fill one batch of {batch_size}; use more frames or a smaller batch")
@@ -135,9 +139,11 @@ class InputIterator:
 
     def epoch_order(self, epoch: int) -> np.ndarray:
         """[frames_per_process] source positions this process reads in `epoch`, in order."""
-        order = self.indices
         if self.shuffle:
-            order = np.random.default_rng([self.seed, epoch]).permutation(order)
+            order = np.random.default_rng([self.seed, epoch]).permutation(self.indices)
+        else:
+            frames_per_epoch = self.frames_per_process * self.process_count
+            order = np.roll(self.indices, -(epoch * frames_per_epoch % len(self.indices)))
         start = self.process_index * self.frames_per_process
         return order[start:start + self.frames_per_process]
 
