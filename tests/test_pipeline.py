@@ -1,3 +1,4 @@
+import itertools
 import threading
 import time
 
@@ -218,6 +219,14 @@ def test_dataset_and_on_the_fly_sources_with_parallel_frame_workers(tmp_path):
         generated[4]
     with InputIterator(generated, _positions, batch_size=2, seed=0, shuffle=False) as it:
         np.testing.assert_array_equal(next(it)[2][0], make_scene(20).points)
+
+
+def test_the_documented_gt_database_slice_of_an_on_the_fly_source_generates_only_the_slice():
+    made = []
+    generated = OnTheFlyFrames(lambda seed: made.append(seed) or make_scene(seed), 100_000)
+    database = build_gt_database(itertools.islice(generated, 3))
+    assert made == [0, 1, 2]
+    assert set(database.frame_ids) == {"scene0", "scene1", "scene2"}
 
 
 def test_training_transform_of_frames_without_boxes_or_points():

@@ -52,7 +52,10 @@ def drop_boxes_outside_range(frame: FrameRecord, point_range: Sequence[float]) -
 def frames_with_keypoints(source) -> np.ndarray:
     """[F] int positions of the frames of `source` (indexable, with len) with keypoint labels.
 
-    Training keeps only these; pass them as the input iterator's `indices`. Reads every frame once.
+    Training keeps only these; pass them as the input iterator's `indices`. Reads every frame once,
+    so on an `OnTheFlyFrames` source it generates them all (100k procedural frames: about 9 hours);
+    there train on all positions instead (`indices=None`): a frame without labelled humans only
+    adds background.
     """
     labelled = [i for i in range(len(source)) if source[i].has_keypoints.any()]
     return np.array(labelled, dtype=np.int64)

@@ -107,7 +107,11 @@ class GTDatabase:
 
 
 def build_gt_database(frames: Iterable[FrameRecord]) -> GTDatabase:
-    """Cuts every human with keypoints (and its points) out of `frames`, in frame and box order."""
+    """Cuts every human with keypoints (and its points) out of `frames`, in frame and box order.
+
+    Reads every frame of `frames`: given an `OnTheFlyFrames` source it generates them all (100k
+    procedural frames: about 9 hours), so pass a slice, `itertools.islice(source, 2000)`.
+    """
     points, counts, boxes, keypoints, visibility, frame_ids = [], [], [], [], [], []
     for frame in frames:
         labelled = np.flatnonzero((frame.box_class == HUMAN) & frame.has_keypoints)

@@ -46,7 +46,10 @@ class OnTheFlyFrames:
     """A source whose frame i is `make_frame(first_seed + i)`, made when read.
 
     For example `OnTheFlyFrames(synthetic.generate_frame, 100_000)` trains on generated frames
-    without writing them; give validation a disjoint `first_seed`.
+    without writing them; give validation a disjoint `first_seed`. Whatever reads every frame
+    generates every frame (100k procedural frames take about 9 hours on 2 cores): build the
+    ground-truth database from a slice, `build_gt_database(itertools.islice(source, 2000))`, and
+    train on all positions (`indices=None`) instead of `filters.frames_with_keypoints(source)`.
     """
 
     def __init__(self, make_frame: Callable[[int], FrameRecord], length: int, first_seed: int = 0):
