@@ -215,3 +215,109 @@ def test_frames_without_boxes_or_points_pass_through():
     for frame in (no_boxes, no_points, no_points.select_boxes(np.zeros(scene.num_boxes, bool))):
         out = augment(frame, np.random.default_rng(0))
         assert (out.num_boxes, out.num_points) == (frame.num_boxes, frame.num_points)
+
+
+# Per-object independence: over many generator seeds on one scene, what each object got must not
+# be tied to what the others got. A draw shared by all objects of a frame makes every pair of
+# objects agree (correlation 1); independent draws give correlations near 0 (about +-0.06 here).
+TRIALS = 300
+INDEPENDENT = 0.25
+
+
+def _trials(transform, frame, measure):
+    """[TRIALS, M] `measure(frame, out)` of `transform` under seeds 0..TRIALS-1."""
+    return np.array([measure(frame, transform(frame, np.random.default_rng(seed)))
+                     for seed in range(TRIALS)], np.float64)
+
+
+def _assert_independent_across_objects(values):
+    """values: [TRIALS, M]; every object varies, and no two objects vary together."""
+    assert np.all(values.std(axis=0) > 0), "an object got the same draw in every trial"
+    correlation = np.corrcoef(values.T)[np.triu_indices(values.shape[1], 1)]
+    assert np.abs(correlation).max() < INDEPENDENT, correlation
+
+
+def _intensity_owner(frame):
+    """Owner box of each intensity value of `frame` (intensities are distinct: they name points)."""
+    owner = first_box_of_point(frame.points[:, :3], frame.boxes)
+    return dict(zip(frame.points[:, 3].tolist(), owner.tolist()))
+
+
+def _added_per_source_object(frame, out):
+    """[M] points added by `out`, counted by the object whose point each one copies."""
+    owner_of = _intensity_owner(frame)
+    sources = [owner_of[i] for i in out.points[frame.num_points:, 3].tolist()]
+    return np.bincount(np.array(sources, np.int64)[np.array(sources) >= 0],
+                       minlength=frame.num_boxes)
+
+
+def _added_per_target_object(frame, out):
+    """[M] points added by `out` that lie inside each object's box."""
+    added = first_box_of_point(out.points[frame.num_points:, :3], frame.boxes)
+    return np.bincount(added[added >= 0], minlength=frame.num_boxes)
+
+
+def test_object_rotation_and_scale_are_drawn_per_object():
+    frame = make_scene(12, num_humans=5, points_per_human=10)
+    turn = _trials(object_augment.random_object_rotation, frame,
+                   lambda a, b: np.angle(np.exp(1j * (b.boxes[:, 6] - a.boxes[:, 6]))))
+    _assert_independent_across_objects(turn)
+    np.testing.assert_allclose(turn.std(axis=0), np.pi / 20 / np.sqrt(3), rtol=0.15)
+    size = _trials(object_augment.random_object_scaling, frame,
+                   lambda a, b: b.boxes[:, 3] / a.boxes[:, 3])
+    _assert_independent_across_objects(size)
+    np.testing.assert_allclose(size.mean(axis=0), 1.0, atol=0.01)
+
+
+def test_frustum_dropout_is_decided_and_sized_per_object():
+    frame = make_scene(13, num_humans=5, points_per_human=200)
+    owner = first_box_of_point(frame.points[:, :3], frame.boxes)
+
+    def dropped_share(a, b):
+        kept = np.isin(a.points[:, 3], b.points[:, 3])
+        return np.array([1 - kept[owner == j].mean() for j in range(a.num_boxes)])
+
+    prob = 0.25
+    share = _trials(lambda f, rng: object_augment.frustum_dropout(f, rng, prob=prob), frame,
+                    dropped_share)
+    cut = share > 0
+    _assert_independent_across_objects(cut)
+    # Scene points fill 90 % of each box, so a cut less than 0.05 of the extent deep (a quarter
+    # of U[0, 0.2]) drops none.
+    np.testing.assert_allclose(cut.mean(axis=0), 1 - (1 - 0.75 * prob) ** 4, atol=0.08)
+    # The depth of each cut is each object's own: among trials where two objects were both cut,
+    # how much each lost is unrelated.
+    for a, b in [(0, 1), (2, 3), (4, 5)]:
+        both = cut[:, a] & cut[:, b]
+        assert both.sum() > 60
+        assert abs(np.corrcoef(share[both, a], share[both, b])[0, 1]) < INDEPENDENT + 0.1
+
+
+def test_inter_object_noise_picks_targets_and_sources_per_object():
+    frame = make_scene(14, num_humans=5, points_per_human=20)
+    prob = 0.5
+    transform = lambda f, rng: object_augment.inter_object_noise(f, rng, prob=prob, fraction=0.1)
+    received = _trials(transform, frame, _added_per_target_object) > 0
+    _assert_independent_across_objects(received)
+    np.testing.assert_allclose(received.mean(axis=0), prob, atol=0.1)
+    # Which object a target copies from is drawn per target: the two targets' sources range over
+    # all pairs, not over one shared draw's few.
+    pairs = set()
+    for seed in range(TRIALS):
+        out = transform(frame, np.random.default_rng(seed))
+        inside = _added_per_target_object(frame, out)
+        if inside[0] and inside[1]:
+            owner_of = _intensity_owner(frame)
+            target = first_box_of_point(out.points[frame.num_points:, :3], frame.boxes)
+            copied = out.points[frame.num_points:, 3]
+            pairs.add(tuple(owner_of[copied[target == t][0]] for t in (0, 1)))
+    assert len(pairs) >= 20  # of the 5 x 5 possible (source of 0, source of 1)
+
+
+def test_point_jitter_is_decided_per_object():
+    frame = make_scene(15, num_humans=5, points_per_human=20)
+    prob = 0.5
+    jittered = _trials(lambda f, rng: object_augment.point_jitter(f, rng, prob=prob), frame,
+                       _added_per_source_object) > 0
+    _assert_independent_across_objects(jittered)
+    np.testing.assert_allclose(jittered.mean(axis=0), prob, atol=0.1)
