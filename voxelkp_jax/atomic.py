@@ -11,8 +11,9 @@ from pathlib import Path
 def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     """Yields a temporary path beside `path`; renames it onto `path` only if the block succeeds.
 
-    Use for every file a crash must not leave half-written: write to the yielded path, and the rename
-    (atomic on POSIX within one file system) publishes it. On an exception the temporary file is removed.
+    Use for every file a crash must not leave half-written: write to the yielded path, and the
+    rename (atomic on POSIX within one file system) publishes it. On an exception the temporary file
+    is removed.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
