@@ -1,6 +1,6 @@
 """How every command fails: one line on stderr, exit status 2, the traceback only with `--debug`.
 
-A command builds its parser with `argument_parser` (bad flags print one line instead of the usage
+A command builds its parser with `ArgumentParser` (bad flags print one line instead of the usage
 block), validates flag values at parse time with the type helpers below, and ends with
 
     if __name__ == "__main__":

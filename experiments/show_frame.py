@@ -50,8 +50,8 @@ def main(argv=None) -> Path:
     args = parser.parse_args(argv)
     dataset = Dataset(args.data)
     if args.index >= len(dataset):
-        raise ValueError(f"--index {args.index}: the dataset has {len(dataset)} frames; choose "
-                         f"0 to {len(dataset) - 1}")
+        raise ValueError(f"--index {args.index}: the dataset has {len(dataset)} frames; choose a "
+                         "position below that")
     frame = dataset[args.index]
     prediction = None
     if args.pred is not None:
