@@ -25,8 +25,15 @@ from experiments import cli
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, write_dataset
 from voxelkp_jax.data.waymo_v2 import (
-    ALL_LASERS, RETURNS, TOP, SegmentCounts, WaymoFileError, WaymoSegment, list_segments,
-    missing_files)
+    ALL_LASERS,
+    RETURNS,
+    TOP,
+    SegmentCounts,
+    WaymoFileError,
+    WaymoSegment,
+    list_segments,
+    missing_files,
+)
 from voxelkp_jax.data.waymo_v2_files import COMPONENTS, EGO_MOTION_COMPONENTS
 
 COLUMNS = (  # (SegmentCounts field, table heading)

@@ -25,8 +25,16 @@ from experiments import cli
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import HUMAN, Dataset, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
-from voxelkp_jax.metrics import (DEFAULT_PCK_THRESHOLDS, MATCHERS, PEM_PENALTY, FramePrediction,
-                                 KeypointMetrics, Poses, PredictionFileError, read_prediction_dir)
+from voxelkp_jax.metrics import (
+    DEFAULT_PCK_THRESHOLDS,
+    MATCHERS,
+    PEM_PENALTY,
+    FramePrediction,
+    KeypointMetrics,
+    Poses,
+    PredictionFileError,
+    read_prediction_dir,
+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:

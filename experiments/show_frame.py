@@ -14,8 +14,11 @@ from pathlib import Path
 
 from experiments import cli
 from voxelkp_jax.data.frame import Dataset
-from voxelkp_jax.metrics.predictions import (PredictionFileError, read_prediction,
-                                             read_prediction_dir)
+from voxelkp_jax.metrics.predictions import (
+    PredictionFileError,
+    read_prediction,
+    read_prediction_dir,
+)
 from voxelkp_jax.viz import Skeletons, frame_figure, save_png
 
 

@@ -14,9 +14,13 @@ import numpy as np
 from experiments import cli
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.synthetic import SyntheticConfig, generate_synthetic_frame
-from voxelkp_jax.data.synthetic.faithfulness import (WAYMO, distance_table, falloff_exponent,
-                                                     human_rows,
-                                                     voxel_stats)
+from voxelkp_jax.data.synthetic.faithfulness import (
+    WAYMO,
+    distance_table,
+    falloff_exponent,
+    human_rows,
+    voxel_stats,
+)
 
 
 def measure(frames: int, seed: int, config: SyntheticConfig) -> dict:

@@ -2,8 +2,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-from tiny_scenes import make_scene
 
+from tiny_scenes import make_scene
 from voxelkp_jax.data import global_augment, object_augment
 from voxelkp_jax.data.augment import AugmentConfig, train_augmentation
 from voxelkp_jax.data.box_geometry import first_box_of_point, points_in_boxes, world_to_box
@@ -240,7 +240,7 @@ def _assert_independent_across_objects(values):
 def _intensity_owner(frame):
     """Owner box of each intensity value of `frame` (intensities are distinct: they name points)."""
     owner = first_box_of_point(frame.points[:, :3], frame.boxes)
-    return dict(zip(frame.points[:, 3].tolist(), owner.tolist()))
+    return dict(zip(frame.points[:, 3].tolist(), owner.tolist(), strict=True))
 
 
 def _added_per_source_object(frame, out):

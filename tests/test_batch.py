@@ -3,8 +3,8 @@ import jax
 import numpy as np
 import pytest
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
-from tiny_scenes import make_scene
 
+from tiny_scenes import make_scene
 from voxelkp_jax import sparse
 from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.frame import FrameRecord

@@ -11,10 +11,18 @@ from pathlib import Path
 
 import pytest
 from absl import flags
-from waymo_v2_segment import SEG, write_segment
 
-from experiments import (bench_model, bench_sparse, cli, convert_waymo, make_synthetic, score,
-                         show_frame, synthetic_report)
+from experiments import (
+    bench_model,
+    bench_sparse,
+    cli,
+    convert_waymo,
+    make_synthetic,
+    score,
+    show_frame,
+    synthetic_report,
+)
+from waymo_v2_segment import SEG, write_segment
 
 ROOT = Path(__file__).resolve().parents[1]
 

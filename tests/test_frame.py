@@ -4,7 +4,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from voxelkp_jax.data.frame import HUMAN, VEHICLE, Dataset, FrameFileError, FrameRecord, write_dataset
+from voxelkp_jax.data.frame import (
+    HUMAN,
+    VEHICLE,
+    Dataset,
+    FrameFileError,
+    FrameRecord,
+    write_dataset,
+)
 
 
 def _frame(frame_id="f0", m=3, n=50, seed=0):

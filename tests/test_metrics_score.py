@@ -11,8 +11,14 @@ import pytest
 from experiments import score
 from metrics_frames import human, poses
 from voxelkp_jax.data.frame import VEHICLE, FrameFileError, FrameRecord, write_dataset
-from voxelkp_jax.metrics import (FramePrediction, KeypointMetrics, Poses, PredictionFileError,
-                                 prediction_filename, write_prediction)
+from voxelkp_jax.metrics import (
+    FramePrediction,
+    KeypointMetrics,
+    Poses,
+    PredictionFileError,
+    prediction_filename,
+    write_prediction,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -5,8 +5,8 @@ import time
 import jax
 import numpy as np
 import pytest
-from tiny_scenes import make_scene
 
+from tiny_scenes import make_scene
 from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.box_geometry import points_in_boxes
 from voxelkp_jax.data.frame import HUMAN, write_dataset
@@ -63,7 +63,7 @@ def _epochs_of_batches(iterator, num_epochs):
     for _ in range(num_epochs):
         batches = _take(iterator, iterator.batches_per_epoch)
         for positions, _, points in batches:
-            for position, frame_points in zip(positions, points):
+            for position, frame_points in zip(positions, points, strict=True):
                 np.testing.assert_array_equal(frame_points, FRAMES[position].points)
         epochs.append([list(positions) for positions, _, _ in batches])
     return epochs

@@ -9,11 +9,15 @@ import pytest
 
 from experiments import make_synthetic
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, Dataset
-from voxelkp_jax.data.synthetic import (LidarConfig, SyntheticConfig, dataset_frame_seed,
-                                        generate_frame,
-                                        generate_synthetic_frame)
-from voxelkp_jax.data.synthetic.crowd import make_person
+from voxelkp_jax.data.synthetic import (
+    LidarConfig,
+    SyntheticConfig,
+    dataset_frame_seed,
+    generate_frame,
+    generate_synthetic_frame,
+)
 from voxelkp_jax.data.synthetic.body import BodyShape
+from voxelkp_jax.data.synthetic.crowd import make_person
 from voxelkp_jax.data.synthetic.faithfulness import WAYMO, falloff_exponent, human_rows, voxel_stats
 from voxelkp_jax.data.synthetic.labels import in_box, keypoint_visibility
 from voxelkp_jax.data.synthetic.lidar import scan

@@ -9,16 +9,33 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from scipy.spatial.transform import Rotation
-from waymo_v2_segment import (
-    BOXES, HKP, INT8, INT32, LASERS, SEG, column_azimuth, frame_pose, hkp_locations,
-    in_no_label_zone, points_on_pixels, pose_matrix, project, row_major, top_pixel_poses,
-    write_segment)
 
 from experiments import cli, convert_waymo
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
 from voxelkp_jax.data.waymo_range_image import (
-    beam_inclinations, range_image_to_points, rotate_by_euler)
+    beam_inclinations,
+    range_image_to_points,
+    rotate_by_euler,
+)
 from voxelkp_jax.data.waymo_v2 import WaymoFileError, WaymoSegment, list_segments
+from waymo_v2_segment import (
+    BOXES,
+    HKP,
+    INT8,
+    INT32,
+    LASERS,
+    SEG,
+    column_azimuth,
+    frame_pose,
+    hkp_locations,
+    in_no_label_zone,
+    points_on_pixels,
+    pose_matrix,
+    project,
+    row_major,
+    top_pixel_poses,
+    write_segment,
+)
 
 
 def test_decode_hand_computed_pixel():

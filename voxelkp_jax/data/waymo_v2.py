@@ -24,11 +24,19 @@ import numpy as np
 from voxelkp_jax.data import waymo_v2_files as files
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, FrameRecord
 from voxelkp_jax.data.waymo_range_image import (
-    beam_inclinations, pixels_with_return, range_image_to_points)
-from voxelkp_jax.data.waymo_v2_range_rows import RangeImageRows
+    beam_inclinations,
+    pixels_with_return,
+    range_image_to_points,
+)
 from voxelkp_jax.data.waymo_v2_files import WaymoFileError, list_segments, missing_files
+from voxelkp_jax.data.waymo_v2_range_rows import RangeImageRows
 from voxelkp_jax.keypoints import (
-    NUM_KEYPOINTS, SLOT_OF_WAYMO_TYPE, VIS_OCCLUDED, VIS_VISIBLE, WAYMO_TYPE_IDS)
+    NUM_KEYPOINTS,
+    SLOT_OF_WAYMO_TYPE,
+    VIS_OCCLUDED,
+    VIS_VISIBLE,
+    WAYMO_TYPE_IDS,
+)
 
 __all__ = ["ALL_LASERS", "LASER_NAMES", "RETURNS", "TOP", "SegmentCounts", "SegmentLabels",
            "WaymoFileError", "WaymoSegment", "list_segments", "missing_files", "read_calibration",

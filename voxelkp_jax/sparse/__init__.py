@@ -6,8 +6,13 @@ from voxelkp_jax.sparse.conv import sparse_conv, subm_conv
 from voxelkp_jax.sparse.neighbors import neighbor_table, output_shape
 from voxelkp_jax.sparse.segment import bev_collapse, per_sample_mean, segment_softmax
 from voxelkp_jax.sparse.tensor import SparseVoxels, concatenate, to_dense
-from voxelkp_jax.sparse.voxelize import (VoxelizeStats, sparse_shape, voxel_index, voxelize,
-                                         voxelize_batch)
+from voxelkp_jax.sparse.voxelize import (
+    VoxelizeStats,
+    sparse_shape,
+    voxel_index,
+    voxelize,
+    voxelize_batch,
+)
 
 __all__ = [
     "SparseVoxels", "VoxelizeStats", "bev_collapse", "concatenate", "neighbor_table",
