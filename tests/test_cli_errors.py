@@ -39,10 +39,15 @@ def _assert_one_line_error(status: int, err: str, expected: str) -> None:
     assert "Traceback" not in err and ": error: " in err and expected in err, err
 
 
-@pytest.fixture
-def places(tmp_path):
-    """A Waymo root with one segment, an empty root, a plain file and a tiny dataset."""
+@pytest.fixture(scope="module")
+def places(tmp_path_factory):
+    """Waymo roots with one good and one corrupt segment, an empty root, a plain file and a tiny
+    dataset; no test changes them."""
+    tmp_path = tmp_path_factory.mktemp("places")
     write_segment(tmp_path / "waymo")
+    write_segment(tmp_path / "corrupt")
+    path = tmp_path / "corrupt" / "validation" / "lidar_box" / f"{SEG}.parquet"
+    path.write_bytes(path.read_bytes()[:100])
     (tmp_path / "empty").mkdir()
     (tmp_path / "a_file").write_text("not a folder")
     make_synthetic.main(["--out", str(tmp_path / "ds"), "--frames", "1", "--config",
@@ -57,13 +62,8 @@ def _tiny_config(tmp_path: Path) -> Path:
     return path
 
 
-def _corrupt_box_file(root: Path) -> None:
-    path = root / "waymo" / "validation" / "lidar_box" / f"{SEG}.parquet"
-    path.write_bytes(path.read_bytes()[:100])
-
-
 @pytest.mark.parametrize("name, argv, expected", [
-    ("convert_waymo", ["--root", "waymo", "--out", "o"], "lidar_box/"),
+    ("convert_waymo", ["--root", "corrupt", "--out", "o"], "lidar_box/"),
     ("make_synthetic", ["--out", "a_file/ds", "--frames", "1"], "a_file is a file"),
     ("show_frame", ["--data", "ds", "--out", "f.png", "--dpi", "0"], "argument --dpi"),
     ("score", ["--gt", "ds", "--pred", "pred", "--out", "a_file/scores"], "a_file is a file"),
@@ -72,7 +72,6 @@ def _corrupt_box_file(root: Path) -> None:
     ("bench_model", ["--batch", "0"], "flag --batch=0"),
 ])
 def test_command_prints_one_line(places, name, argv, expected):
-    _corrupt_box_file(places)
     done = _run_command(name, argv, places)
     _assert_one_line_error(done.returncode, done.stderr, f"{name}: error: ")
     assert expected in done.stderr
@@ -117,10 +116,9 @@ def test_bad_input_is_one_line(places, monkeypatch, capsys, command, argv, expec
 
 
 def test_corrupt_parquet_is_one_line(places, monkeypatch, capsys):
-    _corrupt_box_file(places)
     monkeypatch.chdir(places)
     with pytest.raises(SystemExit) as exit_info:
-        cli.run(convert_waymo.main, ["--root", "waymo", "--out", "o"])
+        cli.run(convert_waymo.main, ["--root", "corrupt", "--out", "o"])
     _assert_one_line_error(exit_info.value.code, capsys.readouterr().err,
                            "not a readable Parquet file")
 
