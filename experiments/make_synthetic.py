@@ -13,7 +13,6 @@ activity; `info` records the file, the pose count and the array's SHA-256.
 
 from __future__ import annotations
 
-import argparse
 import functools
 import hashlib
 import json
@@ -25,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 import voxelkp_jax
+from experiments import cli
 from voxelkp_jax.data.frame import write_dataset
 from voxelkp_jax.data.sources.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
 from voxelkp_jax.data.sources.synthetic.given_poses import check_poses
@@ -37,26 +37,26 @@ def _frame(index: int, seed: int, config: SyntheticConfig, poses: np.ndarray | N
 def load_config(path: str | None) -> SyntheticConfig:
     if path is None:
         return SyntheticConfig()
+    text = Path(path).read_text()
     try:
-        values = json.loads(Path(path).read_text())
-        return SyntheticConfig.from_dict(values)
-    except FileNotFoundError:
-        raise SystemExit(f"--config {path}: no such file") from None
+        return SyntheticConfig.from_dict(json.loads(text))
     except (json.JSONDecodeError, TypeError, ValueError) as e:
-        raise SystemExit(
-            f"--config {path}: not a valid SyntheticConfig JSON object ({e})") from None
+        raise ValueError(f"--config {path}: not a valid SyntheticConfig JSON object ({e}); see "
+                         "SyntheticConfig.to_dict() for the fields") from e
 
 
 def load_poses(path: str | None) -> np.ndarray | None:
     """The checked [P, 14, 3] poses of a .npy file, or None without a path."""
     if path is None:
         return None
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"--poses {path}: no such file; give a .npy file of [P, 14, 3] "
+                                "keypoints")
     try:
         return check_poses(np.load(path, allow_pickle=False))
-    except FileNotFoundError:
-        raise SystemExit(f"--poses {path}: no such file") from None
     except (OSError, EOFError, ValueError) as e:
-        raise SystemExit(f"--poses {path}: not a [P, 14, 3] keypoint array ({e})") from None
+        raise ValueError(f"--poses {path}: not a [P, 14, 3] keypoint array ({e}); save one with "
+                         "numpy.save") from e
 
 
 def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1,
@@ -79,18 +79,16 @@ def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, work
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", required=True,
-                        help="dataset folder to write (frames/ and index.json)")
-    parser.add_argument("--frames", type=int, required=True)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=int, default=1, help="generator processes")
+    parser = cli.ArgumentParser(__doc__)
+    parser.add_argument("--out", required=True, type=cli.output_folder,
+                        help="dataset folder to write (a frames folder and index.json)")
+    parser.add_argument("--frames", type=cli.positive_int, required=True)
+    parser.add_argument("--seed", type=cli.non_negative_int, default=0)
+    parser.add_argument("--workers", type=cli.positive_int, default=1,
+                        help="generator processes")
     parser.add_argument("--config", help="JSON file with SyntheticConfig fields to change")
     parser.add_argument("--poses", help=".npy file of [P, 14, 3] keypoints to draw people in")
     args = parser.parse_args(argv)
-    if args.frames < 1 or args.workers < 1 or args.seed < 0:
-        parser.error("--frames and --workers must be at least 1 and --seed non-negative")
     config = load_config(args.config)
     poses = load_poses(args.poses)
     start = time.perf_counter()
@@ -104,4 +102,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -154,9 +154,9 @@ def test_make_synthetic_draws_people_in_poses_from_a_file(tmp_path):
     assert info["count"] == 3 and info["file"].endswith("poses.npy") and len(info["sha256"]) == 64
     poses[0, 0, 0] = np.inf
     np.save(tmp_path / "bad.npy", poses)
-    with pytest.raises(SystemExit, match="--poses .*bad.npy.*infinite"):
+    with pytest.raises(ValueError, match="--poses .*bad.npy.*infinite"):
         make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1",
                              "--poses", str(tmp_path / "bad.npy")])
-    with pytest.raises(SystemExit, match="no such file"):
+    with pytest.raises(FileNotFoundError, match="no such file"):
         make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1",
                              "--poses", str(tmp_path / "missing.npy")])
