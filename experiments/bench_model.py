@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import resource
-import time
 
 import jax
 import jax.numpy as jnp
@@ -22,6 +21,7 @@ import numpy as np
 from absl import app, flags
 from ml_collections import config_flags
 
+from experiments.reporting import markdown_table, timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
@@ -60,20 +60,6 @@ def parameter_counts(params) -> dict[str, int]:
     return counts
 
 
-def timed(fn, *args, repeats: int) -> tuple[tuple[float, float], float, object]:
-    """((compile wall, compile process-CPU seconds), median run seconds, last result) of a jitted
-    function. The CPU time is the steadier figure on a machine shared with other jobs."""
-    start, start_cpu = time.perf_counter(), time.process_time()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = (time.perf_counter() - start, time.process_time() - start_cpu)
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - start)
-    return compile_s, float(np.median(runs)), result
-
-
 def peak_memory() -> tuple[float, str]:
     """(peak bytes, source): the device allocator's peak when it reports one, else host peak RSS."""
     stats = jax.devices()[0].memory_stats() or {}
@@ -101,51 +87,54 @@ def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) ->
 
     result = {"device": str(jax.devices()[0].device_kind), "batch": batch,
               "input": voxel_counts, "parameters": parameter_counts(variables["params"])}
-    compile_s, run_s, (predictions, active) = timed(forward, variables, voxels, repeats=repeats)
-    result.update(forward_compile_s=compile_s[0], forward_compile_cpu_s=compile_s[1],
-                  forward_s=run_s, active_voxels={k: int(v) for k, v in active.items()},
+    timing = timed(forward, variables, voxels, repeats=repeats)
+    predictions, active = timing.result
+    result.update(forward_compile_s=timing.compile_s, forward_compile_cpu_s=timing.compile_cpu_s,
+                  forward_s=timing.run_s, active_voxels={k: int(v) for k, v in active.items()},
                   capacities={"input": voxels.capacity, **dict(config.model.capacities)},
                   overflow={k: int(v) for k, v in predictions.overflow.items()})
     if backward:
-        compile_s, run_s, _ = timed(jax.grad(loss), variables["params"], variables["batch_stats"],
-                                    voxels, repeats=repeats)
-        result.update(train_compile_s=compile_s[0], train_compile_cpu_s=compile_s[1],
-                      forward_backward_s=run_s)
+        timing = timed(jax.grad(loss), variables["params"], variables["batch_stats"], voxels,
+                       repeats=repeats)
+        result.update(train_compile_s=timing.compile_s, train_compile_cpu_s=timing.compile_cpu_s,
+                      forward_backward_s=timing.run_s)
     result["peak_memory_bytes"], result["peak_memory_source"] = peak_memory()
     return result
 
 
-def format_table(result: dict) -> str:
-    lines = [f"device {result['device']}, batch {result['batch']}, input "
-             f"{result['input']['voxels_kept']} voxels "
-             f"({result['input']['voxels_dropped']} dropped "
-             f"over capacity) from {result['input']['points']} points", "",
-             "| component | parameters |", "|---|---|"]
-    lines += [f"| {k} | {v:,} |" for k, v in result["parameters"].items()]
-    lines += ["", "| tensor | active | capacity | overflow |", "|---|---|---|---|"]
+def format_report(result: dict) -> str:
+    source = (f"device {result['device']}, batch {result['batch']}, input "
+              f"{result['input']['voxels_kept']} voxels ({result['input']['voxels_dropped']} "
+              f"dropped over capacity) from {result['input']['points']} points")
+    parameters = markdown_table(["component", "parameters"],
+                                ((k, f"{v:,}") for k, v in result["parameters"].items()), "lr")
+    tensors = []
     for name, active in result["active_voxels"].items():
         cap_name = {"conv1": "input", "head_grid": "neck"}.get(name, name)
-        lines.append(f"| {name} | {active:,} | {result['capacities'].get(cap_name, '')} | "
-                     f"{result['overflow'].get(cap_name, '')} |")
-    lines += ["", "| measurement | value |", "|---|---|",
-              f"| forward compile (wall / process CPU) | {result['forward_compile_s']:.1f} s / "
-              f"{result['forward_compile_cpu_s']:.1f} s |",
-              f"| forward | {result['forward_s']:.3f} s |"]
+        tensors.append((name, f"{active:,}", result["capacities"].get(cap_name),
+                        result["overflow"].get(cap_name)))
+    measurements = [
+        ("forward compile (wall / process CPU)",
+         f"{result['forward_compile_s']:.1f} s / {result['forward_compile_cpu_s']:.1f} s"),
+        ("forward", f"{result['forward_s']:.3f} s")]
     if "train_compile_s" in result:
-        lines += [f"| forward+backward compile (wall / process CPU) | "
-                  f"{result['train_compile_s']:.1f}"
-                  f" s / {result['train_compile_cpu_s']:.1f} s |",
-                  f"| forward+backward | {result['forward_backward_s']:.3f} s |"]
-    lines.append(f"| peak memory ({result['peak_memory_source']}) | "
-                 f"{result['peak_memory_bytes'] / 2 ** 30:.2f} GiB |")
-    return "\n".join(lines)
+        measurements += [
+            ("forward+backward compile (wall / process CPU)",
+             f"{result['train_compile_s']:.1f} s / {result['train_compile_cpu_s']:.1f} s"),
+            ("forward+backward", f"{result['forward_backward_s']:.3f} s")]
+    measurements.append((f"peak memory ({result['peak_memory_source']})",
+                         f"{result['peak_memory_bytes'] / 2 ** 30:.2f} GiB"))
+    return "\n\n".join([
+        source, parameters,
+        markdown_table(["tensor", "active", "capacity", "overflow"], tensors, "lrrr"),
+        markdown_table(["measurement", "value"], measurements)])
 
 
 def main(argv):
     del argv
     result = benchmark(_CONFIG.value, batch=_BATCH.value, repeats=_REPEATS.value, seed=_SEED.value,
                        backward=_BACKWARD.value)
-    print(format_table(result))
+    print(format_report(result))
     if _JSON.value:
         write_text_atomic(_JSON.value, json.dumps(result, indent=2))
 

@@ -17,20 +17,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments.reporting import Timing, markdown_table, timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
+from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.sparse.neighbors import kernel_map, output_shape, strided_output_sites
 
-WAYMO = dict(point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0), voxel_size=(0.1, 0.1, 0.1),
-             max_points_per_voxel=5)
+WAYMO = dict(point_range=WAYMO_POINT_RANGE, voxel_size=WAYMO_VOXEL_SIZE, max_points_per_voxel=5)
 MAX_VOXELS = 150_000
 CHANNELS = (32, 64, 128)
 STRIDED = {"k3 s2 p1": (3, 2, 1), "k5 s2 p2": (5, 2, 2)}
@@ -54,24 +53,11 @@ def nearest_voxels(x: sparse.SparseVoxels, n: int) -> sparse.SparseVoxels:
                                            spatial_shape=x.spatial_shape, batch_size=1, capacity=n)
 
 
-def timed(fn, *args, repeats: int) -> tuple[float, float]:
-    """(compile seconds, median run seconds) of jit(fn)(*args)."""
-    start = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - start
-    jax.block_until_ready(compiled(*args))
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - start)
-    return compile_s, statistics.median(runs)
-
-
-def _row(op, x, c_in, c_out, pairs, flops, compile_s, run_s):
-    voxels = int(x.mask.sum())
+def _row(op, x, c_in, c_out, pairs, flops, timing: Timing):
+    voxels, run_s = int(x.mask.sum()), timing.run_s
     return dict(op=op, voxels=voxels, channels=f"{c_in}->{c_out}" if c_in else "",
-                pairs_per_site=round(pairs / max(voxels, 1), 2), compile_s=round(compile_s, 2),
+                pairs_per_site=round(pairs / max(voxels, 1), 2),
+                compile_s=round(timing.compile_s, 2),
                 time_s=round(run_s, 4), mvoxels_per_s=round(voxels / run_s / 1e6, 3),
                 gflops=round(flops / run_s / 1e9, 1) if flops else None)
 
@@ -99,22 +85,22 @@ def subm_rows(x, kernel: int, channels, repeats: int, with_index: bool, backward
     name = f"{kernel}x{kernel}x{kernel}"
     table = sparse.neighbor_table(x, kernel)
     pairs = int((table < x.capacity).sum())
-    compile_s, run_s = timed(lambda v: sparse.neighbor_table(v, kernel), x, repeats=repeats)
-    rows = [_row(f"neighbor_table {name}", x, 0, 0, pairs, 0, compile_s, run_s)]
+    rows = [_row(f"neighbor_table {name}", x, 0, 0, pairs, 0,
+                 timed(lambda v: sparse.neighbor_table(v, kernel), x, repeats=repeats))]
     for c in channels:
         v, w = _with_features(x, c), _weight((kernel,) * 3, c, c)
         flops = 2 * pairs * c * c
         forward = lambda v, w, t: sparse.subm_conv(v, w, neighbors=t).features
         rows.append(_row(f"subm_conv {name} fwd", x, c, c, pairs, flops,
-                         *timed(forward, v, w, table, repeats=repeats)))
+                         timed(forward, v, w, table, repeats=repeats)))
         if with_index:
             with_table = lambda v, w: sparse.subm_conv(v, w).features
             rows.append(_row(f"subm_conv {name} fwd + neighbor_table", x, c, c, pairs, flops,
-                             *timed(with_table, v, w, repeats=repeats)))
+                             timed(with_table, v, w, repeats=repeats)))
         if backward:
             grad = jax.grad(_summed_output(forward), argnums=(0, 1))
             rows.append(_row(f"subm_conv {name} fwd+bwd", x, c, c, pairs, 3 * flops,
-                             *timed(grad, v.features, w, v, table, repeats=repeats)))
+                             timed(grad, v.features, w, v, table, repeats=repeats)))
     return rows
 
 
@@ -131,11 +117,11 @@ def strided_rows(x, name: str, c_in: int, c_out: int, repeats: int, backward: bo
     forward = lambda v, w: sparse.sparse_conv(v, w, stride=s, padding=p,
                                               out_capacity=out_capacity)[0].features
     rows = [_row(f"sparse_conv {name} fwd", x, c_in, c_out, pairs, flops,
-                 *timed(forward, v, w, repeats=repeats))]
+                 timed(forward, v, w, repeats=repeats))]
     if backward:
         grad = jax.grad(_summed_output(forward), argnums=(0, 1))
         rows.append(_row(f"sparse_conv {name} fwd+bwd", x, c_in, c_out, pairs, 3 * flops,
-                         *timed(grad, v.features, w, v, repeats=repeats)))
+                         timed(grad, v.features, w, v, repeats=repeats)))
     return rows
 
 
@@ -156,19 +142,17 @@ def run(seed: int, repeats: int, quick: bool) -> dict:
                 load_average=os.getloadavg(), repeats=repeats, quick=quick)
 
 
-def format_table(result: dict) -> str:
+def format_report(result: dict) -> str:
     columns = ["op", "voxels", "channels", "pairs_per_site", "compile_s", "time_s", "mvoxels_per_s",
                "gflops"]
     header = ["op", "voxels", "C", "pairs/site", "compile s", "time s", "Mvoxel/s", "GFLOP/s"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for row in result["rows"]:
-        cells = ("" if row[c] is None else str(row[c]) for c in columns)
-        lines.append("| " + " | ".join(cells) + " |")
+    table = markdown_table(header, ([row[c] for c in columns] for row in result["rows"]),
+                           align="lrlrrrrr")
     frame = result["frame"]
     load = tuple(round(a, 1) for a in result["load_average"])
     return (f"frame: {frame['points']} points -> {frame['voxels_kept']} voxels "
             f"({frame['points_over_voxel_limit']} points over the 5-per-voxel limit); "
-            f"load average {load}\n" + "\n".join(lines))
+            f"load average {load}\n" + table)
 
 
 def main(argv=None) -> None:
@@ -182,7 +166,7 @@ def main(argv=None) -> None:
     if args.repeats < 1:
         parser.error("--repeats must be at least 1")
     result = run(args.seed, args.repeats, args.quick)
-    print(format_table(result))
+    print(format_report(result))
     if args.json:
         write_text_atomic(args.json, json.dumps(result, indent=2))
 

@@ -21,6 +21,7 @@ from collections.abc import Iterator
 
 from tqdm import tqdm
 
+from experiments.reporting import markdown_table
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, write_dataset
 from voxelkp_jax.data.sources.waymo import (
@@ -70,17 +71,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def format_table(rows: dict[str, SegmentCounts]) -> str:
-    headings = ["segment"] + [heading for _, heading in COLUMNS]
-    table = [headings] + [[name] + [str(getattr(counts, field)) for field, _ in COLUMNS]
-                          for name, counts in rows.items()]
-    widths = [max(len(row[i]) for row in table) for i in range(len(headings))]
-    # Segment names left-aligned, numbers right-aligned.
-    lines = [" | ".join([row[0].ljust(widths[0])]
-                        + [cell.rjust(w) for cell, w in zip(row[1:], widths[1:], strict=True)])
-             for row in table]
-    lines.insert(1, "-+-".join("-" * w for w in widths))
-    return "\n".join(lines)
+def format_counts(rows: dict[str, SegmentCounts]) -> str:
+    """One table row per segment: the name, then its counts."""
+    return markdown_table(["segment"] + [heading for _, heading in COLUMNS],
+                          ([name] + [getattr(counts, field) for field, _ in COLUMNS]
+                           for name, counts in rows.items()),
+                          align="l" + "r" * len(COLUMNS))
 
 
 def main(argv=None) -> dict:
@@ -127,7 +123,7 @@ def main(argv=None) -> dict:
     total = SegmentCounts()
     for counts in rows.values():
         total += counts
-    print(format_table({**rows, "total": total}))
+    print(format_counts({**rows, "total": total}))
     print(f"wrote {total.frames} frames to {args.out} in {seconds:.1f} s "
           f"({total.frames / max(seconds, 1e-9):.2f} frames/s, read + decode + write)")
     summary = {"args": vars(args), "segments": {k: dataclasses.asdict(v) for k, v in rows.items()},

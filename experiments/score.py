@@ -21,6 +21,7 @@ import sys
 import numpy as np
 from tqdm import tqdm
 
+from experiments.reporting import markdown_table
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import HUMAN, Dataset, FrameFileError, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
@@ -96,25 +97,24 @@ def table_rows(result: dict, pck_thresholds) -> list[dict]:
     return rows
 
 
+def _shown(value: float) -> str:
+    return "n/a" if math.isnan(value) else f"{value:.4f}"
+
+
 def format_markdown(result: dict, rows: list[dict]) -> str:
     """A summary line (matcher, frames, match counts) and the per-part table; NaN shows as n/a."""
     metrics = result["metrics"]
     headings = list(rows[0])
-    lines = [
+    cells = ([row["part"], *map(_shown, list(row.values())[1:])] for row in rows)
+    return "\n".join([
         f"Matcher: `{metrics['MATCHER']}`; {result['frames']} frames "
         f"({result['frames_without_predictions']} without predictions); "
         f"{metrics['COUNT/MATCHED']} matched, {metrics['COUNT/FALSE_NEGATIVES']} false negatives, "
         f"{metrics['COUNT/FALSE_POSITIVES']} false positives. MPJPE, PEM and PCK thresholds in "
         "metres.",
         "",
-        "| " + " | ".join(headings) + " |",
-        "|" + "|".join(["---"] + ["---:"] * (len(headings) - 1)) + "|",
-    ]
-    for row in rows:
-        values = list(row.values())[1:]
-        cells = [row["part"]] + ["n/a" if math.isnan(v) else f"{v:.4f}" for v in values]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        markdown_table(headings, cells, align="l" + "r" * (len(headings) - 1)),
+    ]) + "\n"
 
 
 def _json_safe(value):

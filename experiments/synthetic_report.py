@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from experiments.reporting import markdown_table
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import SyntheticConfig, generate_synthetic_frame
 from voxelkp_jax.data.sources.synthetic.faithfulness import (
@@ -58,18 +59,16 @@ def _print(result: dict) -> None:
             "visible_keypoints", "ankles_visible")
     print("Labelled humans by distance (lowest return: height of a person's lowest return "
           "above the ground)")
-    print("| " + " | ".join(cols) + " |")
-    print("|" + "---|" * len(cols))
-    for row in result["by_distance"]:
-        cells = (f"{row[c]:.2f}" if isinstance(row[c], float) else str(row[c]) for c in cols)
-        print("| " + " | ".join(cells) + " |")
+    print(markdown_table(cols, ([f"{row[c]:.2f}" if isinstance(row[c], float) else row[c]
+                                 for c in cols] for row in result["by_distance"]),
+                         align="r" * len(cols)))
     print()
-    print("| statistic | synthetic | Waymo |")
-    print("|---|---|---|")
+    summary_rows = []
     for key, value in result["summary"].items():
-        ref = result["waymo"].get(key, "")
-        shown = f"{value:.3g}" if isinstance(value, float) else str(value)
-        print(f"| {key} | {shown} | {ref if ref == '' else f'{ref:g}'} |")
+        ref = result["waymo"].get(key)
+        summary_rows.append((key, f"{value:.3g}" if isinstance(value, float) else value,
+                           None if ref is None else f"{ref:g}"))
+    print(markdown_table(["statistic", "synthetic", "Waymo"], summary_rows, align="lrr"))
 
 
 def main(argv=None) -> dict:

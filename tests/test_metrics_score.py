@@ -1,6 +1,7 @@
 """`python -m experiments.score` end to end on a tiny dataset written with `write_dataset`."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -73,7 +74,7 @@ def test_scores_a_tiny_dataset(tiny):
     assert written["metrics"]["PEM/ALL"] == pytest.approx(expected["PEM/ALL"])
     assert [row["part"] for row in written["table"]][-1] == "ALL"
     markdown = (tmp_path / "out" / "scores.md").read_text()
-    assert "| ALL |" in markdown and "Matcher: `mean_error`" in markdown
+    assert re.search(r"^\| ALL +\|", markdown, re.M) and "Matcher: `mean_error`" in markdown
     assert "1 without predictions" in markdown
 
 
@@ -110,5 +111,5 @@ def test_runs_as_a_module(tiny):
     out = subprocess.run([sys.executable, "-m", "experiments.score", "--gt", str(tmp_path / "gt"),
                           "--pred", str(tmp_path / "pred")], cwd=ROOT, capture_output=True,
                           text=True, check=True)
-    assert f"| ALL | {expected['MPJPE/ALL']:.4f} |" in out.stdout
+    assert re.search(rf"^\| ALL +\| {expected['MPJPE/ALL']:.4f} \|", out.stdout, re.M)
     assert "scoring" in out.stderr  # the progress bar

@@ -6,13 +6,15 @@ being silently added, on the command line (`--config.model.atention=box`) and in
 
 import ml_collections
 
+from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
+
 
 def data_config() -> ml_collections.ConfigDict:
     """Voxelization (docs/design.md, Voxelization): grid 1504 x 1504 x 60, sparse shape
     (61, 1504, 1504)."""
     return ml_collections.ConfigDict(dict(
-        point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0),   # x0, y0, z0, x1, y1, z1 (metres)
-        voxel_size=(0.1, 0.1, 0.1),
+        point_range=WAYMO_POINT_RANGE,                       # x0, y0, z0, x1, y1, z1 (metres)
+        voxel_size=WAYMO_VOXEL_SIZE,
         max_points_per_voxel=5,
         max_voxels=150_000,                                  # voxel capacity per frame
     ))

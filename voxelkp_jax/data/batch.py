@@ -20,6 +20,7 @@ import numpy as np
 
 from voxelkp_jax import sparse
 from voxelkp_jax.data.frame import FrameRecord
+from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 
 
@@ -27,8 +28,8 @@ from voxelkp_jax.keypoints import NUM_KEYPOINTS
 class BatchConfig:
     """Voxelization (docs/design.md, Voxelization) and padding sizes of a batch."""
 
-    point_range: tuple[float, ...] = (-75.2, -75.2, -2.0, 75.2, 75.2, 4.0)
-    voxel_size: tuple[float, ...] = (0.1, 0.1, 0.1)
+    point_range: tuple[float, ...] = WAYMO_POINT_RANGE
+    voxel_size: tuple[float, ...] = WAYMO_VOXEL_SIZE
     max_points_per_voxel: int = 5
     voxel_capacity: int = 150_000
     point_capacity: int = 200_000

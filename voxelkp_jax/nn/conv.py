@@ -10,15 +10,12 @@ import jax.numpy as jnp
 
 from voxelkp_jax import sparse
 from voxelkp_jax.sparse import SparseVoxels
+from voxelkp_jax.sparse.neighbors import as_tuple
 
 Initializer = Callable[..., jax.Array]
 
 # PyTorch's kaiming_normal_ (fan_in, ReLU gain, untruncated), used by the released heads.
 kaiming_normal = nn.initializers.variance_scaling(2.0, "fan_in", "normal")
-
-
-def kernel_shape(kernel_size: int | Sequence[int], num_dims: int) -> tuple[int, ...]:
-    return (int(kernel_size),) * num_dims if isinstance(kernel_size, int) else tuple(kernel_size)
 
 
 class SubMConv(nn.Module):
@@ -33,7 +30,8 @@ class SubMConv(nn.Module):
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors: jax.Array | None = None) -> SparseVoxels:
         """x: [cap, C_in]; neighbors: optional shared `sparse.neighbor_table(x, kernel_size)`."""
-        shape = (*kernel_shape(self.kernel_size, x.num_dims), x.num_channels, self.features)
+        shape = (*as_tuple(self.kernel_size, x.num_dims, "kernel_size"), x.num_channels,
+                 self.features)
         weight = self.param("kernel", self.kernel_init, shape)
         bias = self.param("bias", self.bias_init, (self.features,)) if self.use_bias else None
         return sparse.subm_conv(x, weight, bias, neighbors=neighbors)
@@ -51,7 +49,8 @@ class SparseConv(nn.Module):
 
     @nn.compact
     def __call__(self, x: SparseVoxels) -> tuple[SparseVoxels, jax.Array]:
-        shape = (*kernel_shape(self.kernel_size, x.num_dims), x.num_channels, self.features)
+        shape = (*as_tuple(self.kernel_size, x.num_dims, "kernel_size"), x.num_channels,
+                 self.features)
         weight = self.param("kernel", nn.initializers.lecun_normal(), shape)
         bias = (self.param("bias", nn.initializers.zeros, (self.features,)) if self.use_bias
                 else None)

@@ -10,11 +10,13 @@ about 91k non-empty 0.1 m voxels with 7.6 active 3x3x3 neighbours each.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 
 from voxelkp_jax.data.frame import HUMAN
 from voxelkp_jax.data.sources.synthetic.generate import SyntheticFrame
+from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.keypoints import PART_GROUPS, VIS_VISIBLE
 
 WAYMO = {
@@ -26,8 +28,6 @@ WAYMO = {
     "active_neighbours": 7.6,
 }
 DISTANCE_BINS = (3.0, 5.0, 8.0, 12.0, 17.0, 25.0, 35.0, 50.0)
-POINT_RANGE = (-75.2, -75.2, -2.0, 75.2, 75.2, 4.0)
-VOXEL_SIZE = 0.1
 ANKLES = PART_GROUPS["ANKLES"]
 
 
@@ -95,8 +95,8 @@ def falloff_exponent(rows: HumanRows, min_distance: float = 8.0) -> float:
     return float(np.polyfit(np.log(rows.distance[sel]), np.log(rows.points[sel]), 1)[0])
 
 
-def voxel_stats(points: np.ndarray, point_range=POINT_RANGE,
-                voxel_size: float = VOXEL_SIZE) -> tuple[int, float]:
+def voxel_stats(points: np.ndarray, point_range: Sequence[float] = WAYMO_POINT_RANGE,
+                voxel_size: Sequence[float] = WAYMO_VOXEL_SIZE) -> tuple[int, float]:
     """(non-empty voxels, mean active sites in a voxel's 3x3x3 neighbourhood, itself included)."""
     lo, hi = np.asarray(point_range[:3]), np.asarray(point_range[3:])
     shape = np.round((hi - lo) / voxel_size).astype(np.int64)
