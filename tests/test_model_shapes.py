@@ -9,21 +9,25 @@ import pytest
 
 from experiments.configs import voxelkp_waymo
 from voxelkp_jax import sparse
-from voxelkp_jax.model.predictions import HEAD_WIDTHS
-from voxelkp_jax.model.voxelkp import build_model
+from voxelkp_jax.model import HEAD_WIDTHS, build_model
 
 CAPACITY = 150_000
+
+
+def input_voxels(config) -> sparse.SparseVoxels:
+    """Shapes of one frame's voxels at the config's grid, at the paper's 150k capacity."""
+    spatial_shape = sparse.sparse_shape(config.data.point_range, config.data.voxel_size)
+    return sparse.SparseVoxels(
+        jax.ShapeDtypeStruct((CAPACITY, 5), np.float32),
+        jax.ShapeDtypeStruct((CAPACITY, 4), np.int32),
+        jax.ShapeDtypeStruct((CAPACITY,), bool), spatial_shape, 1)
 
 
 @functools.cache
 def paper_model():
     """(config, params shapes, intermediates, predictions) of the paper model, shapes only."""
     config = voxelkp_waymo.get_config()
-    spatial_shape = sparse.sparse_shape(config.data.point_range, config.data.voxel_size)
-    voxels = sparse.SparseVoxels(
-        jax.ShapeDtypeStruct((CAPACITY, 5), np.float32),
-        jax.ShapeDtypeStruct((CAPACITY, 4), np.int32),
-        jax.ShapeDtypeStruct((CAPACITY,), bool), spatial_shape, 1)
+    voxels = input_voxels(config)
     model = build_model(config.model)
     variables = jax.eval_shape(model.init, jax.random.key(0), voxels)
     predictions, state = jax.eval_shape(
@@ -129,8 +133,14 @@ def test_bev_height_encoding_neck_and_heads():
     assert set(predictions.overflow) == {"conv2", "conv3", "conv4", "conv5", "conv6", "bev", "neck"}
 
 
-def test_without_channel_compensation_the_height_encoding_keeps_256():
+def test_without_channel_compensation_height_encoding_neck_and_heads_all_run_at_256():
     config = voxelkp_waymo.get_config()
     config.model.channel_compensation = False
     model = build_model(config.model)
-    assert model.bev_channels == 256
+    params = jax.eval_shape(model.init, jax.random.key(0), input_voxels(config))["params"]
+    for r, depth in enumerate((8, 4, 2)):
+        assert kernel(params, "bev", f"height{r}", "conv") == (depth, 1, 1, 256, 256)
+    assert kernel(params, "neck", "conv") == kernel(params, "neck", "subm") == (3, 3, 256, 256)
+    assert kernel(params, "heads", "conv") == (3, 3, 256, 256 * len(HEAD_WIDTHS))
+    for name, width in HEAD_WIDTHS.items():
+        assert kernel(params, "heads", name) == (256, width)

@@ -40,7 +40,9 @@ def model_config() -> ml_collections.ConfigDict:
         hybrid=True,                      # [ablation] per-voxel MLP branch beside each stage
         hybrid_layers=3,
         bev="spatial",                    # [ablation] "spatial", "voxelnext" or "naive3d"
-        channel_compensation=True,        # [ablation] height encoding 256 -> compensated_channels
+        # [ablation] True: height encoding 256 -> compensated_channels, then the neck and heads at
+        # their widths; False: all three at the fused stages' width (256), as released.
+        channel_compensation=True,
         compensated_channels=384,
         height_weights=(1.0, 2.0, 3.0),   # conv4, conv5, conv6: released 1/2/3; paper normalised
                                           # height (r + 1) / 3 is (1/3, 2/3, 1)

@@ -162,6 +162,13 @@ def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
     fused_channels = config.stage_channels[-1]
     if len(set(config.stage_channels[-NUM_FUSED:])) != 1:
         raise ValueError(f"the fused stages need equal channels, got {config.stage_channels}")
+    if config.channel_compensation:
+        bev_channels = config.compensated_channels
+        neck_channels, head_channels = config.neck_channels, config.head_channels
+    else:
+        # As released, one width sets the height encoding, the neck and the heads, so without
+        # compensation all three run at the fused stages' width (docs/design.md, Network).
+        bev_channels = neck_channels = head_channels = fused_channels
     return VoxelKP(
         stem_channels=config.stem_channels,
         conv2_channels=config.conv2_channels,
@@ -178,10 +185,10 @@ def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
         stratified_window=tuple(config.stratified_window),
         stratified_pool_stride=config.stratified_pool_stride,
         bev_mode=config.bev,
-        bev_channels=config.compensated_channels if config.channel_compensation else fused_channels,
+        bev_channels=bev_channels,
         height_weights=tuple(config.height_weights),
-        neck_channels=config.neck_channels,
-        head_channels=config.head_channels,
+        neck_channels=neck_channels,
+        head_channels=head_channels,
         bn_momentum=config.bn_momentum,
         bn_epsilon=config.bn_epsilon,
         bn_axis_name=config.bn_axis_name or None,
