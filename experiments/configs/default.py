@@ -6,13 +6,15 @@ being silently added, on the command line (`--config.model.atention=box`) and in
 
 import ml_collections
 
+from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
+
 
 def data_config() -> ml_collections.ConfigDict:
     """Voxelization (docs/design.md, Voxelization): grid 1504 x 1504 x 60, sparse shape
     (61, 1504, 1504)."""
     return ml_collections.ConfigDict(dict(
-        point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0),   # x0, y0, z0, x1, y1, z1 (metres)
-        voxel_size=(0.1, 0.1, 0.1),
+        point_range=WAYMO_POINT_RANGE,                       # x0, y0, z0, x1, y1, z1 (metres)
+        voxel_size=WAYMO_VOXEL_SIZE,
         max_points_per_voxel=5,
         max_voxels=150_000,                                  # voxel capacity per frame
     ))
@@ -38,7 +40,9 @@ def model_config() -> ml_collections.ConfigDict:
         hybrid=True,                      # [ablation] per-voxel MLP branch beside each stage
         hybrid_layers=3,
         bev="spatial",                    # [ablation] "spatial", "voxelnext" or "naive3d"
-        channel_compensation=True,        # [ablation] height encoding 256 -> compensated_channels
+        # [ablation] True: height encoding 256 -> compensated_channels, then the neck and heads at
+        # their widths; False: all three at the fused stages' width (256), as released.
+        channel_compensation=True,
         compensated_channels=384,
         height_weights=(1.0, 2.0, 3.0),   # conv4, conv5, conv6: released 1/2/3; paper normalised
                                           # height (r + 1) / 3 is (1/3, 2/3, 1)
