@@ -141,4 +141,6 @@ def test_synthetic_report_prints_the_pose_repertoire(capsys):
         p10, p50, p90 = row["elbow_flexion"]
         assert 0 <= p10 <= p50 <= p90 <= 150
         cells = "/".join(f"{v:.0f}" for v in row["elbow_flexion"])
-        assert f"| {kind} | {100 * row['share']:.0f} % | {cells} |" in printed
+        line = next(line for line in printed.splitlines() if line.startswith(f"| {kind} "))
+        assert [c.strip() for c in line.strip("|").split("|")][:3] == [
+            kind, f"{100 * row['share']:.0f} %", cells]
