@@ -6,7 +6,7 @@ from tiny_scenes import make_scene
 
 from voxelkp_jax.data import global_augment, object_augment
 from voxelkp_jax.data.augment import AugmentConfig, train_augmentation
-from voxelkp_jax.data.box_geometry import first_box_of_point, points_in_boxes, world_to_box
+from voxelkp_jax.boxes import first_box_of_point, points_in_boxes, world_to_box
 from voxelkp_jax.data.global_augment import MIRROR_SLOTS
 from voxelkp_jax.keypoints import LEFT_RIGHT_PAIRS, NAMES
 

@@ -1,9 +1,8 @@
 import numpy as np
 import pytest
 
-from voxelkp_jax.boxes import bev_corners
-from voxelkp_jax.data.box_geometry import (bev_overlap, box_to_world, first_box_of_point,
-                                           points_in_boxes, world_to_box, wrap_angle)
+from voxelkp_jax.boxes import (bev_corners, bev_overlap, box_to_world, first_box_of_point,
+                               points_in_boxes, world_to_box, wrap_angle)
 
 
 def _random_boxes(rng, n, spread=3.0):

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from tiny_scenes import make_scene
 
-from voxelkp_jax.data.box_geometry import first_box_of_point
+from voxelkp_jax.boxes import first_box_of_point
 from voxelkp_jax.data.filters import (drop_boxes_outside_range, drop_empty_boxes, frames_with_keypoints,
                                       keep_training_objects, remove_points_in_unlabelled_boxes)
 from voxelkp_jax.data.frame import HUMAN

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from tiny_scenes import make_scene
 
-from voxelkp_jax.data.box_geometry import bev_overlap, points_in_boxes
+from voxelkp_jax.boxes import bev_overlap, points_in_boxes
 from voxelkp_jax.data.frame import FrameFileError
 from voxelkp_jax.data.gt_database import GroundTruthSampler, GTDatabase, build_gt_database
 

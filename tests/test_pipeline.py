@@ -7,7 +7,7 @@ import pytest
 from tiny_scenes import make_scene
 
 from voxelkp_jax.data.batch import BatchConfig, Batcher
-from voxelkp_jax.data.box_geometry import points_in_boxes
+from voxelkp_jax.boxes import points_in_boxes
 from voxelkp_jax.data.frame import HUMAN, write_dataset
 from voxelkp_jax.data.gt_database import build_gt_database
 from voxelkp_jax.data.pipeline import InputIterator, OnTheFlyFrames

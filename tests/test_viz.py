@@ -7,7 +7,7 @@ from experiments import show_frame
 from voxelkp_jax.data.frame import write_dataset
 from voxelkp_jax.data.synthetic import LidarConfig, SyntheticConfig, generate_frame
 from voxelkp_jax.metrics.predictions import FramePrediction, write_prediction
-from voxelkp_jax.viz import PREDICTION_COLOUR, Skeletons, box_corners_bev, frame_figure, save_png
+from voxelkp_jax.viz import PREDICTION_COLOUR, Skeletons, frame_figure, save_png
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -23,11 +23,6 @@ def _prediction(frame, shift=0.1):
     return FramePrediction(frame.frame_id, truth.boxes.astype(float) + [shift, 0, 0, 0, 0, 0, 0],
                            np.full(len(truth), 0.9), truth.keypoints.astype(float) + [shift, 0, 0],
                            np.where(truth.visibility > 0, 2, 0).astype(np.int8))
-
-
-def test_box_corners_follow_the_heading():
-    box = np.array([1.0, 2.0, 0.0, 4.0, 2.0, 1.0, np.pi / 2])
-    np.testing.assert_allclose(box_corners_bev(box), [[0, 4], [0, 0], [2, 0], [2, 4]], atol=1e-12)
 
 
 def test_figure_has_a_bev_and_one_closeup_per_human(frame):

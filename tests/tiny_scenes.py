@@ -4,7 +4,7 @@ away from all boxes."""
 
 import numpy as np
 
-from voxelkp_jax.data.box_geometry import box_to_world
+from voxelkp_jax.boxes import box_to_world
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, FrameRecord
 
 

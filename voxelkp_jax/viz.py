@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
 
 from voxelkp_jax.atomic import atomic_path
+from voxelkp_jax.boxes import bev_corners
 from voxelkp_jax.data.frame import CLASS_NAMES, HUMAN, FrameRecord
 from voxelkp_jax.keypoints import BONES, EXTRA_BONES, NUM_KEYPOINTS, VIS_VISIBLE
 
@@ -55,13 +56,6 @@ class Skeletons:
                    np.asarray(prediction.visibility))
 
 
-def box_corners_bev(box: np.ndarray) -> np.ndarray:
-    """[4, 2] BEV corners of a box (cx, cy, cz, l, w, h, heading), front-left first, CCW."""
-    c, s = np.cos(box[6]), np.sin(box[6])
-    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * box[3:5] / 2
-    return local @ np.array([[c, s], [-s, c]]) + box[:2]
-
-
 def draw_bev(ax, points: np.ndarray, boxes: np.ndarray, box_class: np.ndarray, truth: Skeletons,
              prediction: Skeletons | None = None, extent: float | None = None,
              centre=(0.0, 0.0)) -> None:
@@ -95,7 +89,7 @@ def draw_bev(ax, points: np.ndarray, boxes: np.ndarray, box_class: np.ndarray, t
 
 
 def _box_outline(ax, box, colour, **style) -> None:
-    corners = box_corners_bev(box)
+    corners = bev_corners(box)
     ax.add_patch(Polygon(corners, closed=True, fill=False, edgecolor=colour, **style))
     front = corners[[0, 3]].mean(axis=0)
     ax.plot([box[0], front[0]], [box[1], front[1]], color=colour, lw=style.get("lw", 1.0))
@@ -152,7 +146,7 @@ def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray,
 
 
 def _box_wireframe(ax, box: np.ndarray, colour) -> None:
-    corners = box_corners_bev(box)
+    corners = bev_corners(box)
     bottom, top = box[2] - box[5] / 2, box[2] + box[5] / 2
     for z in (bottom, top):
         ring = np.vstack([corners, corners[:1]])

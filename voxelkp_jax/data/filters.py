@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from voxelkp_jax.data.box_geometry import points_in_boxes
+from voxelkp_jax.boxes import points_in_boxes
 from voxelkp_jax.data.frame import HUMAN, FrameRecord
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.box_geometry import rotate_z, wrap_angle
+from voxelkp_jax.boxes import rotate_z, wrap_angle
 from voxelkp_jax.data.frame import FrameRecord
 from voxelkp_jax.keypoints import LEFT_RIGHT_PAIRS, NUM_KEYPOINTS
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from voxelkp_jax.atomic import atomic_path
-from voxelkp_jax.data.box_geometry import bev_overlap, points_in_boxes
+from voxelkp_jax.boxes import bev_overlap, points_in_boxes
 from voxelkp_jax.data.frame import HUMAN, FrameFileError, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 

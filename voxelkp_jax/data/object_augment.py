@@ -1,7 +1,7 @@
 """Per-object augmentations, applied to every box about its own centre (SPEC section 8).
 
 Each object owns the points inside its box; a point inside two overlapping boxes belongs to the
-first (`box_geometry.first_box_of_point`), so no point moves twice. Points outside every box never
+first (`voxelkp_jax.boxes.first_box_of_point`), so no point moves twice. Points outside every box never
 move. Rotation and scaling carry the object's keypoints with it, so keypoints keep their box-frame
 position (times the factor). Dropout, inter-object noise and jitter change only points; the keypoint
 labels stay as they are (a dropped point does not change where the joint is).
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.box_geometry import box_to_world, first_box_of_point, world_to_box, wrap_angle
+from voxelkp_jax.boxes import box_to_world, first_box_of_point, world_to_box, wrap_angle
 from voxelkp_jax.data.frame import FrameRecord
 
 # Frustum-dropout directions as (box-frame axis, side): top, bottom, left, right.

@@ -3,11 +3,15 @@ polygons, Sutherland-Hodgman), the overlap area times the z overlap is the inter
 
 Boxes are `(cx, cy, cz, l, w, h, heading)`, heading rotating +x onto the box's forward direction.
 IoU does not depend on the heading sign convention as long as both boxes use the same one.
+
+Training and decoding use the JAX IoU of `voxelkp_jax.boxes` (float32, fixed shapes, gradients);
+this float64 NumPy copy is the metrics' own, exact and independent of it, and it is what the JAX one
+is tested against.
 """
 
 import numpy as np
 
-from voxelkp_jax.boxes import bev_corners
+from voxelkp_jax.boxes.frames import bev_corners
 
 
 def _clip_polygon(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:

@@ -1,5 +1,9 @@
 """Box geometry of the keypoint metrics: the shift that moves a point into a box, the object scale.
 
+This stays here instead of in `voxelkp_jax.boxes` because it follows the official Waymo metrics'
+heading sign (see `box_displacement`), which is the inverse of the rest of the project's box frame,
+and the 2D boxes of the COCO-style OKS fixtures; the scores must match upstream, not our frame.
+
 A box over D-dimensional points is `(centre[D], size[D])`, optionally followed by a heading:
 `[..., 2D]` is axis-aligned, `[..., 2D + 1]` is rotated about z. For 3D that is
 `(cx, cy, cz, l, w, h[, heading])`; for 2D (the COCO-style OKS fixtures)

@@ -1,40 +1,10 @@
-"""Box-frame geometry on the host (NumPy): box-local coordinates, points in boxes, BEV overlap.
-
-A box is `(cx, cy, cz, l, w, h, heading)`; its frame has the origin at the box centre, +u along the
-heading (length), +v to the box's left (width), +w up (height). Every function broadcasts, so the
-same code maps a frame's points into all its boxes (`xyz[:, None]` against `boxes[None]`) and each
-box's keypoints into their own box (`keypoints` against `boxes[:, None]`).
-"""
+"""Which points lie in which boxes, and which boxes overlap, on the host (NumPy)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.boxes import bev_corners
-
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angles wrapped into [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
-
-
-def rotate_z(xyz: np.ndarray, angle) -> np.ndarray:
-    """Rotates `xyz` [..., 3] counter-clockwise about the z axis by `angle` (broadcast to [...])."""
-    cos, sin = np.cos(angle), np.sin(angle)
-    x, y = xyz[..., 0], xyz[..., 1]
-    return np.stack([cos * x - sin * y, sin * x + cos * y, xyz[..., 2]], axis=-1)
-
-
-def world_to_box(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """Coordinates of `xyz` [..., 3] in the frames of `boxes` [..., 7] -> [..., 3] float64."""
-    boxes = np.asarray(boxes, np.float64)
-    return rotate_z(np.asarray(xyz, np.float64) - boxes[..., :3], -boxes[..., 6])
-
-
-def box_to_world(local: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """Inverse of `world_to_box`: box-frame `local` [..., 3] -> vehicle frame [..., 3] float64."""
-    boxes = np.asarray(boxes, np.float64)
-    return rotate_z(np.asarray(local, np.float64), boxes[..., 6]) + boxes[..., :3]
+from voxelkp_jax.boxes.frames import bev_corners, world_to_box
 
 
 def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
