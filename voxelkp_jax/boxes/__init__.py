@@ -5,8 +5,8 @@ A box is `(cx, cy, cz, l, w, h, heading)` in metres and radians, vehicle frame; 
 
 - `frames`, `membership`: NumPy, on the host (data pipeline, drawing, metrics): BEV corners,
   box-frame transforms, points in boxes, BEV overlap tests.
-- `intersection`, `iou`: JAX (losses, decoding): rotated BEV intersection, 3D IoU, DIoU,
-  the BEV IoU matrix.
+- `intersection`, `iou`, `nms`: JAX (losses, decoding): rotated BEV intersection, 3D IoU, DIoU,
+  the BEV IoU matrix, rotated NMS.
 
 The JAX names load on first use, so that the NumPy-only metrics can import this package without
 importing JAX.
@@ -22,11 +22,12 @@ _JAX_NAMES = {
     "iou3d": "iou",
     "distance_iou": "iou",
     "iou_bev_matrix": "iou",
+    "rotated_nms": "nms",
 }
 
 __all__ = ["bev_corners", "bev_intersection_area", "bev_overlap", "box_to_world", "distance_iou",
            "first_box_of_point", "iou3d", "iou_bev_matrix", "points_in_boxes", "rotate_z",
-           "world_to_box", "wrap_angle"]
+           "rotated_nms", "world_to_box", "wrap_angle"]
 
 
 def __getattr__(name: str):
