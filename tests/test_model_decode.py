@@ -1,11 +1,16 @@
 """Decoding head rows into boxes and keypoints, and `decode` into Detections."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from voxelkp_jax.model.decode import decode_boxes, decode_keypoints
-from voxelkp_jax.model.predictions import HEAD_WIDTHS, HeadGrid
+from experiments.configs import default
+from voxelkp_jax.metrics import read_prediction, visibility_from_scores, write_prediction
+from voxelkp_jax.model.decode import (decode, decode_boxes, decode_keypoints,
+                                      detections_to_prediction)
+from voxelkp_jax.model.predictions import HEAD_WIDTHS, HeadGrid, Predictions
 
 GRID = HeadGrid.from_voxelization((-25.6, -12.8, -2.0, 25.6, 12.8, 4.0), (0.1, 0.2, 0.1))
 
@@ -46,3 +51,117 @@ def test_decoded_box_gradient_is_finite_without_a_rotation():
     grads = jax.grad(lambda h: decode_boxes(h, coords, GRID).sum())(heads)
     assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
     assert float(decode_boxes(heads, coords, GRID)[6]) == 0.0
+
+
+def _decode_config(**changes):
+    config = default.get_config().decode
+    config.unlock()
+    config.update({**dict(point_range=(-25.6, -25.6, -2.0, 25.6, 25.6, 4.0), top_k=8, nms_pre=8,
+                          nms_post=4, max_humans=3), **changes})
+    return config
+
+
+def _decode(predictions, **changes):
+    config = _decode_config(**changes)
+    return jax.jit(lambda p: decode(p, DEMO_GRID, config))(predictions)
+
+
+DEMO_GRID = HeadGrid.from_voxelization((-25.6, -25.6, -2.0, 25.6, 25.6, 4.0), (0.1, 0.1, 0.1))
+# Rows: (sample, iy, ix, heatmap logit, iou head, valid); every row is a 0.6 x 0.8 x 1.7 m human
+# at the cell's centre offset by 0.25 cells, heading 0.3.
+ROWS = [
+    (0, 20, 10, 3.0, 0.6, True),     # kept
+    (0, 20, 10, 2.0, 0.6, True),     # the same box, lower score: suppressed by NMS
+    (0, 40, 30, -2.0, 0.9, True),    # sigmoid 0.12 below the 0.3 threshold
+    (0, 5, 63, 4.0, 0.9, True),      # centre pushed out of the range (see loc_x below)
+    (0, 50, 50, 1.0, -0.2, True),    # kept, second
+    (1, 20, 10, 9.0, 0.9, False),    # padding row: never decoded
+    (1, 33, 12, 0.5, 1.0, True),     # kept, the only human of sample 1
+    (0, 0, 0, 9.0, 1.0, False),      # padding row
+]
+
+
+def _predictions(rows, capacity=10):
+    n = len(rows)
+    heads = {name: np.zeros((capacity, width), np.float32) for name, width in HEAD_WIDTHS.items()}
+    sample, iy, ix, logit, iou, valid = (np.array(column) for column in zip(*rows))
+    heads["hm"][:n, 0] = logit
+    heads["iou"][:n, 0] = iou
+    heads["loc_x"][:n] = 0.25 + np.arange(15) * 0.1
+    heads["loc_x"][3, 0] = 5.0
+    heads["loc_y"][:n] = 0.25 - np.arange(15) * 0.1
+    heads["loc_z"][:n] = np.linspace(0.85, 1.7, 15)
+    heads["dim"][:n] = np.log([0.6, 0.8, 1.7])
+    heads["rot"][:n] = [np.cos(0.3), np.sin(0.3)]
+    heads["vis"][:n] = np.linspace(0.0, 2.0, 14)
+    coords = np.zeros((capacity, 3), np.int32)
+    coords[:n] = np.stack([sample, iy, ix], axis=-1)
+    mask = np.zeros(capacity, bool)
+    mask[:n] = valid
+    return Predictions(heads={k: jnp.asarray(v) for k, v in heads.items()},
+                       coords=jnp.asarray(coords), mask=jnp.asarray(mask), overflow={},
+                       spatial_shape=(64, 64), batch_size=2)
+
+
+def _expected_box(iy, ix):
+    return [-25.6 + (ix + 0.25) * 0.8, -25.6 + (iy + 0.25) * 0.8, 0.85, 0.6, 0.8, 1.7, 0.3]
+
+
+def _rectified(logit, iou, a=0.68):
+    return (1 / (1 + np.exp(-logit))) ** (1 - a) * np.clip((iou + 1) / 2, 0, 1) ** a
+
+
+def test_decode_finds_the_hand_made_humans():
+    detections = _decode(_predictions(ROWS))
+    assert detections.boxes.shape == (2, 3, 7) and detections.keypoints.shape == (2, 3, 14, 3)
+    np.testing.assert_array_equal(detections.mask, [[True, True, False], [True, False, False]])
+    kept = [(0, 0), (0, 4), (1, 6)]                  # (sample, slot) -> row
+    for (sample, row), slot in zip(kept, [0, 1, 0]):
+        _, iy, ix, logit, iou, _ = ROWS[row]
+        np.testing.assert_allclose(detections.boxes[sample, slot], _expected_box(iy, ix),
+                                   rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(detections.scores[sample, slot], _rectified(logit, iou),
+                                   rtol=1e-5)
+        keypoint_x = -25.6 + (ix + 0.25 + np.arange(1, 15) * 0.1) * 0.8
+        np.testing.assert_allclose(detections.keypoints[sample, slot, :, 0], keypoint_x,
+                                   rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(detections.visibility[sample, slot], np.linspace(0, 2, 14),
+                                   atol=1e-6)
+    assert not np.asarray(detections.boxes)[~np.asarray(detections.mask)].any()
+
+
+def test_decode_thresholds_and_nms_are_config():
+    predictions = _predictions(ROWS)
+    loose = _decode(predictions, score_threshold=0.05, nms_iou=1.0)
+    # The low-score row and the duplicate now pass; the out-of-range centre still does not.
+    assert int(loose.mask[0].sum()) == 3
+    everything = _decode(predictions, score_threshold=0.05, nms_iou=1.0, max_humans=4)
+    assert int(everything.mask[0].sum()) == 4
+    np.testing.assert_array_less(everything.boxes[0, :, 0], 25.6)
+    with pytest.raises(ValueError, match="max_humans"):
+        decode(predictions, DEMO_GRID, _decode_config(max_humans=5))
+
+
+def test_decode_compiles_once_for_different_valid_counts():
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(predictions):
+        return decode(predictions, DEMO_GRID, _decode_config())
+
+    chex.clear_trace_counter()
+    first = run(_predictions(ROWS))
+    second = run(_predictions(ROWS[:2]))
+    assert int(first.mask.sum()) == 3 and int(second.mask.sum()) == 1
+
+
+def test_detections_to_prediction_writes_a_valid_prediction_file(tmp_path):
+    detections = _decode(_predictions(ROWS))
+    prediction = detections_to_prediction(detections, 0, "frame_a")
+    assert len(prediction) == 2 and prediction.keypoints.shape == (2, 14, 3)
+    np.testing.assert_array_equal(prediction.visibility[0],
+                                  np.rint(np.linspace(0, 2, 14)).astype(np.int8))
+    np.testing.assert_array_equal(visibility_from_scores(prediction.visibility_score[0]),
+                                  np.where(np.linspace(0, 2, 14) >= 1, 2, 0))
+    write_prediction(tmp_path / "a.json", prediction)
+    np.testing.assert_allclose(read_prediction(tmp_path / "a.json").boxes, prediction.boxes)
+    assert len(detections_to_prediction(detections, 1, "frame_b")) == 1

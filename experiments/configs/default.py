@@ -54,9 +54,24 @@ def model_config() -> ml_collections.ConfigDict:
     ))
 
 
+def decode_config(data: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """Head outputs to humans (SPEC section 6); the centre range follows `data.point_range`."""
+    return ml_collections.ConfigDict(dict(
+        top_k=500,                 # voxels per sample by heatmap
+        score_threshold=0.3,       # on the heatmap sigmoid (VoxelNeXt's Waymo config: 0.1)
+        iou_rectify=0.68,          # a in hm^(1 - a) * iou^a
+        nms_iou=0.8,               # rotated BEV IoU above which the lower score is dropped
+        nms_pre=2048,              # candidates entering NMS (at most top_k take part)
+        nms_post=200,              # kept by NMS
+        max_humans=200,            # Detections rows per sample, at most nms_post
+        point_range=data.get_ref("point_range"),
+    ))
+
+
 def get_config() -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.data = data_config()
     config.model = model_config()
+    config.decode = decode_config(config.data)
     config.lock()
     return config

@@ -19,4 +19,6 @@ def get_config():
     # neck 3k; about 25 % headroom.
     model.capacities = dict(conv2=90_000, conv3=45_000, conv4=10_000, conv5=2_500, conv6=600,
                             bev=3_500, neck=4_500)
+    # A 64 x 64 head grid holding a few dozen humans: fewer candidates than Waymo's 150 m range.
+    config.decode.update(top_k=128, nms_pre=128, nms_post=64, max_humans=64)
     return config

@@ -8,10 +8,16 @@ threshold, centre inside the point range, IoU-rectified score, rotated BEV NMS.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from voxelkp_jax.model.predictions import HeadGrid
+from voxelkp_jax.boxes import rotated_nms
+from voxelkp_jax.keypoints import NUM_KEYPOINTS
+from voxelkp_jax.metrics.predictions import FramePrediction
+from voxelkp_jax.model.predictions import HeadGrid, Predictions
 
 # Below this squared norm (cos, sin) has no direction; the heading is taken as 0 with zero gradient
 # instead of atan2's NaN gradient at the origin.
@@ -56,3 +62,106 @@ def decode_keypoints(heads: dict[str, jax.Array], coords: jax.Array, grid: HeadG
     [..., 3 or 4] -> [..., 14, 3] (x, y, z) metres, vehicle frame."""
     x, y = _cell_positions(heads["loc_x"][..., 1:], heads["loc_y"][..., 1:], coords, grid)
     return jnp.stack([x, y, heads["loc_z"][..., 1:]], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Detections:
+    """The humans found in each sample of a batch, a fixed number of rows per sample.
+
+    Attributes:
+      boxes: [B, max_humans, 7] (cx, cy, cz, l, w, h, heading), metres and radians.
+      scores: [B, max_humans] IoU-rectified scores in [0, 1], best first.
+      keypoints: [B, max_humans, 14, 3] metres, vehicle frame.
+      visibility: [B, max_humans, 14] the regressed visibility (towards 0 / 1 / 2).
+      mask: [B, max_humans] bool, which rows hold a human; every other field is 0 where False.
+    """
+
+    boxes: jax.Array
+    scores: jax.Array
+    keypoints: jax.Array
+    visibility: jax.Array
+    mask: jax.Array
+
+
+jax.tree_util.register_dataclass(
+    Detections, data_fields=["boxes", "scores", "keypoints", "visibility", "mask"], meta_fields=[])
+
+
+def _check_decode_config(config) -> None:
+    if config.max_humans > config.nms_post:
+        raise ValueError(f"decode.max_humans ({config.max_humans}) exceeds decode.nms_post "
+                         f"({config.nms_post}); NMS keeps at most nms_post humans, raise it")
+    if not 0.0 <= config.iou_rectify <= 1.0:
+        raise ValueError(f"decode.iou_rectify must lie in [0, 1], got {config.iou_rectify}")
+    if len(config.point_range) != 6:
+        raise ValueError(f"decode.point_range must be (x0, y0, z0, x1, y1, z1), got "
+                         f"{config.point_range}")
+
+
+def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
+    """Detections of every sample (docs/design.md, Decoding); jit-able, fixed shapes.
+
+    Per sample: the `top_k` valid voxels of that sample by heatmap sigmoid, kept when the sigmoid
+    exceeds `score_threshold` and the decoded centre lies in `point_range`; their score rectified
+    to `hm ** (1 - a) * iou ** a` (a = `iou_rectify`, iou = clip((iou head + 1) / 2, 0, 1)); rotated
+    BEV NMS at `nms_iou` over the `nms_pre` best, keeping `nms_post`; the `max_humans` best rows.
+
+    Args:
+      predictions: the model's head outputs on the BEV grid ((b, y, x) coords).
+      grid: where the head cells lie.
+      config: the `decode` config section (experiments/configs/default.py).
+    """
+    _check_decode_config(config)
+    if predictions.coords.shape[-1] != 3:
+        raise ValueError(f"decode reads BEV predictions with (b, y, x) coords, got coords of shape "
+                         f"{predictions.coords.shape} (naive3d's 3D head grid is not decoded)")
+    num_rows = predictions.mask.shape[0]
+    heatmap = jax.nn.sigmoid(predictions.heads["hm"][:, 0])
+    point_range = jnp.asarray(config.point_range, heatmap.dtype)
+
+    def decode_sample(sample):
+        in_sample = predictions.mask & (predictions.coords[:, 0] == sample)
+        hm, rows = jax.lax.top_k(jnp.where(in_sample, heatmap, -1.0), min(config.top_k, num_rows))
+        heads = {name: values[rows] for name, values in predictions.heads.items()}
+        coords = predictions.coords[rows]
+        boxes = decode_boxes(heads, coords, grid)
+        in_range = jnp.all((boxes[:, :3] >= point_range[:3]) & (boxes[:, :3] <= point_range[3:]),
+                           axis=-1)
+        candidate = in_sample[rows] & (hm > config.score_threshold) & in_range
+        iou = jnp.clip((heads["iou"][:, 0] + 1) / 2, 0.0, 1.0)
+        score = jnp.maximum(hm, 0.0) ** (1 - config.iou_rectify) * iou ** config.iou_rectify
+        chosen, kept = rotated_nms(boxes, score, candidate, iou_threshold=config.nms_iou,
+                                   pre_max=config.nms_pre, post_max=config.nms_post)
+        chosen, kept = chosen[:config.max_humans], kept[:config.max_humans]
+
+        def rows_of(values):
+            picked = values[chosen]
+            return jnp.where(kept.reshape(kept.shape + (1,) * (picked.ndim - 1)), picked, 0)
+
+        return Detections(boxes=rows_of(boxes), scores=rows_of(score),
+                          keypoints=rows_of(decode_keypoints(heads, coords, grid)),
+                          visibility=rows_of(heads["vis"]), mask=kept)
+
+    return jax.vmap(decode_sample)(jnp.arange(predictions.batch_size))
+
+
+def detections_to_prediction(detections: Detections, sample: int, frame_id: str
+                             ) -> FramePrediction:
+    """One sample's detections as the metrics' prediction (host side, NumPy).
+
+    Visibility codes are the regressed visibility rounded to 0 / 1 / 2; `visibility_score` is it
+    divided by 2 and clipped to [0, 1], so the metrics' default threshold (0.5) calls a keypoint
+    visible from a regressed 1 upwards (`metrics.predictions.visibility_from_scores`).
+    """
+    if not 0 <= sample < detections.mask.shape[0]:
+        raise ValueError(f"sample {sample} is outside the batch of {detections.mask.shape[0]}")
+    mask = np.asarray(detections.mask[sample])
+    visibility = np.asarray(detections.visibility[sample], np.float64)[mask]
+    return FramePrediction(
+        frame_id=frame_id,
+        boxes=np.asarray(detections.boxes[sample], np.float64)[mask],
+        scores=np.asarray(detections.scores[sample], np.float64)[mask],
+        keypoints=np.asarray(detections.keypoints[sample], np.float64)[mask].reshape(
+            -1, NUM_KEYPOINTS, 3),
+        visibility=np.rint(np.clip(visibility, 0, 2)).astype(np.int8),
+        visibility_score=np.clip(visibility / 2, 0, 1))
