@@ -2,12 +2,13 @@
 
     python -m experiments.bench_sparse [--quick] [--json PATH] [--seed 4] [--repeats 5]
 
-The frame is a procedural LiDAR scan (`voxelkp_jax.data.synthetic.generate_frame`: 64 beams, ground,
-buildings, vehicles, people; about 140k points) voxelized at 0.1 m on the Waymo range, so neighbour
-counts come from scanned surfaces, not from uniform random voxels. Reported per op: compile time,
-median run time over `--repeats` runs (wall clock), voxels per second, and GFLOP/s counting only
-active (output, input, tap) pairs (forward+backward counts three times the forward). The scaling
-rows use the frame's `n` voxels nearest the sensor (25k, 50k) and two frames' union capped at 150k.
+The frame is a procedural LiDAR scan (`voxelkp_jax.data.sources.synthetic.generate_frame`: 64 beams,
+ground, buildings, vehicles, people; about 140k points) voxelized at 0.1 m on the Waymo range, so
+neighbour counts come from scanned surfaces, not from uniform random voxels. Reported per op:
+compile time, median run time over `--repeats` runs (wall clock), voxels per second, and GFLOP/s
+counting only active (output, input, tap) pairs (forward+backward counts three times the forward).
+The scaling rows use the frame's `n` voxels nearest the sensor (25k, 50k) and two frames' union
+capped at 150k.
 `--quick` measures the 3x3x3 64-channel ops on the one frame (about a minute).
 """
 
@@ -25,7 +26,7 @@ import numpy as np
 
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.synthetic import generate_frame
+from voxelkp_jax.data.sources.synthetic import generate_frame
 from voxelkp_jax.sparse.neighbors import kernel_map, output_shape, strided_output_sites
 
 WAYMO = dict(point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0), voxel_size=(0.1, 0.1, 0.1),
@@ -84,6 +85,14 @@ def _weight(kernel, c_in, c_out):
     return jax.random.normal(jax.random.key(kernel[0] * 1000 + c_in), (*kernel, c_in, c_out)) * 0.05
 
 
+def _summed_output(forward):
+    """`(features, weight, voxels, *rest) -> sum of forward's output`: its gradient in (features,
+    weight) is the backward pass under an all-ones cotangent."""
+    def loss(features, weight, voxels, *rest):
+        return jnp.sum(forward(voxels.replace(features=features), weight, *rest))
+    return loss
+
+
 def subm_rows(x, kernel: int, channels, repeats: int, with_index: bool, backward: bool
               ) -> list[dict]:
     """neighbor_table, then subm_conv forward (table given / built inside) and forward+backward."""
@@ -103,9 +112,7 @@ def subm_rows(x, kernel: int, channels, repeats: int, with_index: bool, backward
             rows.append(_row(f"subm_conv {name} fwd + neighbor_table", x, c, c, pairs, flops,
                              *timed(with_table, v, w, repeats=repeats)))
         if backward:
-            cotangent = jnp.ones((x.capacity, c))
-            loss = lambda f, w, v, t: jnp.sum(forward(v.replace(features=f), w, t) * cotangent)
-            grad = jax.grad(loss, argnums=(0, 1))
+            grad = jax.grad(_summed_output(forward), argnums=(0, 1))
             rows.append(_row(f"subm_conv {name} fwd+bwd", x, c, c, pairs, 3 * flops,
                              *timed(grad, v.features, w, v, table, repeats=repeats)))
     return rows
@@ -126,7 +133,7 @@ def strided_rows(x, name: str, c_in: int, c_out: int, repeats: int, backward: bo
     rows = [_row(f"sparse_conv {name} fwd", x, c_in, c_out, pairs, flops,
                  *timed(forward, v, w, repeats=repeats))]
     if backward:
-        grad = jax.grad(lambda f, w, v: jnp.sum(forward(v.replace(features=f), w)), argnums=(0, 1))
+        grad = jax.grad(_summed_output(forward), argnums=(0, 1))
         rows.append(_row(f"sparse_conv {name} fwd+bwd", x, c_in, c_out, pairs, 3 * flops,
                          *timed(grad, v.features, w, v, repeats=repeats)))
     return rows

@@ -30,7 +30,8 @@ _IOU3D = jax.jit(iou3d)
 def test_iou3d_matches_exact_numpy_iou_on_random_rotated_boxes():
     rng = np.random.default_rng(0)
     a, b = _random_boxes(rng, 400), _random_boxes(rng, 400)
-    expected = np.array([iou_3d_matrix(x[None], y[None])[0, 0] for x, y in zip(a, b)])
+    expected = np.array([iou_3d_matrix(x[None], y[None])[0, 0]
+                         for x, y in zip(a, b, strict=True)])
     assert 0.3 < np.mean(expected > 0) < 0.95      # both overlapping and disjoint pairs
     np.testing.assert_allclose(_IOU3D(_f32(a), _f32(b)), expected, atol=1e-5)
 
@@ -57,7 +58,7 @@ def test_hand_computed_ious():
         (unit + [1.0, 0, 0, 0, 0, 0, 0], 0.0),                       # touching faces
         (unit + [0, 0, 0, 0, 0, 0, np.pi / 4], octagon / (2 - octagon)),
     ]
-    others, expected = zip(*cases)
+    others, expected = zip(*cases, strict=True)
     np.testing.assert_allclose(_IOU3D(_f32(unit), _f32(others)), expected, atol=1e-6)
 
 
@@ -90,7 +91,8 @@ def test_gradients_are_finite_on_degenerate_pairs():
         "touching": (box, box + box[3] * along),
         "disjoint": (box, box + 10 * along),
         "nested": (box, box * np.array([1, 1, 1, 0.5, 0.5, 0.5, 1])),
-        "shared edge line": (np.array([0, 0, 0, 2, 1, 1, 0.0]), np.array([1.0, 0, 0, 1, 1, 1, 0.0])),
+        "shared edge line": (np.array([0, 0, 0, 2, 1, 1, 0.0]),
+                             np.array([1.0, 0, 0, 1, 1, 1, 0.0])),
         "both zero-size": (zero, zero),
         "one zero-size": (zero, box),
         "zero width": (box * np.array([1, 1, 1, 1, 0, 1, 1]), box),

@@ -8,8 +8,12 @@ import pytest
 
 from experiments.configs import default
 from voxelkp_jax.metrics import read_prediction, visibility_from_scores, write_prediction
-from voxelkp_jax.model.decode import (decode, decode_boxes, decode_keypoints,
-                                      detections_to_prediction)
+from voxelkp_jax.model.decode import (
+    decode,
+    decode_boxes,
+    decode_keypoints,
+    detections_to_prediction,
+)
 from voxelkp_jax.model.predictions import HEAD_WIDTHS, HeadGrid, Predictions
 
 GRID = HeadGrid.from_voxelization((-25.6, -12.8, -2.0, 25.6, 12.8, 4.0), (0.1, 0.2, 0.1))
@@ -39,8 +43,8 @@ def test_decode_boxes_and_keypoints_invert_the_head_encoding_for_any_leading_sha
                                heads["rot"][..., 0], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.sin(boxes[..., 6]) * np.hypot(*heads["rot"].transpose(2, 0, 1)),
                                heads["rot"][..., 1], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(keypoints, np.stack([x[..., 1:], y[..., 1:], heads["loc_z"][..., 1:]],
-                                                   -1), rtol=1e-6, atol=1e-5)
+    expected = np.stack([x[..., 1:], y[..., 1:], heads["loc_z"][..., 1:]], axis=-1)
+    np.testing.assert_allclose(keypoints, expected, rtol=1e-6, atol=1e-5)
     naive3d_coords = np.insert(coords, 1, 7, axis=-1)          # (b, z, y, x) reads the same x, y
     np.testing.assert_array_equal(decode_boxes(heads, naive3d_coords, GRID), boxes)
 
@@ -84,7 +88,7 @@ ROWS = [
 def _predictions(rows, capacity=10):
     n = len(rows)
     heads = {name: np.zeros((capacity, width), np.float32) for name, width in HEAD_WIDTHS.items()}
-    sample, iy, ix, logit, iou, valid = (np.array(column) for column in zip(*rows))
+    sample, iy, ix, logit, iou, valid = (np.array(c) for c in zip(*rows, strict=True))
     heads["hm"][:n, 0] = logit
     heads["iou"][:n, 0] = iou
     heads["loc_x"][:n] = 0.25 + np.arange(15) * 0.1
@@ -116,7 +120,7 @@ def test_decode_finds_the_hand_made_humans():
     assert detections.boxes.shape == (2, 3, 7) and detections.keypoints.shape == (2, 3, 14, 3)
     np.testing.assert_array_equal(detections.mask, [[True, True, False], [True, False, False]])
     kept = [(0, 0), (0, 4), (1, 6)]                  # (sample, slot) -> row
-    for (sample, row), slot in zip(kept, [0, 1, 0]):
+    for (sample, row), slot in zip(kept, [0, 1, 0], strict=True):
         _, iy, ix, logit, iou, _ = ROWS[row]
         np.testing.assert_allclose(detections.boxes[sample, slot], _expected_box(iy, ix),
                                    rtol=1e-5, atol=1e-5)

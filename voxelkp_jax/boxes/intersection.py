@@ -3,8 +3,8 @@ finite gradients for every pair (identical, touching, disjoint, nested, zero-siz
 
 The intersection of two convex rectangles is a convex polygon whose vertices come from a fixed set
 of 24 candidates: the 4 + 4 corners and the 16 crossings of their edge lines, each kept when it lies
-in both rectangles. Masking a fixed candidate set instead of clipping a vertex list keeps every shape
-static and every step element-wise, and it cannot overflow a vertex budget when edges coincide
+in both rectangles. Masking a fixed candidate set instead of clipping a vertex list keeps every
+shape static and every step element-wise, and it cannot overflow a vertex budget when edges coincide
 (identical boxes put every corner on the other's boundary). The kept vertices are ordered by angle
 about their mean and the area is the shoelace sum; the ordering carries no gradient, the area's
 gradient flows into the vertices and from them into the boxes.
@@ -114,7 +114,7 @@ def bev_intersection_area(a: jax.Array, b: jax.Array) -> jax.Array:
     """
     a, b = jnp.broadcast_arrays(jnp.asarray(a), jnp.asarray(b))
     # Work about the pair's midpoint: float32 rounding then scales with the boxes, not with their
-    # distance from the sensor. Area does not depend on the origin, so the shift carries no gradient.
+    # distance from the sensor. The area does not depend on the origin: the shift has no gradient.
     midpoint = jax.lax.stop_gradient((a[..., :2] + b[..., :2]) / 2)
     centre_a, centre_b = a[..., :2] - midpoint, b[..., :2] - midpoint
     size_a, size_b = a[..., 3:5], b[..., 3:5]

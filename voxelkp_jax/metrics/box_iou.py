@@ -18,7 +18,7 @@ def _clip_polygon(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
     """The part of convex polygon `subject [S, 2]` inside the convex counter-clockwise polygon
     `clip [C, 2]`."""
     output = subject
-    for a, b in zip(clip, np.roll(clip, -1, axis=0)):
+    for a, b in zip(clip, np.roll(clip, -1, axis=0), strict=True):
         if len(output) == 0:
             break
         edge = b - a
@@ -76,7 +76,8 @@ def iou_3d_matrix(boxes_a, boxes_b) -> np.ndarray:
     radius_b = np.hypot(boxes_b[:, 3], boxes_b[:, 4]) / 2
     centre_distance = np.linalg.norm(boxes_a[:, None, :2] - boxes_b[None, :, :2], axis=-1)
     iou = np.zeros((len(boxes_a), len(boxes_b)))
-    for i, j in zip(*np.nonzero(centre_distance < radius_a[:, None] + radius_b[None, :])):
+    near = np.nonzero(centre_distance < radius_a[:, None] + radius_b[None, :])
+    for i, j in zip(*near, strict=True):
         inter = intersection_volume(boxes_a[i], boxes_b[j])
         iou[i, j] = inter / (volume_a[i] + volume_b[j] - inter)
     return iou

@@ -1,7 +1,7 @@
-"""Per-object augmentations, applied to every box about its own centre (SPEC section 8).
+"""Per-object augmentations, applied to every box about its own centre (docs/design.md, Data).
 
 Each object owns the points inside its box; a point inside two overlapping boxes belongs to the
-first (`voxelkp_jax.boxes.first_box_of_point`), so no point moves twice. Points outside every box never
+first (`boxes.first_box_of_point`), so no point moves twice. Points outside every box never
 move. Rotation and scaling carry the object's keypoints with it, so keypoints keep their box-frame
 position (times the factor). Dropout, inter-object noise and jitter change only points; the keypoint
 labels stay as they are (a dropped point does not change where the joint is).

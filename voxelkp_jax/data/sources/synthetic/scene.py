@@ -12,11 +12,11 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.synthetic.footprints import Footprints
-from voxelkp_jax.data.synthetic.labels import tight_box
-from voxelkp_jax.data.synthetic.primitives import Primitives, rot_z
-from voxelkp_jax.data.synthetic.raycast import Ground
+from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
+from voxelkp_jax.data.sources.synthetic.footprints import Footprints
+from voxelkp_jax.data.sources.synthetic.labels import tight_box
+from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_z
+from voxelkp_jax.data.sources.synthetic.raycast import Ground
 
 EXTENT = 85.0  # half length of the modelled street, beyond the 75 m sensor range
 EGO_FOOTPRINT = (1.4, 0.0, 5.2, 2.3, 0.0)  # the ego vehicle, around the sensor
@@ -184,7 +184,7 @@ def _trees(street: Street, rng) -> None:
 
 
 def _poles(street: Street, rng) -> None:
-    for sign, curb, width in _sides(street):
+    for sign, curb, _width in _sides(street):
         for x in np.arange(-EXTENT + rng.uniform(0, 20), EXTENT, rng.uniform(15.0, 35.0)):
             xy = np.array([x, curb + sign * 0.4])
             if street.footprints.overlaps((*xy, 0.3, 0.3, 0.0), margin=0.2):
