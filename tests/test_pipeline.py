@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from tiny_scenes import make_scene
-from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.boxes import points_in_boxes
+from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.frame import HUMAN, write_dataset
 from voxelkp_jax.data.pipeline import InputIterator, OnTheFlyFrames
 from voxelkp_jax.data.transforms.gt_database import build_gt_database
