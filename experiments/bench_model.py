@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import resource
-import time
 
 import jax
 import jax.numpy as jnp
@@ -22,6 +21,7 @@ import numpy as np
 from absl import app, flags
 from ml_collections import config_flags
 
+from experiments.bench_timing import timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
@@ -58,20 +58,6 @@ def parameter_counts(params) -> dict[str, int]:
               for name, parts in COMPONENTS.items()}
     counts["total"] = sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(params))
     return counts
-
-
-def timed(fn, *args, repeats: int) -> tuple[tuple[float, float], float, object]:
-    """((compile wall, compile process-CPU seconds), median run seconds, last result) of a jitted
-    function. The CPU time is the steadier figure on a machine shared with other jobs."""
-    start, start_cpu = time.perf_counter(), time.process_time()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = (time.perf_counter() - start, time.process_time() - start_cpu)
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - start)
-    return compile_s, float(np.median(runs)), result
 
 
 def peak_memory() -> tuple[float, str]:

@@ -142,7 +142,8 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
                           keypoints=rows_of(decode_keypoints(heads, coords, grid)),
                           visibility=rows_of(heads["vis"]), mask=kept)
 
-    return jax.vmap(decode_sample)(jnp.arange(predictions.batch_size))
+    # lax.map, not vmap: NMS skips the IoU rows of suppressed boxes only outside vmap.
+    return jax.lax.map(decode_sample, jnp.arange(predictions.batch_size))
 
 
 def detections_to_prediction(detections: Detections, sample: int, frame_id: str

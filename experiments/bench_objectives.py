@@ -1,0 +1,135 @@
+"""Benchmark of what runs around the model: decoding and the box IoU ops (losses' and NMS's).
+
+    python -m experiments.bench_objectives --config=experiments/configs/voxelkp_waymo.py
+    python -m experiments.bench_objectives --config=experiments/configs/synthetic_demo.py
+
+The input is a `Predictions` of the config's head-grid size, not the model's output: per sample
+`config.model.capacities["neck"]` rows (paper 30k, demo 4.5k), half of them valid, on random
+cells, with random head outputs whose heatmap lets about 1 % of the valid rows pass the score
+threshold. Decoding's cost is fixed by its static shapes (top-K, NMS candidates), so random heads
+time it as real ones would. Times are medians over `--repeats` runs after compilation
+(`experiments.bench_timing.timed`); the model's own forward is in `experiments.bench_model`.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from absl import app, flags
+from ml_collections import config_flags
+
+from experiments.bench_timing import timed
+from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.boxes import distance_iou, iou3d, iou_bev_matrix
+from voxelkp_jax.model.decode import decode
+from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
+
+_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
+                                          "experiment config file")
+_JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
+_BATCH = flags.DEFINE_integer("batch", 2, "samples per batch")
+_OBJECTS = flags.DEFINE_integer("objects", 32, "ground-truth humans per sample (box-loss pairs)")
+_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement")
+_SEED = flags.DEFINE_integer("seed", 0, "random input seed")
+
+
+def head_grid_shape(config) -> tuple[int, int]:
+    """(H, W) of the head grid of `config.data`."""
+    x0, y0, _, x1, y1, _ = config.data.point_range
+    vx, vy, _ = config.data.voxel_size
+    return (round((y1 - y0) / vy) // HEAD_STRIDE, round((x1 - x0) / vx) // HEAD_STRIDE)
+
+
+def random_predictions(config, batch: int, seed: int) -> Predictions:
+    """Predictions with `capacities["neck"]` rows per sample, half valid, on distinct random
+    cells."""
+    rng = np.random.default_rng(seed)
+    height, width = head_grid_shape(config)
+    rows = config.model.capacities["neck"]
+    valid = min(rows // 2, height * width)
+    coords = np.zeros((batch, rows, 3), np.int32)
+    for sample in range(batch):
+        cells = rng.choice(height * width, valid, replace=False)
+        coords[sample, :valid] = np.stack([np.full(valid, sample), cells // width, cells % width],
+                                          axis=-1)
+    mask = np.zeros((batch, rows), bool)
+    mask[:, :valid] = True
+    heads = {name: rng.normal(size=(batch * rows, w)).astype(np.float32)
+             for name, w in HEAD_WIDTHS.items()}
+    heads["hm"] = rng.normal(-4.0, 1.5, (batch * rows, 1)).astype(np.float32)
+    heads["dim"] = np.log([0.8, 0.8, 1.7]) + 0.1 * heads["dim"]
+    mask = mask.reshape(-1)
+    heads = {name: jnp.asarray(np.where(mask[:, None], h, 0)) for name, h in heads.items()}
+    return Predictions(heads=heads, coords=jnp.asarray(coords.reshape(-1, 3)),
+                       mask=jnp.asarray(mask), overflow={}, spatial_shape=(height, width),
+                       batch_size=batch)
+
+
+def random_boxes(rng: np.random.Generator, shape: tuple[int, ...]) -> jax.Array:
+    """Human-sized boxes near the origin, [*shape, 7]."""
+    return jnp.asarray(np.concatenate([rng.uniform(-1, 1, (*shape, 3)),
+                                       rng.uniform(0.4, 1.8, (*shape, 3)),
+                                       rng.uniform(-np.pi, np.pi, (*shape, 1))], axis=-1),
+                       jnp.float32)
+
+
+def bench_decode(config, predictions: Predictions, repeats: int) -> dict:
+    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
+    decode_config = config.decode
+    compile_s, run_s, detections = timed(lambda p: decode(p, grid, decode_config), predictions,
+                                         repeats=repeats)
+    return {"decode_compile_s": compile_s[0], "decode_compile_cpu_s": compile_s[1],
+            "decode_s": run_s, "decoded_humans": int(detections.mask.sum()),
+            "rows": int(predictions.mask.shape[0]), "valid_rows": int(predictions.mask.sum())}
+
+
+def bench_box_ops(config, batch: int, objects: int, repeats: int, seed: int) -> dict:
+    """The losses' IoU and DIoU (value and gradient) on one pair per object, and the BEV IoU
+    matrix of NMS's candidates."""
+    rng = np.random.default_rng(seed)
+    a, b = random_boxes(rng, (batch * objects,)), random_boxes(rng, (batch * objects,))
+
+    def loss_box_terms(a, b):
+        return jnp.sum(1 - distance_iou(a, b)) + jnp.sum(jax.lax.stop_gradient(iou3d(a, b)))
+
+    compile_s, run_s, _ = timed(jax.value_and_grad(loss_box_terms), a, b, repeats=repeats)
+    result = {"box_loss_pairs": int(a.shape[0]), "box_loss_compile_s": compile_s[0],
+              "box_loss_s": run_s}
+    candidates = min(config.decode.nms_pre, config.decode.top_k)
+    boxes = random_boxes(rng, (candidates,))
+    compile_s, run_s, _ = timed(iou_bev_matrix, boxes, boxes, repeats=repeats)
+    result.update(nms_candidates=candidates, iou_matrix_compile_s=compile_s[0],
+                  iou_matrix_s=run_s)
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = [f"device {result['device']}, batch {result['batch']}, {result['rows']:,} head rows "
+             f"({result['valid_rows']:,} valid), {result['decoded_humans']} humans decoded", "",
+             "| measurement | compile | run |", "|---|---|---|",
+             f"| decode (top-K, NMS over {result['nms_candidates']} candidates per sample) | "
+             f"{result['decode_compile_s']:.1f} s | {result['decode_s'] * 1e3:.1f} ms |",
+             f"| BEV IoU matrix {result['nms_candidates']} x {result['nms_candidates']} | "
+             f"{result['iou_matrix_compile_s']:.1f} s | {result['iou_matrix_s'] * 1e3:.1f} ms |",
+             f"| DIoU + IoU value and gradient, {result['box_loss_pairs']} pairs | "
+             f"{result['box_loss_compile_s']:.1f} s | {result['box_loss_s'] * 1e3:.2f} ms |"]
+    return "\n".join(lines)
+
+
+def main(argv):
+    del argv
+    config = _CONFIG.value
+    predictions = random_predictions(config, _BATCH.value, _SEED.value)
+    result = {"device": str(jax.devices()[0].device_kind), "batch": _BATCH.value,
+              **bench_decode(config, predictions, _REPEATS.value),
+              **bench_box_ops(config, _BATCH.value, _OBJECTS.value, _REPEATS.value, _SEED.value)}
+    print(format_table(result))
+    if _JSON.value:
+        write_text_atomic(_JSON.value, json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    app.run(main)
