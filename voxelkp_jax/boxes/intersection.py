@@ -93,29 +93,21 @@ def _pseudo_angle(offsets: jax.Array) -> jax.Array:
 
 def _polygon_area(points: jax.Array, mask: jax.Array) -> jax.Array:
     """Area [...] of the convex polygon whose vertices are `points` [..., P, 2] where `mask`
-    [..., P]; duplicate vertices and fewer than three vertices are fine.
-
-    Each kept vertex is joined to its successor in (angle about the vertices' mean, index) order,
-    found by comparing all P x P pairs: at P = 24 that is much cheaper on CPU than a sort.
-    """
+    [..., P]; duplicate vertices and fewer than three vertices are fine."""
     count = jnp.sum(mask, axis=-1, keepdims=True)
     mean = jnp.sum(jnp.where(mask[..., None], points, 0.0), axis=-2) / jnp.maximum(count, 1)
     offsets = points - jax.lax.stop_gradient(mean)[..., None, :]
-    angle = _pseudo_angle(jax.lax.stop_gradient(offsets))
-    index = jnp.arange(points.shape[-2])
-    after = ((angle[..., None, :] > angle[..., :, None])
-             | ((angle[..., None, :] == angle[..., :, None]) & (index > index[:, None])))
-    # [..., i, j]: the smallest angle after vertex i's, or the smallest of all to close the ring;
-    # argmin takes the lowest index among equal angles, as the (angle, index) order needs.
-    later = jnp.where(mask[..., None, :] & after, angle[..., None, :], jnp.inf)
-    first = jnp.argmin(jnp.where(mask, angle, jnp.inf), axis=-1)
-    successor = jnp.where(jnp.isfinite(jnp.min(later, axis=-1)), jnp.argmin(later, axis=-1),
-                          first[..., None])
-    following = jnp.take_along_axis(offsets, successor[..., None], axis=-2)
+    angle = jnp.where(mask, _pseudo_angle(jax.lax.stop_gradient(offsets)), jnp.inf)
+    order = jnp.argsort(angle, axis=-1)
+    ordered = jnp.take_along_axis(offsets, order[..., None], axis=-2)
+    ordered_mask = jnp.take_along_axis(mask, order, axis=-1)
+    # Masked slots repeat the first vertex: zero-length edges that close the ring.
+    ordered = jnp.where(ordered_mask[..., None], ordered, ordered[..., :1, :])
+    following = jnp.roll(ordered, -1, axis=-2)
     # The trapezoid form of the shoelace sum: a repeated vertex adds exactly 0 (x y' - x' y can
     # leave a rounding residue when the compiler fuses it into a multiply-add).
-    edge_terms = ((offsets[..., 0] + following[..., 0]) * (following[..., 1] - offsets[..., 1]))
-    twice_area = jnp.sum(jnp.where(mask, edge_terms, 0.0), axis=-1)
+    twice_area = jnp.sum((ordered[..., 0] + following[..., 0])
+                         * (following[..., 1] - ordered[..., 1]), axis=-1)
     return jnp.maximum(twice_area, 0.0) / 2
 
 
