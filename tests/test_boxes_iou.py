@@ -41,7 +41,7 @@ def test_identical_boxes_have_iou_one_anywhere_and_disjoint_boxes_zero():
     boxes = _random_boxes(rng, 64)
     boxes[:, :2] += rng.uniform(-75, 75, (64, 2))   # far from the origin, float32 rounding bites
     np.testing.assert_allclose(_IOU3D(_f32(boxes), _f32(boxes)), 1.0, atol=1e-6)
-    np.testing.assert_allclose(distance_iou(_f32(boxes), _f32(boxes)), 1.0, atol=1e-6)
+    np.testing.assert_allclose(jax.jit(distance_iou)(_f32(boxes), _f32(boxes)), 1.0, atol=1e-6)
     apart = boxes + np.array([0, 0, 3.0, 0, 0, 0, 0])                # stacked, no z overlap
     np.testing.assert_array_equal(_IOU3D(_f32(boxes), _f32(apart)), 0.0)
     beside = boxes + np.array([4.0, 0, 0, 0, 0, 0, 0])                 # no BEV overlap
@@ -65,11 +65,11 @@ def test_hand_computed_ious():
 def test_iou3d_broadcasts_and_bev_matrix_matches_pairs():
     rng = np.random.default_rng(2)
     a, b = _random_boxes(rng, 5), _random_boxes(rng, 7)
-    pairwise = iou3d(_f32(a)[:, None], _f32(b)[None])
+    pairwise = _IOU3D(_f32(a)[:, None], _f32(b)[None])
     assert pairwise.shape == (5, 7)
     np.testing.assert_allclose(pairwise, iou_3d_matrix(a, b), atol=1e-5)
     expected = np.array([[_bev_iou_reference(x, y) for y in b] for x in a])
-    np.testing.assert_allclose(iou_bev_matrix(_f32(a), _f32(b)), expected, atol=1e-5)
+    np.testing.assert_allclose(jax.jit(iou_bev_matrix)(_f32(a), _f32(b)), expected, atol=1e-5)
 
 
 def test_distance_iou_penalty_uses_the_rotated_enclosing_box():
@@ -78,7 +78,7 @@ def test_distance_iou_penalty_uses_the_rotated_enclosing_box():
     corners = np.concatenate([bev_corners(a), bev_corners(b)])
     extent = np.ptp(corners, axis=0)
     expected = 0.0 - 9.0 / (extent @ extent + 1.0)
-    np.testing.assert_allclose(distance_iou(_f32(a), _f32(b)), expected, atol=1e-6)
+    np.testing.assert_allclose(jax.jit(distance_iou)(_f32(a), _f32(b)), expected, atol=1e-6)
 
 
 def test_gradients_are_finite_on_degenerate_pairs():
@@ -126,5 +126,5 @@ def test_iou3d_gradient_matches_finite_differences_of_the_exact_iou():
     numeric = np.array([(iou_3d_matrix((a + step * e)[None], b[None])[0, 0]
                          - iou_3d_matrix((a - step * e)[None], b[None])[0, 0]) / (2 * step)
                         for e in np.eye(7)])
-    analytic = jax.grad(iou3d)(_f32(a), _f32(b))
+    analytic = jax.jit(jax.grad(iou3d))(_f32(a), _f32(b))
     np.testing.assert_allclose(analytic, numeric, atol=2e-3)
