@@ -5,10 +5,11 @@
 
 The input is a `Predictions` of the config's head-grid size, not the model's output: per sample
 `config.model.capacities["neck"]` rows (paper 30k, demo 4.5k), half of them valid, on random
-cells, with random head outputs whose heatmap lets about 1 % of the valid rows pass the score
-threshold. Decoding's cost is fixed by its static shapes (top-K, NMS candidates), so random heads
-time it as real ones would. Times are medians over `--repeats` runs after compilation
-(`experiments.bench_timing.timed`); the model's own forward is in `experiments.bench_model`.
+cells, with random head outputs whose heatmap puts `--objects` rows per sample above the score
+threshold and the rest below. Shapes are static, so only NMS's work depends on the input: it
+computes IoU rows for the boxes it keeps (about `--objects` per sample). Times are medians over
+`--repeats` runs after compilation (`experiments.bench_timing.timed`); the model's own forward is
+in `experiments.bench_model`.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp
                                           "experiment config file")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
 _BATCH = flags.DEFINE_integer("batch", 2, "samples per batch")
-_OBJECTS = flags.DEFINE_integer("objects", 32, "ground-truth humans per sample (box-loss pairs)")
+_OBJECTS = flags.DEFINE_integer("objects", 32, "humans per sample: box-loss pairs and rows above "
+                                 "the decode threshold")
 _REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement")
 _SEED = flags.DEFINE_integer("seed", 0, "random input seed")
 
@@ -43,9 +45,9 @@ def head_grid_shape(config) -> tuple[int, int]:
     return (round((y1 - y0) / vy) // HEAD_STRIDE, round((x1 - x0) / vx) // HEAD_STRIDE)
 
 
-def random_predictions(config, batch: int, seed: int) -> Predictions:
+def random_predictions(config, batch: int, objects: int, seed: int) -> Predictions:
     """Predictions with `capacities["neck"]` rows per sample, half valid, on distinct random
-    cells."""
+    cells, `objects` of them per sample with a heatmap sigmoid of 0.9."""
     rng = np.random.default_rng(seed)
     height, width = head_grid_shape(config)
     rows = config.model.capacities["neck"]
@@ -59,7 +61,9 @@ def random_predictions(config, batch: int, seed: int) -> Predictions:
     mask[:, :valid] = True
     heads = {name: rng.normal(size=(batch * rows, w)).astype(np.float32)
              for name, w in HEAD_WIDTHS.items()}
-    heads["hm"] = rng.normal(-4.0, 1.5, (batch * rows, 1)).astype(np.float32)
+    heads["hm"] = rng.normal(-6.0, 1.0, (batch, rows, 1)).astype(np.float32)
+    heads["hm"][:, :min(objects, valid)] = 2.2
+    heads["hm"] = heads["hm"].reshape(batch * rows, 1)
     heads["dim"] = np.log([0.8, 0.8, 1.7]) + 0.1 * heads["dim"]
     mask = mask.reshape(-1)
     heads = {name: jnp.asarray(np.where(mask[:, None], h, 0)) for name, h in heads.items()}
@@ -122,7 +126,7 @@ def format_table(result: dict) -> str:
 def main(argv):
     del argv
     config = _CONFIG.value
-    predictions = random_predictions(config, _BATCH.value, _SEED.value)
+    predictions = random_predictions(config, _BATCH.value, _OBJECTS.value, _SEED.value)
     result = {"device": str(jax.devices()[0].device_kind), "batch": _BATCH.value,
               **bench_decode(config, predictions, _REPEATS.value),
               **bench_box_ops(config, _BATCH.value, _OBJECTS.value, _REPEATS.value, _SEED.value)}
