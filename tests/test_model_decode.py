@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from experiments.configs import default
+from experiments.configs import default, synthetic_demo
 from voxelkp_jax.metrics import read_prediction, visibility_from_scores, write_prediction
 from voxelkp_jax.model.decode import (
     decode,
@@ -169,3 +169,12 @@ def test_detections_to_prediction_writes_a_valid_prediction_file(tmp_path):
     write_prediction(tmp_path / "a.json", prediction)
     np.testing.assert_allclose(read_prediction(tmp_path / "a.json").boxes, prediction.boxes)
     assert len(detections_to_prediction(detections, 1, "frame_b")) == 1
+
+
+def test_decode_config_checks_the_range_the_data_config_sets():
+    config = synthetic_demo.get_config()
+    assert config.decode.point_range == config.data.point_range == (-25.6, -25.6, -2.0, 25.6,
+                                                                     25.6, 4.0)
+    config.data.point_range = (-10.0, -10.0, -1.0, 10.0, 10.0, 3.0)
+    assert config.decode.point_range == config.data.point_range
+    assert default.get_config().decode.point_range == default.get_config().data.point_range

@@ -58,7 +58,8 @@ def model_config() -> ml_collections.ConfigDict:
 
 
 def decode_config(data: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
-    """Head outputs to humans (SPEC section 6); the centre range follows `data.point_range`."""
+    """Head outputs to humans (docs/design.md, Decoding); the centre range follows
+    `data.point_range`."""
     return ml_collections.ConfigDict(dict(
         top_k=500,                 # voxels per sample by heatmap
         score_threshold=0.3,       # on the heatmap sigmoid (VoxelNeXt's Waymo config: 0.1)
