@@ -16,11 +16,12 @@ from voxelkp_jax.data.sources.waymo.range_image import beam_inclinations, range_
 from voxelkp_jax.data.sources.waymo.reader import (
     ALL_LASERS,
     LASER_NAMES,
+    RETURNS,
     TOP,
     SegmentCounts,
     WaymoSegment,
 )
 
-__all__ = ["ALL_LASERS", "COMPONENTS", "EGO_MOTION_COMPONENTS", "LASER_NAMES", "TOP",
+__all__ = ["ALL_LASERS", "COMPONENTS", "EGO_MOTION_COMPONENTS", "LASER_NAMES", "RETURNS", "TOP",
            "SegmentCounts", "WaymoFileError", "WaymoSegment", "beam_inclinations",
            "list_segments", "missing_files", "range_image_to_points"]
