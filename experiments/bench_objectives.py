@@ -19,9 +19,10 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
-from absl import app, flags
+from absl import flags
 from ml_collections import config_flags
 
+from experiments import cli
 from experiments.bench_timing import timed
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import distance_iou, iou3d, iou_bev_matrix
@@ -31,11 +32,11 @@ from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Pr
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
                                           "experiment config file")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
-_BATCH = flags.DEFINE_integer("batch", 2, "samples per batch")
+_BATCH = flags.DEFINE_integer("batch", 2, "samples per batch", lower_bound=1)
 _OBJECTS = flags.DEFINE_integer("objects", 32, "humans per sample: box-loss pairs and rows above "
-                                 "the decode threshold")
-_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement")
-_SEED = flags.DEFINE_integer("seed", 0, "random input seed")
+                                 "the decode threshold", lower_bound=1)
+_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1)
+_SEED = flags.DEFINE_integer("seed", 0, "random input seed", lower_bound=0)
 
 
 def head_grid_shape(config) -> tuple[int, int]:
@@ -125,6 +126,8 @@ def format_table(result: dict) -> str:
 
 def main(argv):
     del argv
+    if _JSON.value:
+        cli.output_file(_JSON.value)
     config = _CONFIG.value
     predictions = random_predictions(config, _BATCH.value, _OBJECTS.value, _SEED.value)
     result = {"device": str(jax.devices()[0].device_kind), "batch": _BATCH.value,
@@ -136,4 +139,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run_absl(main)

@@ -70,6 +70,7 @@ def _tiny_config(tmp_path: Path) -> Path:
     ("synthetic_report", ["--frames", "0"], "argument --frames"),
     ("bench_sparse", ["--repeats", "0"], "argument --repeats"),
     ("bench_model", ["--batch", "0"], "flag --batch=0"),
+    ("bench_objectives", ["--objects", "0"], "flag --objects=0"),
 ])
 def test_command_prints_one_line(places, name, argv, expected):
     done = _run_command(name, argv, places)
