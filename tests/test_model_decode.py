@@ -52,9 +52,14 @@ def test_decode_boxes_and_keypoints_invert_the_head_encoding_for_any_leading_sha
 def test_decoded_box_gradient_is_finite_without_a_rotation():
     heads = {name: jnp.zeros((width,)) for name, width in HEAD_WIDTHS.items()}
     coords = jnp.array([0, 3, 4], jnp.int32)
-    grads = jax.grad(lambda h: decode_boxes(h, coords, GRID).sum())(heads)
+
+    def boxes_and_grads(heads):
+        return (decode_boxes(heads, coords, GRID),
+                jax.grad(lambda h: decode_boxes(h, coords, GRID).sum())(heads))
+
+    boxes, grads = jax.jit(boxes_and_grads)(heads)
     assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
-    assert float(decode_boxes(heads, coords, GRID)[6]) == 0.0
+    assert float(boxes[6]) == 0.0
 
 
 def _decode_config(**changes):
