@@ -2,8 +2,16 @@
 
     model = build_model(config.model)          # VoxelKP, a Flax module
     predictions = model.apply(variables, voxels)   # Predictions on the head grid
+    detections = decode(predictions, grid, config.decode)   # Detections, humans per sample
 """
 
+from voxelkp_jax.model.decode import (
+    Detections,
+    decode,
+    decode_boxes,
+    decode_keypoints,
+    detections_to_prediction,
+)
 from voxelkp_jax.model.heads import Heads, Neck
 from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
 from voxelkp_jax.model.voxelkp import (
@@ -16,6 +24,7 @@ from voxelkp_jax.model.voxelkp import (
 )
 
 __all__ = [
-    "ATTENTION_KINDS", "BLOCK_LAYOUTS", "HEAD_STRIDE", "HEAD_WIDTHS", "HeadGrid", "Heads", "Neck",
-    "Predictions", "STAGE_NAMES", "VoxelKP", "build_model", "stage_blocks",
+    "ATTENTION_KINDS", "BLOCK_LAYOUTS", "HEAD_STRIDE", "HEAD_WIDTHS", "Detections", "HeadGrid",
+    "Heads", "Neck", "Predictions", "STAGE_NAMES", "VoxelKP", "build_model", "decode",
+    "decode_boxes", "decode_keypoints", "detections_to_prediction", "stage_blocks",
 ]
