@@ -54,9 +54,39 @@ def model_config() -> ml_collections.ConfigDict:
     ))
 
 
+def loss_config() -> ml_collections.ConfigDict:
+    """Targets and losses (docs/design.md, Targets and losses). The total is
+    heatmap_weight * heatmap + regression_scale * (box_weight * box + keypoint_weight * keypoints)
+    + visibility_weight * visibility + iou_weight * iou + diou_weight * diou
+    + skeleton_weight * skeleton: with these numbers the paper's heatmap + (box + keypoints) / 2
+    + visibility + iou + DIoU + skeleton."""
+    return ml_collections.ConfigDict(dict(
+        gaussian_overlap=0.1,             # CenterNet gaussian_radius min_overlap
+        gaussian_min_radius=2,            # head cells, after flooring
+        focal_alpha=2.0,
+        focal_beta=4.0,
+        heatmap_clamp=1e-4,               # sigmoid clamped to [clamp, 1 - clamp]
+        heatmap_weight=1.0,
+        regression_scale=0.5,             # the paper's (box + keypoints) / 2
+        box_weight=2.0,
+        keypoint_weight=2.0,
+        # wrists (5, 6) and ankles (11, 12) weigh 3
+        keypoint_weights=(1.0, 1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 1.0),
+        mask_missing_keypoints=False,     # released code: regress missing keypoints to the centre;
+                                          # True drops them (and their bones) from the losses
+        visibility_weight=1.0,
+        iou_weight=1.0,
+        diou_weight=2.0,
+        skeleton="huber",                 # "huber" per object (paper); "batch_mean" L1 (released)
+        skeleton_huber_delta=1.0,         # metres
+        skeleton_weight=1.0,
+    ))
+
+
 def get_config() -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.data = data_config()
     config.model = model_config()
+    config.loss = loss_config()
     config.lock()
     return config
