@@ -10,6 +10,8 @@ import pytest
 from tests.objective_cases import GRID, random_humans, random_predictions
 from voxelkp_jax.train.targets import assign_targets, gaussian_radius, heatmap_radius
 
+assign = jax.jit(assign_targets, static_argnums=5)
+
 
 def numpy_targets(boxes, box_mask, keypoints, visibility, coords, mask, grid, min_radius=2):
     """Brute force over objects and rows; radius from the hand-checked `gaussian_radius`."""
@@ -67,7 +69,7 @@ def test_gaussian_values_on_a_hand_made_grid():
                                       coords=coords, mask=mask)
     centre = np.array(GRID.origin) + np.array([5.25, 5.0]) * 0.8
     boxes = np.array([[[centre[0], centre[1], 0.85, 0.8, 0.6, 1.7, 0.3]]], np.float32)
-    targets = assign_targets(boxes, np.ones((1, 1), bool), np.zeros((1, 1, 14, 3)),
+    targets = assign(boxes, np.ones((1, 1), bool), np.zeros((1, 1, 14, 3)),
                              np.zeros((1, 1, 14), np.int8), predictions, GRID)
     two_sigma2 = 2 * (5 / 6) ** 2
     # (7, 5): exact centre 1.75 cells away beats the positive's 2; (5, 8): 3 cells from the
@@ -92,8 +94,7 @@ def test_random_case_matches_numpy_brute_force(seed):
     boxes, box_mask, keypoints, visibility = random_humans(rng)
     # One object far outside the grid has no voxel within its radius.
     boxes[0, 1, :2] = (40.0, 40.0)
-    targets = jax.jit(assign_targets, static_argnums=5)(boxes, box_mask, keypoints, visibility,
-                                                        predictions, GRID)
+    targets = assign(boxes, box_mask, keypoints, visibility, predictions, GRID)
     heatmap, index, positive, offsets = numpy_targets(boxes, box_mask, keypoints, visibility,
                                                       predictions.coords, predictions.mask, GRID)
     np.testing.assert_array_equal(targets.positive, positive)
@@ -123,8 +124,8 @@ def test_padding_rows_and_padded_objects_change_nothing():
     boxes, box_mask, keypoints, visibility = random_humans(rng)
     padded = boxes.copy()
     padded[~box_mask] = rng.normal(size=(int(np.sum(~box_mask)), 7))
-    a = assign_targets(boxes, box_mask, keypoints, visibility, clean, GRID)
-    b = assign_targets(padded, box_mask, keypoints, visibility, noisy, GRID)
+    a = assign(boxes, box_mask, keypoints, visibility, clean, GRID)
+    b = assign(padded, box_mask, keypoints, visibility, noisy, GRID)
     chex.assert_trees_all_equal(jax.tree.map(lambda x: x[clean.mask], a.heatmap),
                                 jax.tree.map(lambda x: x[clean.mask], b.heatmap))
     chex.assert_trees_all_equal(a.regression, b.regression)
@@ -140,8 +141,8 @@ def test_naive3d_coords_draw_every_level_of_a_column():
     coords = np.concatenate([np.insert(bev.coords, 1, z, axis=1) for z in (0, 1)])
     naive = dataclasses.replace(bev, coords=coords, mask=np.concatenate([bev.mask, bev.mask]),
                                 spatial_shape=(2, *bev.spatial_shape))
-    a = assign_targets(boxes, box_mask, keypoints, visibility, bev, GRID)
-    b = assign_targets(boxes, box_mask, keypoints, visibility, naive, GRID)
+    a = assign(boxes, box_mask, keypoints, visibility, bev, GRID)
+    b = assign(boxes, box_mask, keypoints, visibility, naive, GRID)
     np.testing.assert_array_equal(b.heatmap, np.concatenate([a.heatmap, a.heatmap]))
     chex.assert_trees_all_equal(a.positive_index, b.positive_index)  # the first level's row
     chex.assert_trees_all_close(a.regression, b.regression)
