@@ -1,5 +1,7 @@
 """Small random head grids and humans for the target and loss tests."""
 
+import dataclasses
+
 import numpy as np
 
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
@@ -9,9 +11,9 @@ GRID = HeadGrid(origin=(-4.8, -4.8), cell_size=(0.8, 0.8))
 SHAPE = (12, 12)  # (H, W) head cells: 9.6 m square
 
 
-def random_predictions(rng, batch=2, capacity=64, valid=50, head_scale=0.5, garbage=False):
+def random_predictions(rng, batch=2, capacity=64, valid=50, head_scale=0.5):
     """Predictions with `valid` distinct (b, y, x) rows at random positions of the capacity; the
-    other rows are padding (zero, or random values and coords with `garbage`)."""
+    other rows are zero padding."""
     h, w = SHAPE
     flat = rng.choice(batch * h * w, valid, replace=False)
     coords = np.zeros((capacity, 3), np.int32)
@@ -19,14 +21,27 @@ def random_predictions(rng, batch=2, capacity=64, valid=50, head_scale=0.5, garb
     rows = rng.choice(capacity, valid, replace=False)
     coords[rows] = np.stack([flat // (h * w), flat % (h * w) // w, flat % w], axis=1)
     mask[rows] = True
-    heads = {name: (rng.normal(size=(capacity, width)) * head_scale).astype(np.float32)
-             for name, width in HEAD_WIDTHS.items()}
-    if garbage:
-        coords[~mask] = rng.integers(0, min(h, w), (capacity - valid, 3))
-    else:
-        heads = {name: np.where(mask[:, None], value, 0.0) for name, value in heads.items()}
+    heads = {name: np.where(mask[:, None], rng.normal(size=(capacity, width)) * head_scale, 0.0
+                            ).astype(np.float32) for name, width in HEAD_WIDTHS.items()}
     return Predictions(heads=heads, coords=coords, mask=mask, overflow={}, spatial_shape=SHAPE,
                        batch_size=batch)
+
+
+def with_garbage_padding(predictions, rng):
+    """The same valid rows; random heads and coords (inside the grid) on the padding rows."""
+    padding = ~np.asarray(predictions.mask)
+    coords = np.array(predictions.coords)
+    coords[padding] = rng.integers(0, min(SHAPE), (int(np.sum(padding)), 3))
+    heads = {name: np.where(padding[:, None], rng.normal(size=value.shape), value
+                            ).astype(np.float32) for name, value in predictions.heads.items()}
+    return dataclasses.replace(predictions, heads=heads, coords=coords)
+
+
+def with_garbage_objects(boxes, box_mask, rng):
+    """The same valid boxes; random numbers in the padded objects' rows."""
+    boxes = np.array(boxes)
+    boxes[~box_mask] = rng.normal(size=(int(np.sum(~box_mask)), 7))
+    return boxes
 
 
 def random_humans(rng, batch=2, max_objects=5, valid=(4, 3)):
@@ -45,3 +60,22 @@ def random_humans(rng, batch=2, max_objects=5, valid=(4, 3)):
     boxes[zero], keypoints[zero], visibility[zero] = 0, 0, 0
     return (boxes.astype(np.float32), box_mask, keypoints.astype(np.float32),
             visibility.astype(np.int8))
+
+
+def predictions_from_targets(predictions, targets, rng=None, noise=0.0, logit=20.0):
+    """`predictions` with each positive row set to its object's targets (plus Gaussian `noise`),
+    heatmap logits +`logit` at positives and -`logit` elsewhere, iou 1: a (nearly) perfect
+    network."""
+    positive = np.asarray(targets.positive)
+    rows = np.asarray(targets.positive_index)[positive]
+    heads = {name: np.array(value, np.float32) for name, value in predictions.heads.items()}
+    for name, target in targets.regression.items():
+        values = np.asarray(target)[positive]
+        if noise:
+            values = values + noise * rng.normal(size=values.shape)
+        heads[name][rows] = values
+    heads["iou"][rows] = 1.0
+    heads["hm"][:, 0] = np.where(np.asarray(targets.positive_rows), logit, -logit)
+    valid = np.asarray(predictions.mask)[:, None]
+    heads = {name: np.where(valid, value, 0.0).astype(np.float32) for name, value in heads.items()}
+    return dataclasses.replace(predictions, heads=heads)

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tests.objective_cases import GRID, random_humans, random_predictions
+from tests.objective_cases import (GRID, random_humans, random_predictions, with_garbage_objects,
+                                   with_garbage_padding)
 from voxelkp_jax.train.targets import assign_targets, gaussian_radius, heatmap_radius
 
 assign = jax.jit(assign_targets, static_argnums=5)
@@ -119,18 +120,13 @@ def test_random_case_matches_numpy_brute_force(seed):
 
 def test_padding_rows_and_padded_objects_change_nothing():
     rng = np.random.default_rng(3)
-    clean = random_predictions(np.random.default_rng(4), valid=30)
-    noisy = random_predictions(np.random.default_rng(4), valid=30, garbage=True)
+    clean = random_predictions(rng, valid=30)
+    noisy = with_garbage_padding(clean, rng)
     boxes, box_mask, keypoints, visibility = random_humans(rng)
-    padded = boxes.copy()
-    padded[~box_mask] = rng.normal(size=(int(np.sum(~box_mask)), 7))
     a = assign(boxes, box_mask, keypoints, visibility, clean, GRID)
-    b = assign(padded, box_mask, keypoints, visibility, noisy, GRID)
-    chex.assert_trees_all_equal(jax.tree.map(lambda x: x[clean.mask], a.heatmap),
-                                jax.tree.map(lambda x: x[clean.mask], b.heatmap))
-    chex.assert_trees_all_equal(a.regression, b.regression)
-    chex.assert_trees_all_equal(a.positive_index, b.positive_index)
-    assert float(jnp.max(b.heatmap[~noisy.mask])) == 0.0
+    b = assign(with_garbage_objects(boxes, box_mask, rng), box_mask, keypoints, visibility, noisy,
+               GRID)
+    chex.assert_trees_all_equal(a, b)
 
 
 def test_naive3d_coords_draw_every_level_of_a_column():
