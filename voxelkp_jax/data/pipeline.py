@@ -21,8 +21,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from voxelkp_jax.data.augment import Transform
 from voxelkp_jax.data.frame import FrameRecord
+from voxelkp_jax.data.transforms.augment import Transform
 
 _FRAME_STREAM, _BATCH_STREAM = 0, 1
 _POLL_SECONDS = 0.05
@@ -163,7 +163,7 @@ class InputIterator:
     def _following(self, epoch: int, index: int) -> tuple[int, int]:
         return (epoch, index + 1) if index + 1 < self.batches_per_epoch else (epoch + 1, 0)
 
-    def __iter__(self) -> "InputIterator":
+    def __iter__(self) -> InputIterator:
         return self
 
     def __next__(self):
@@ -185,7 +185,7 @@ class InputIterator:
         """Stops the background thread and drops prefetched batches; the position stays."""
         self._stop_worker()
 
-    def __enter__(self) -> "InputIterator":
+    def __enter__(self) -> InputIterator:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -5,10 +5,15 @@ NumPy only and deterministic from a seed. `generate_frame(seed, config)` returns
 scan).
 """
 
-from voxelkp_jax.data.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.synthetic.generate import (SyntheticFrame, dataset_frame_seed, frame_id_of,
-                                                 generate_frame, generate_synthetic_frame)
-from voxelkp_jax.data.synthetic.lidar import LidarConfig
+from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
+from voxelkp_jax.data.sources.synthetic.generate import (
+    SyntheticFrame,
+    dataset_frame_seed,
+    frame_id_of,
+    generate_frame,
+    generate_synthetic_frame,
+)
+from voxelkp_jax.data.sources.synthetic.lidar import LidarConfig
 
 __all__ = ["LidarConfig", "SyntheticConfig", "SyntheticFrame", "dataset_frame_seed", "frame_id_of",
            "generate_frame", "generate_synthetic_frame"]

@@ -1,4 +1,4 @@
-"""The whole per-frame training processing (SPEC section 8), as one `(frame, rng) -> frame`
+"""The whole per-frame training processing (docs/design.md, Data), as one `(frame, rng) -> frame`
 transform.
 
 Order, and why:
@@ -15,9 +15,16 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 
-from voxelkp_jax.data import filters
-from voxelkp_jax.data.augment import AugmentConfig, Transform, compose, train_augmentation
-from voxelkp_jax.data.gt_database import GroundTruthSampler, GTDatabase
+from voxelkp_jax.data.transforms import filters
+from voxelkp_jax.data.transforms.augment import (
+    AugmentConfig,
+    Transform,
+    compose,
+    train_augmentation,
+)
+from voxelkp_jax.data.transforms.gt_database import GroundTruthSampler, GTDatabase
+
+DEFAULT_AUGMENT = AugmentConfig()
 
 
 def _without_rng(step):
@@ -25,7 +32,7 @@ def _without_rng(step):
 
 
 def training_transform(point_range: Sequence[float],
-                       augment: AugmentConfig | None = AugmentConfig(),
+                       augment: AugmentConfig | None = DEFAULT_AUGMENT,
                        database: GTDatabase | None = None, *, max_pasted: int = 10,
                        min_pasted_points: int = 5) -> Transform:
     """The training transform for frames voxelized over `point_range`.
