@@ -79,3 +79,14 @@ def predictions_from_targets(predictions, targets, rng=None, noise=0.0, logit=20
     valid = np.asarray(predictions.mask)[:, None]
     heads = {name: np.where(valid, value, 0.0).astype(np.float32) for name, value in heads.items()}
     return dataclasses.replace(predictions, heads=heads)
+
+
+def without_shared_positives(box_mask, targets):
+    """`box_mask` without the objects whose positive row an earlier object already holds (a
+    perfect network can only fit one object per row)."""
+    index, positive = np.asarray(targets.positive_index), np.asarray(targets.positive)
+    keep, taken = np.array(box_mask), set()
+    for s, o in zip(*np.nonzero(positive)):
+        keep[s, o] = index[s, o] not in taken
+        taken.add(index[s, o])
+    return keep
