@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from voxelkp_jax.boxes import bev_corners
-from voxelkp_jax.data.box_geometry import (
+from voxelkp_jax.boxes import (
+    bev_corners,
     bev_overlap,
     box_to_world,
     first_box_of_point,
