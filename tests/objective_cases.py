@@ -86,7 +86,7 @@ def without_shared_positives(box_mask, targets):
     perfect network can only fit one object per row)."""
     index, positive = np.asarray(targets.positive_index), np.asarray(targets.positive)
     keep, taken = np.array(box_mask), set()
-    for s, o in zip(*np.nonzero(positive)):
+    for s, o in zip(*np.nonzero(positive), strict=True):
         keep[s, o] = index[s, o] not in taken
         taken.add(index[s, o])
     return keep

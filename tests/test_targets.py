@@ -7,8 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tests.objective_cases import (GRID, random_humans, random_predictions, with_garbage_objects,
-                                   with_garbage_padding)
+from objective_cases import (
+    GRID,
+    random_humans,
+    random_predictions,
+    with_garbage_objects,
+    with_garbage_padding,
+)
 from voxelkp_jax.train.targets import assign_targets, gaussian_radius, heatmap_radius
 
 assign = jax.jit(assign_targets, static_argnums=5)

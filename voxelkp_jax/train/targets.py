@@ -1,11 +1,11 @@
 """Ground truth -> training targets on the head grid (docs/design.md, Targets and losses).
 
-Every object gets one positive: the valid head-grid voxel of its own sample nearest its box centre,
-provided that voxel lies within the object's Gaussian radius; an object without one is counted in
-`Targets.objects_without_positive` and contributes nothing to any loss. The heatmap target of a valid
-voxel is the largest Gaussian of its sample's objects, each drawn around the exact centre and around
-the positive voxel (so the positive is exactly 1). Regression targets use the heads' encodings
-(docs/design.md, Heads).
+Every object gets one positive: the valid head-grid voxel of its own sample nearest its box
+centre, provided that voxel lies within the object's Gaussian radius; an object without one is
+counted in `Targets.objects_without_positive` and contributes nothing to any loss. The heatmap
+target of a valid voxel is the largest Gaussian of its sample's objects, each drawn around the
+exact centre and around the positive voxel (so the positive is exactly 1). Regression targets use
+the heads' encodings (docs/design.md, Heads).
 
 Distances are measured in head cells in the (x, y) plane between the exact centre and the voxel's
 index (a voxel at index ix stands for x = origin_x + ix * cell_x, the point decoding starts from).
@@ -155,7 +155,8 @@ def assign_targets(boxes: jax.Array, box_mask: jax.Array, keypoints: jax.Array,
         return jnp.where(positive.reshape(b, m, *(1,) * (x.ndim - 2)), x, 0.0)
 
     keypoint_cells = (keypoints[..., :2] - origin) / cell                       # [B, M, 14, 2]
-    offsets = jnp.concatenate([centre[:, :, None], keypoint_cells], axis=2) - positive_xy[:, :, None]
+    points = jnp.concatenate([centre[:, :, None], keypoint_cells], axis=2)       # [B, M, 15, 2]
+    offsets = points - positive_xy[:, :, None]
     heading = boxes[..., 6]
     regression = {
         "dim": jnp.log(jnp.maximum(boxes[..., 3:6], MIN_BOX_SIZE)),

@@ -1,0 +1,187 @@
+"""The training loss: heatmap, box, keypoint, visibility, IoU, DIoU and skeleton terms
+(docs/design.md, Targets and losses).
+
+    total, terms = total_loss(predictions, targets, grid, config.loss)
+
+How the weights compose (every number from `config.loss`, experiments/configs/default.py):
+
+    total = heatmap_weight * heatmap
+          + regression_scale * (box_weight * box + keypoint_weight * keypoints)
+          + visibility_weight * visibility + iou_weight * iou + diou_weight * diou
+          + skeleton_weight * skeleton
+
+With the defaults (1; 0.5 x (2, 2); 1; 1; 2; 1) this is the paper's heatmap + (box + keypoints) / 2
++ visibility + iou + DIoU + skeleton with the released code's per-term weights. `terms` holds each
+weighted summand, so the terms add up to the total.
+
+Normalisers: the heatmap term divides by the number of positive rows, every per-object term by the
+number of objects with a positive (each at least 1), and the batch-mean skeleton variant by the
+number of objects counted per bone. Each per-object term sums over its channels (box: 8 numbers;
+keypoints: 14 x 3 with per-keypoint weights; visibility: 14; skeleton: 13 bones). Padding rows,
+padded objects and objects without a positive contribute exactly nothing, to the loss and to its
+gradient.
+
+Multi-device: with `axis_name`, every normaliser (and the batch-mean variant's bone-length sums) is
+`lax.psum`-ed over that axis and each replica returns its share, so the psum of the replicas' totals
+(and of their gradients) equals one device's loss on the whole batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from voxelkp_jax.boxes import distance_iou, iou3d
+from voxelkp_jax.keypoints import BONES, NUM_KEYPOINTS
+from voxelkp_jax.model.decode import decode_boxes, decode_keypoints
+from voxelkp_jax.model.predictions import HeadGrid, Predictions
+from voxelkp_jax.train.targets import REGRESSED_HEADS, Targets, bev_coords
+
+SKELETON_LOSSES = ("huber", "batch_mean")
+_BONES = np.asarray(BONES, np.int32)                  # [13, 2]
+
+
+def _psum(x, axis_name):
+    return x if axis_name is None else jax.lax.psum(x, axis_name)
+
+
+def focal_heatmap_loss(logits: jax.Array, targets: Targets, mask: jax.Array, *, alpha: float,
+                       beta: float, clamp: float, axis_name=None) -> jax.Array:
+    """CornerNet's focal loss over valid rows, normalised by the number of positive rows.
+
+    logits: [cap] heatmap logits; mask: [cap] bool valid rows. Positives add
+    log(p) (1 - p)^alpha, other valid rows log(1 - p) p^alpha (1 - gt)^beta, with
+    p = sigmoid(logit) clamped to [clamp, 1 - clamp].
+    """
+    p = jnp.clip(jax.nn.sigmoid(logits), clamp, 1 - clamp)
+    positive = targets.positive_rows & mask
+    negative = mask & ~targets.positive_rows
+    positive_terms = jnp.log(p) * (1 - p) ** alpha
+    negative_terms = jnp.log(1 - p) * p ** alpha * (1 - targets.heatmap) ** beta
+    total = jnp.sum(jnp.where(positive, positive_terms, 0.0)
+                    + jnp.where(negative, negative_terms, 0.0))
+    count = _psum(jnp.sum(positive, dtype=jnp.float32), axis_name)
+    return -total / jnp.maximum(count, 1.0)
+
+
+def _neutral_rows(like: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """Head rows that decode to a finite 1 m cube at the voxel: what objects without a positive are
+    decoded from, so that their (discarded) IoU and bone terms have finite gradients."""
+    neutral = {name: jnp.zeros_like(value) for name, value in like.items()}
+    neutral["rot"] = neutral["rot"].at[..., 0].set(1.0)
+    return neutral
+
+
+def _neutral_boxes(boxes: jax.Array) -> jax.Array:
+    return jnp.zeros_like(boxes).at[..., 3:6].set(1.0)
+
+
+def _bone_lengths(keypoints: jax.Array) -> jax.Array:
+    """[..., 14, 3] -> [..., 13] metres; the gradient of a zero-length bone is 0, not NaN."""
+    vectors = keypoints[..., _BONES[:, 1], :] - keypoints[..., _BONES[:, 0], :]
+    squared = jnp.sum(vectors ** 2, axis=-1)
+    nonzero = squared > 0
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, squared, 1.0)), 0.0)
+
+
+def _huber(x: jax.Array, delta: float) -> jax.Array:
+    abs_x = jnp.abs(x)
+    return jnp.where(abs_x <= delta, 0.5 * x ** 2, delta * (abs_x - 0.5 * delta))
+
+
+def skeleton_loss(predicted: jax.Array, target: jax.Array, bone_mask: jax.Array, *, kind: str,
+                  huber_delta: float, num_objects: jax.Array, axis_name=None) -> jax.Array:
+    """Bone-length loss of decoded keypoints.
+
+    predicted, target: [B, M, 14, 3] metres; bone_mask: [B, M, 13] bool, bones that count.
+    "huber" (the paper): Huber between each object's predicted and true bone lengths, summed over
+    bones, divided by `num_objects`. "batch_mean" (the released code): L1 between the batch means of
+    the predicted and true lengths of each bone, summed over bones. Its share on one replica is
+    sign(global difference) * local difference, which adds up over replicas to the L1 of the global
+    means and has that L1's gradient.
+    """
+    difference = _bone_lengths(predicted) - _bone_lengths(target)               # [B, M, 13]
+    if kind == "huber":
+        per_bone = jnp.where(bone_mask, _huber(difference, huber_delta), 0.0)
+        return jnp.sum(per_bone) / num_objects
+    if kind == "batch_mean":
+        local_sum = jnp.sum(jnp.where(bone_mask, difference, 0.0), axis=(0, 1))  # [13]
+        counts = _psum(jnp.sum(bone_mask, axis=(0, 1), dtype=jnp.float32), axis_name)
+        direction = jax.lax.stop_gradient(jnp.sign(_psum(local_sum, axis_name)))
+        return jnp.sum(direction * local_sum / jnp.maximum(counts, 1.0))
+    raise ValueError(f"unknown skeleton loss {kind!r}; use one of {SKELETON_LOSSES}")
+
+
+def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
+               loss_config: Mapping, axis_name: str | None = None
+               ) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """The weighted loss (see the module docstring) and its terms.
+
+    Args:
+      predictions: the network's output; heads {name: [cap, width]}.
+      targets: `assign_targets` of the same batch on the same predictions.
+      grid: the head grid the targets were encoded on.
+      loss_config: `config.loss` (experiments/configs/default.py).
+      axis_name: a mapped axis to share the normalisers over, or None on one device.
+
+    Returns:
+      (total float32 scalar, {name: weighted float32 scalar}) with names heatmap, box, keypoints,
+      visibility, iou, diou, skeleton.
+    """
+    c = loss_config
+    keypoint_weights = np.asarray(c.keypoint_weights, np.float32)
+    if keypoint_weights.shape != (NUM_KEYPOINTS,):
+        raise ValueError(f"loss.keypoint_weights needs {NUM_KEYPOINTS} weights, got "
+                         f"{keypoint_weights.shape[0]}")
+    if c.skeleton not in SKELETON_LOSSES:
+        raise ValueError(f"unknown loss.skeleton {c.skeleton!r}; use one of {SKELETON_LOSSES}")
+    positive = targets.positive                                                 # [B, M]
+    num_objects = jnp.maximum(_psum(jnp.sum(positive, dtype=jnp.float32), axis_name), 1.0)
+
+    def per_object(values):
+        """Sum over positive objects of [B, M] values, over the number of positive objects."""
+        return jnp.sum(jnp.where(positive, values, 0.0)) / num_objects
+
+    gathered = {name: predictions.heads[name][targets.positive_index]
+                for name in (*REGRESSED_HEADS, "iou")}
+    rows = jax.tree.map(lambda row, neutral: jnp.where(positive[..., None], row, neutral),
+                        gathered, _neutral_rows(gathered))
+    columns = bev_coords(predictions.coords[targets.positive_index])            # [B, M, 3]
+    error = {name: jnp.abs(rows[name] - targets.regression[name]) for name in REGRESSED_HEADS}
+
+    box_error = (error["loc_x"][..., 0] + error["loc_y"][..., 0] + error["loc_z"][..., 0]
+                 + jnp.sum(error["dim"], axis=-1) + jnp.sum(error["rot"], axis=-1))
+    keypoint_error = error["loc_x"][..., 1:] + error["loc_y"][..., 1:] + error["loc_z"][..., 1:]
+    keypoint_mask = (targets.visibility > 0) if c.mask_missing_keypoints else \
+        jnp.ones_like(targets.visibility, bool)
+    keypoint_error = jnp.sum(jnp.where(keypoint_mask, keypoint_error * keypoint_weights, 0.0),
+                             axis=-1)
+
+    predicted_boxes = decode_boxes(rows, columns, grid)                      # [B, M, 7]
+    gt_boxes = jnp.where(positive[..., None], targets.boxes, _neutral_boxes(targets.boxes))
+    iou_target = 2 * iou3d(jax.lax.stop_gradient(predicted_boxes), gt_boxes) - 1
+    diou = 1 - distance_iou(predicted_boxes, gt_boxes)
+
+    predicted_keypoints = decode_keypoints(rows, columns, grid)              # [B, M, 14, 3]
+    gt_keypoints = jnp.where(positive[..., None, None], targets.keypoints, 0.0)
+    labelled = keypoint_mask[..., _BONES[:, 0]] & keypoint_mask[..., _BONES[:, 1]]
+    skeleton = skeleton_loss(predicted_keypoints, gt_keypoints, labelled & positive[..., None],
+                             kind=c.skeleton, huber_delta=c.skeleton_huber_delta,
+                             num_objects=num_objects, axis_name=axis_name)
+
+    heatmap = focal_heatmap_loss(predictions.heads["hm"][:, 0], targets, predictions.mask,
+                                 alpha=c.focal_alpha, beta=c.focal_beta, clamp=c.heatmap_clamp,
+                                 axis_name=axis_name)
+    terms = {
+        "heatmap": c.heatmap_weight * heatmap,
+        "box": c.regression_scale * c.box_weight * per_object(box_error),
+        "keypoints": c.regression_scale * c.keypoint_weight * per_object(keypoint_error),
+        "visibility": c.visibility_weight * per_object(jnp.sum(error["vis"], axis=-1)),
+        "iou": c.iou_weight * per_object(jnp.abs(rows["iou"][..., 0] - iou_target)),
+        "diou": c.diou_weight * per_object(diou),
+        "skeleton": c.skeleton_weight * skeleton,
+    }
+    return sum(terms.values()), terms
