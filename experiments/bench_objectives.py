@@ -1,4 +1,5 @@
-"""Benchmark of what runs around the model: decoding and the box IoU ops (losses' and NMS's).
+"""Benchmark of what runs around the model: target assignment, the losses, decoding and the box
+IoU ops (losses' and NMS's).
 
     python -m experiments.bench_objectives --config=experiments/configs/voxelkp_waymo.py
     python -m experiments.bench_objectives --config=experiments/configs/synthetic_demo.py
@@ -6,7 +7,8 @@
 The input is a `Predictions` of the config's head-grid size, not the model's output: per sample
 `config.model.capacities["neck"]` rows (paper 30k, demo 4.5k), half of them valid, on random
 cells, with random head outputs whose heatmap puts `--objects` rows per sample above the score
-threshold and the rest below. Shapes are static, so only NMS's work depends on the input: it
+threshold and the rest below; the ground truth is `--objects` humans per sample centred near those
+rows' cells (so each has a positive). Shapes are static, so only NMS's work depends on the input: it
 computes IoU rows for the boxes it keeps (about `--objects` per sample). Times are medians over
 `--repeats` runs after compilation (`experiments.bench_timing.timed`); the model's own forward is
 in `experiments.bench_model`.
@@ -14,6 +16,7 @@ in `experiments.bench_model`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -26,8 +29,11 @@ from experiments import cli
 from experiments.bench_timing import timed
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import distance_iou, iou3d, iou_bev_matrix
+from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.model.decode import decode
 from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
+from voxelkp_jax.train.losses import total_loss
+from voxelkp_jax.train.targets import assign_targets
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
                                           "experiment config file")
@@ -111,6 +117,49 @@ def bench_box_ops(config, batch: int, objects: int, repeats: int, seed: int) -> 
     return result
 
 
+def humans_at_rows(predictions: Predictions, grid: HeadGrid, objects: int, seed: int):
+    """(boxes [B, M, 7], box_mask, keypoints [B, M, 14, 3], visibility) of M = `objects` humans
+    per sample, centred within half a cell of each sample's first rows (the ones above the
+    decode threshold)."""
+    rng = np.random.default_rng(seed)
+    b = predictions.batch_size
+    coords = np.asarray(predictions.coords).reshape(b, -1, 3)[:, :objects]
+    cells = np.stack([coords[..., 2], coords[..., 1]], axis=-1)
+    cells = cells + rng.uniform(-0.5, 0.5, cells.shape)
+    centres = np.asarray(grid.origin) + cells * np.asarray(grid.cell_size)
+    boxes = np.concatenate([centres, np.full((b, objects, 1), 0.9),
+                            np.tile([0.8, 0.6, 1.7], (b, objects, 1)),
+                            rng.uniform(-np.pi, np.pi, (b, objects, 1))], axis=-1)
+    keypoints = boxes[:, :, None, :3] + rng.uniform(-0.4, 0.4, (b, objects, NUM_KEYPOINTS, 3))
+    visibility = rng.integers(0, 3, (b, objects, NUM_KEYPOINTS)).astype(np.int8)
+    return (jnp.asarray(boxes, jnp.float32), jnp.ones((b, objects), bool),
+            jnp.asarray(keypoints, jnp.float32), jnp.asarray(visibility))
+
+
+def bench_objectives(config, predictions: Predictions, objects: int, repeats: int,
+                     seed: int) -> dict:
+    """Target assignment, the total loss, and the loss's value and gradient in the head outputs."""
+    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
+    humans = humans_at_rows(predictions, grid, objects, seed)
+    options = dict(min_overlap=config.loss.gaussian_overlap,
+                   min_radius=config.loss.gaussian_min_radius)
+    compile_s, run_s, targets = timed(
+        lambda h, p: assign_targets(*h, p, grid, **options), humans, predictions, repeats=repeats)
+    result = {"targets_compile_s": compile_s[0], "targets_s": run_s, "objects": objects,
+              "objects_without_positive": int(targets.objects_without_positive.sum())}
+
+    def loss(heads, predictions, targets):
+        return total_loss(dataclasses.replace(predictions, heads=heads), targets, grid,
+                          config.loss)[0]
+
+    compile_s, run_s, _ = timed(loss, predictions.heads, predictions, targets, repeats=repeats)
+    result.update(loss_compile_s=compile_s[0], loss_s=run_s)
+    compile_s, run_s, _ = timed(jax.value_and_grad(loss), predictions.heads, predictions,
+                                targets, repeats=repeats)
+    result.update(loss_grad_compile_s=compile_s[0], loss_grad_s=run_s)
+    return result
+
+
 def format_table(result: dict) -> str:
     lines = [f"device {result['device']}, batch {result['batch']}, {result['rows']:,} head rows "
              f"({result['valid_rows']:,} valid), {result['decoded_humans']} humans decoded", "",
@@ -120,7 +169,13 @@ def format_table(result: dict) -> str:
              f"| BEV IoU matrix {result['nms_candidates']} x {result['nms_candidates']} | "
              f"{result['iou_matrix_compile_s']:.1f} s | {result['iou_matrix_s'] * 1e3:.1f} ms |",
              f"| DIoU + IoU value and gradient, {result['box_loss_pairs']} pairs | "
-             f"{result['box_loss_compile_s']:.1f} s | {result['box_loss_s'] * 1e3:.2f} ms |"]
+             f"{result['box_loss_compile_s']:.1f} s | {result['box_loss_s'] * 1e3:.2f} ms |",
+             f"| target assignment, {result['objects']} humans per sample "
+             f"({result['objects_without_positive']} without a positive) | "
+             f"{result['targets_compile_s']:.1f} s | {result['targets_s'] * 1e3:.1f} ms |",
+             f"| total loss | {result['loss_compile_s']:.1f} s | {result['loss_s'] * 1e3:.1f} ms |",
+             f"| total loss value and gradient | {result['loss_grad_compile_s']:.1f} s | "
+             f"{result['loss_grad_s'] * 1e3:.1f} ms |"]
     return "\n".join(lines)
 
 
@@ -132,7 +187,9 @@ def main(argv):
     predictions = random_predictions(config, _BATCH.value, _OBJECTS.value, _SEED.value)
     result = {"device": str(jax.devices()[0].device_kind), "batch": _BATCH.value,
               **bench_decode(config, predictions, _REPEATS.value),
-              **bench_box_ops(config, _BATCH.value, _OBJECTS.value, _REPEATS.value, _SEED.value)}
+              **bench_box_ops(config, _BATCH.value, _OBJECTS.value, _REPEATS.value, _SEED.value),
+              **bench_objectives(config, predictions, _OBJECTS.value, _REPEATS.value,
+                                 _SEED.value)}
     print(format_table(result))
     if _JSON.value:
         write_text_atomic(_JSON.value, json.dumps(result, indent=2))
