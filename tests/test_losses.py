@@ -123,12 +123,17 @@ def test_each_term_matches_numpy(seed, changes):
     assert 0 < float(terms["iou"]) and 0 < float(terms["diou"])
 
 
-def test_padding_rows_and_padded_objects_change_no_loss_and_no_gradient():
+def test_padding_rows_padded_objects_and_unassigned_objects_change_no_loss_and_no_gradient():
     c = config()
     clean, targets, (boxes, box_mask, keypoints, visibility), rng = case(2)
     noisy = with_garbage_padding(clean, rng)
-    noisy_targets = assign(with_garbage_objects(boxes, box_mask, rng), box_mask, keypoints,
-                           visibility, noisy, GRID)
+    noisy_boxes = with_garbage_objects(boxes, box_mask, rng)
+    # A valid object far outside the grid has no positive and must count for nothing either.
+    far_mask = box_mask.copy()
+    far_mask[1, -1] = True
+    noisy_boxes[1, -1] = (40.0, 40.0, 0.9, 0.8, 0.6, 1.7, 0.0)
+    noisy_targets = assign(noisy_boxes, far_mask, keypoints, visibility, noisy, GRID)
+    assert int(noisy_targets.objects_without_positive[1]) == 1
     loss = jax.jit(jax.value_and_grad(lambda h, p, t: total_loss(
         dataclasses.replace(p, heads=h), t, GRID, c)[0]))
     value_a, grad_a = loss(clean.heads, clean, targets)

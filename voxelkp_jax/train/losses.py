@@ -17,7 +17,9 @@ weighted summand, so the terms add up to the total.
 Normalisers: the heatmap term divides by the number of positive rows, every per-object term by the
 number of objects with a positive (each at least 1), and the batch-mean skeleton variant by the
 number of objects counted per bone. Each per-object term sums over its channels (box: 8 numbers;
-keypoints: 14 x 3 with per-keypoint weights; visibility: 14; skeleton: 13 bones). Padding rows,
+keypoints: 14 x 3 with per-keypoint weights; visibility: 14; skeleton: 13 bones). The box and
+keypoint L1 compare the heads' encodings (x, y offsets in head cells, z and the rest as encoded);
+IoU, DIoU and skeleton compare decoded boxes and keypoints in metres. Padding rows,
 padded objects and objects without a positive contribute exactly nothing, to the loss and to its
 gradient.
 
