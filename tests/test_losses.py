@@ -155,13 +155,13 @@ def test_gradients_finite_for_coincident_boxes_and_zero_size_bones():
     perfect = predictions_from_targets(predictions, targets)  # decoded boxes coincide with gt
     for kind in ("huber", "batch_mean"):
         c = config(skeleton=kind)
-        grad = jax.jit(jax.grad(lambda h, c=c: total_loss(
-            dataclasses.replace(perfect, heads=h), targets, GRID, c)[0]))
-        for g in jax.tree.leaves(grad(perfect.heads)):
+        loss = jax.jit(jax.value_and_grad(lambda h, c=c: total_loss(
+            dataclasses.replace(perfect, heads=h), targets, GRID, c), has_aux=True))
+        (_, terms), grads = loss(perfect.heads)
+        for g in jax.tree.leaves(grads):
             assert np.all(np.isfinite(g))
-    _, terms = jitted_loss(c)(perfect, targets)
-    for name in ("box", "keypoints", "visibility", "iou", "skeleton"):
-        np.testing.assert_allclose(terms[name], 0.0, atol=1e-4, err_msg=name)
+        for name in ("box", "keypoints", "visibility", "iou", "skeleton"):
+            np.testing.assert_allclose(terms[name], 0.0, atol=1e-4, err_msg=f"{kind} {name}")
 
 
 def test_replica_shares_add_up_to_the_single_device_loss():
