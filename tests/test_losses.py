@@ -222,3 +222,14 @@ def test_compiles_once_and_rejects_bad_config():
         total_loss(predictions, targets, GRID, config(keypoint_weights=(1.0,) * 13))
     with pytest.raises(ValueError, match="skeleton"):
         total_loss(predictions, targets, GRID, config(skeleton="l2"))
+
+
+def test_naive3d_rows_give_the_bev_loss():
+    """The same rows as (b, z, y, x) at one z level: the same targets and the same loss."""
+    c = config()
+    predictions, targets, humans, _ = case(10)
+    naive = dataclasses.replace(predictions, coords=np.insert(predictions.coords, 1, 0, axis=1),
+                                spatial_shape=(1, *predictions.spatial_shape))
+    total, _ = jitted_loss(c)(predictions, targets)
+    naive_total, _ = jitted_loss(c)(naive, assign(*humans, naive, GRID))
+    np.testing.assert_allclose(naive_total, total, rtol=1e-6)
