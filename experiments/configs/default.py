@@ -54,9 +54,29 @@ def model_config() -> ml_collections.ConfigDict:
     ))
 
 
+def train_config() -> ml_collections.ConfigDict:
+    """The training recipe (docs/design.md, Training): AdamW, one-cycle schedule, clipping."""
+    return ml_collections.ConfigDict(dict(
+        num_steps=100_000,                # optimizer steps; the schedule spans exactly these
+        batch_size=2,                     # frames per device (the paper trains 2 per device)
+        driver="jit",                     # "jit" (sharded batch), "pmap" or "shard_map"
+        seed=0,                           # parameter initialisation and the step RNG
+        peak_learning_rate=0.003,
+        div_factor=10.0,                  # the schedule starts at peak / div_factor
+        final_div_factor=1e4,             # and ends at peak / div_factor / final_div_factor
+        pct_start=0.4,                    # fraction of num_steps spent rising to the peak
+        beta1_max=0.95,                   # Adam beta1 at the start and the end of the cycle
+        beta1_min=0.85,                   # beta1 at the learning-rate peak
+        beta2=0.99,
+        weight_decay=0.01,                # decoupled (AdamW), scaled by the learning rate
+        grad_clip_norm=10.0,              # global gradient norm clip
+    ))
+
+
 def get_config() -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.data = data_config()
     config.model = model_config()
+    config.train = train_config()
     config.lock()
     return config
