@@ -7,7 +7,8 @@ import optax
 import pytest
 
 from experiments.configs import default
-from voxelkp_jax.train.optim import beta1_schedule, learning_rate_schedule, make_optimizer
+from voxelkp_jax.train.optim import (
+    beta1_schedule, current_hyperparams, learning_rate_schedule, make_optimizer)
 
 NUM_STEPS = 1000  # peak at step 400
 
@@ -55,8 +56,9 @@ def test_adamw_update_uses_the_scheduled_learning_rate_and_decoupled_decay():
     lr, wd = 0.0003, 0.01
     expected = -lr * (np.sign(grads["w"]) + wd * params["w"])
     np.testing.assert_allclose(updates["w"], expected, rtol=1e-4)
-    np.testing.assert_allclose(optax.tree_utils.tree_get(state, "learning_rate"), lr, rtol=1e-6)
-    np.testing.assert_allclose(optax.tree_utils.tree_get(state, "b1"), 0.95, rtol=1e-6)
+    hyperparams = current_hyperparams(state)
+    np.testing.assert_allclose(hyperparams["learning_rate"], lr, rtol=1e-6)
+    np.testing.assert_allclose(hyperparams["b1"], 0.95, rtol=1e-6)
 
 
 def test_gradients_are_clipped_to_the_global_norm():

@@ -59,9 +59,9 @@ def make_optimizer(train_config: ml_collections.ConfigDict) -> optax.GradientTra
     """Clip by global norm, then AdamW, with the learning rate and beta1 following their
     schedules.
 
-    Both are injected hyperparameters: `optax.tree_utils.tree_get(opt_state, "learning_rate")`
-    reads the value the last update used. The schedules advance with the optimizer's own update
-    count, so a skipped (non-finite) step does not move them.
+    Both are injected hyperparameters (`current_hyperparams` reads the values the last update
+    used). The schedules advance with the optimizer's own update count, so a skipped (non-finite)
+    step does not move them.
     """
     c = train_config
     if c.num_steps < 1:
@@ -74,3 +74,8 @@ def make_optimizer(train_config: ml_collections.ConfigDict) -> optax.GradientTra
 
     return optax.inject_hyperparams(clipped_adamw)(
         learning_rate=learning_rate_schedule(c), b1=beta1_schedule(c))
+
+
+def current_hyperparams(opt_state: optax.OptState) -> dict[str, jax.Array]:
+    """{"learning_rate", "b1"} float32 scalars of the last update of a `make_optimizer` state."""
+    return dict(opt_state.hyperparams)
