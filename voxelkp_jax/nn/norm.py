@@ -1,9 +1,10 @@
-"""Batch norm over the valid rows of a sparse tensor."""
+"""Batch norm over the valid rows of a sparse tensor, exact across replicas."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
+import chex
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -17,13 +18,38 @@ BN_EPSILON = 1e-3
 NormFactory = Callable[..., nn.Module]
 
 
+def masked_moments(features: jax.Array, mask: jax.Array, axis_name: str | None = None
+                   ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Mean and (biased) variance over the valid rows of every replica of `axis_name`.
+
+    features: [n, C]; mask: [n] bool -> (mean [C], var [C], count int32 scalar of valid rows).
+
+    The replicas' sums and valid counts are added (`lax.psum`), so the moments are those of the
+    concatenation of all replicas' valid rows, whatever each replica holds. The variance is the
+    mean squared deviation from that global mean (two passes: no cancellation of E[x^2] - E[x]^2).
+    With no valid row anywhere, both are 0.
+    """
+    chex.assert_rank(features, 2)
+    chex.assert_shape(mask, features.shape[:1])
+    weights = mask.astype(features.dtype)[:, None]
+
+    def across_replicas(x):
+        return x if axis_name is None else jax.lax.psum(x, axis_name)
+
+    count = across_replicas(jnp.sum(mask.astype(jnp.int32)))
+    denominator = jnp.maximum(count, 1).astype(features.dtype)
+    mean = across_replicas(jnp.sum(features * weights, axis=0)) / denominator
+    var = across_replicas(jnp.sum(jnp.square((features - mean) * weights), axis=0)) / denominator
+    return mean, var, count
+
+
 class MaskedBatchNorm(nn.Module):
     """BatchNorm whose statistics come from valid rows only; padding rows stay zero.
 
-    With `axis_name` the statistics are averaged across that mapped axis (pmap / shard_map devices);
-    Flax averages the per-device masked moments with equal weight, so devices holding very different
-    numbers of valid rows are not weighted by their counts. Under plain `jit` sharding no axis name
-    is needed: the masked mean over the global array is exact.
+    With `axis_name` (pmap / shard_map) the statistics are those of all replicas' valid rows
+    together (`masked_moments`): each replica's rows count once, however many it holds. Under
+    plain `jit` with a sharded batch no axis name is needed: the array is global. A call without
+    any valid row leaves the running statistics unchanged.
     """
 
     momentum: float = BN_MOMENTUM
@@ -33,11 +59,35 @@ class MaskedBatchNorm(nn.Module):
     @nn.compact
     def __call__(self, features: jax.Array, mask: jax.Array, *, train: bool) -> jax.Array:
         """features: [n, C]; mask: [n] bool -> [n, C], zero where mask is False."""
-        # With no valid row the masked mean would be 0/0; counting padding row 0 (features 0)
-        # instead keeps the statistics finite and leaves every valid output untouched.
-        mask = jnp.asarray(mask)
-        stats_mask = mask.at[0].set(mask[0] | ~jnp.any(mask))
-        out = nn.BatchNorm(use_running_average=not train, momentum=self.momentum,
-                           epsilon=self.epsilon, axis_name=self.axis_name)(
-                               features, mask=stats_mask[:, None])
+        # The variables keep the path Flax's nn.BatchNorm gave them (`BatchNorm_0/scale`, ...),
+        # so parameter trees and checkpoints are those of earlier versions.
+        return _MaskedBatchNormCore(self.momentum, self.epsilon, self.axis_name,
+                                    name="BatchNorm_0")(features, jnp.asarray(mask), train=train)
+
+
+class _MaskedBatchNormCore(nn.Module):
+    momentum: float
+    epsilon: float
+    axis_name: str | None
+
+    @nn.compact
+    def __call__(self, features: jax.Array, mask: jax.Array, *, train: bool) -> jax.Array:
+        channels = features.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (channels,))
+        bias = self.param("bias", nn.initializers.zeros, (channels,))
+        running_mean = self.variable("batch_stats", "mean", jnp.zeros, (channels,), jnp.float32)
+        running_var = self.variable("batch_stats", "var", jnp.ones, (channels,), jnp.float32)
+        if train:
+            mean, var, count = masked_moments(features, mask, self.axis_name)
+            if not self.is_initializing():
+                seen = count > 0
+                running_mean.value = jnp.where(
+                    seen, self.momentum * running_mean.value + (1 - self.momentum) * mean,
+                    running_mean.value)
+                running_var.value = jnp.where(
+                    seen, self.momentum * running_var.value + (1 - self.momentum) * var,
+                    running_var.value)
+        else:
+            mean, var = running_mean.value, running_var.value
+        out = (features - mean) * (scale * jax.lax.rsqrt(var + self.epsilon)) + bias
         return jnp.where(mask[:, None], out, 0)
