@@ -84,7 +84,7 @@ def peak_memory() -> tuple[float, str]:
 
 
 def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) -> dict:
-    model = build_model(config.model)
+    model = build_model(config.model, batch_size=batch)
     voxels, voxel_counts = input_voxels(config, batch, seed)
     variables = jax.jit(model.init)(jax.random.key(0), voxels)
 

@@ -31,7 +31,7 @@ def test_unknown_keys_raise_in_code_on_the_command_line_and_in_the_builder():
     with config.unlocked():
         config.model.extra_switch = True
     with pytest.raises(ValueError, match="extra_switch"):
-        build_model(config.model)
+        build_model(config.model, batch_size=1)
 
 
 @pytest.mark.parametrize("key, value, message", [
@@ -44,7 +44,7 @@ def test_invalid_choices_raise(key, value, message):
     config = default.get_config()
     setattr(config.model, key, value)
     with pytest.raises(ValueError, match=message):
-        build_model(config.model)
+        build_model(config.model, batch_size=1)
 
 
 def test_layouts_and_switches():
@@ -59,12 +59,22 @@ def test_layouts_and_switches():
 
 
 def test_configs_build_what_they_name():
-    paper = build_model(voxelkp_waymo.get_config().model)
+    paper = build_model(voxelkp_waymo.get_config().model, batch_size=1)
     assert (paper.bev_mode, paper.hybrid, paper.squeeze_ratio) == ("spatial", True, 0.25)
     assert paper.height_weights == (1.0, 2.0, 3.0)
-    baseline = build_model(voxelnext_baseline.get_config().model)
+    baseline = build_model(voxelnext_baseline.get_config().model, batch_size=1)
     assert baseline.bev_mode == "voxelnext" and not baseline.hybrid
     assert all(set(blocks) == {"res"} for blocks in baseline.stage_blocks)
     demo = synthetic_demo.get_config()
     assert demo.data.point_range == (-25.6, -25.6, -2.0, 25.6, 25.6, 4.0)
-    assert build_model(demo.model).stage_channels == (32, 64, 64, 64)
+    assert build_model(demo.model, batch_size=1).stage_channels == (32, 64, 64, 64)
+
+
+def test_capacities_are_per_frame():
+    config = default.get_config()
+    per_frame = dict(config.model.capacities)
+    assert build_model(config.model, batch_size=1).capacities == per_frame
+    assert build_model(config.model, batch_size=3).capacities == {
+        name: 3 * rows for name, rows in per_frame.items()}
+    with pytest.raises(ValueError, match="batch_size"):
+        build_model(config.model, batch_size=0)

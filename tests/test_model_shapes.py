@@ -24,7 +24,7 @@ def paper_model():
         jax.ShapeDtypeStruct((CAPACITY, 5), np.float32),
         jax.ShapeDtypeStruct((CAPACITY, 4), np.int32),
         jax.ShapeDtypeStruct((CAPACITY,), bool), spatial_shape, 1)
-    model = build_model(config.model)
+    model = build_model(config.model, batch_size=1)
     variables = jax.eval_shape(model.init, jax.random.key(0), voxels)
     predictions, state = jax.eval_shape(
         functools.partial(model.apply, mutable=["intermediates"]), variables, voxels)
@@ -101,7 +101,7 @@ def test_stage(stage, down, c_in, c_out, blocks, grid):
 
 def test_attention_has_four_heads_of_64_at_256_channels():
     config, *_ = paper_model()
-    model = build_model(config.model)
+    model = build_model(config.model, batch_size=1)
     assert model.attention_heads == 4 and 256 // model.attention_heads == 64
     assert tuple(model.box_size) == (6, 6, 6)
 
@@ -132,5 +132,5 @@ def test_bev_height_encoding_neck_and_heads():
 def test_without_channel_compensation_the_height_encoding_keeps_256():
     config = voxelkp_waymo.get_config()
     config.model.channel_compensation = False
-    model = build_model(config.model)
+    model = build_model(config.model, batch_size=1)
     assert model.bev_channels == 256

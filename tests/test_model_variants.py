@@ -25,8 +25,8 @@ VARIANTS = {
     "full": dict(),
     "no_channel_compensation": dict(channel_compensation=False),
     # Staying 3D keeps every conv4..conv6 voxel (and the neck dilates in 3D): larger capacities.
-    "naive3d": dict(bev="naive3d", capacities=dict(conv2=700, conv3=500, conv4=200, conv5=100,
-                                                   conv6=50, bev=400, neck=800)),
+    "naive3d": dict(bev="naive3d", capacities=dict(conv2=350, conv3=250, conv4=100, conv5=50,
+                                                   conv6=25, bev=200, neck=400)),
     "no_attention": dict(attention="none"),
     "stratified_attention": dict(attention="stratified", stratified_window=(4, 4, 4)),
 }
@@ -38,8 +38,8 @@ def tiny_config(**overrides):
         stem_channels=4, conv2_channels=8, stem_blocks=1, stage_channels=(8, 8, 8, 8),
         block_layout="ssk;ssk;ssk,attn;ssk,attn", attention_heads=2, box_size=(2, 2, 2),
         compensated_channels=12, neck_channels=12, head_channels=8,
-        capacities=dict(conv2=700, conv3=500, conv4=200, conv5=100, conv6=50, bev=100,
-                        neck=150)))
+        capacities=dict(conv2=350, conv3=250, conv4=100, conv5=50, conv6=25, bev=50,
+                        neck=75)))   # per frame; the tests run two frames
     model.update(overrides)
     return model
 
@@ -62,7 +62,7 @@ def clustered_voxels(seed, per_sample, batch_size=2):
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_variant_runs_with_gradients_for_every_parameter(variant):
-    model = build_model(tiny_config(**VARIANTS[variant]))
+    model = build_model(tiny_config(**VARIANTS[variant]), batch_size=2)
     first, second = clustered_voxels(0, 110), clustered_voxels(1, 70)
     # Random parameters instead of compiling `init` a second time (the initialisation has its own
     # test). Batch-norm scales stay near 1 and shifts near 0 as Flax initialises them: a random
@@ -116,7 +116,7 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
 
 
 def test_heads_start_from_the_released_initialisation():
-    model = build_model(tiny_config())
+    model = build_model(tiny_config(), batch_size=2)
     params = jax.jit(model.init)(jax.random.key(0), clustered_voxels(0, 50))["params"]
     heads, names = params["heads"], list(HEAD_WIDTHS)
     assert np.all(np.asarray(heads["hm"]["bias"]) == np.float32(-2.19))

@@ -42,15 +42,16 @@ def model_config() -> ml_collections.ConfigDict:
                                           # height (r + 1) / 3 is (1/3, 2/3, 1)
         neck_channels=384,
         head_channels=384,
-        # Rows kept after each strided conv, the fused BEV and the neck's dilating conv. A procedural
-        # full-range frame (150k points, 59k voxels) needs conv2 156k, conv3 97k, conv4 25k, conv5
-        # 7.7k, conv6 1.8k, neck 15k (`experiments.bench_model` prints these counts); the sizes
-        # below leave room for the denser real frames (~91k voxels, SPEC section 2).
+        # Rows per frame kept after each strided conv, the fused BEV and the neck's dilating conv;
+        # the model compiles these times the frames of one application (`build_model`'s
+        # batch_size). A procedural full-range frame (150k points, 59k voxels) needs conv2 156k,
+        # conv3 97k, conv4 25k, conv5 7.7k, conv6 1.8k, neck 15k (`experiments.bench_model` prints
+        # these counts); the sizes below leave room for the denser real frames (~91k voxels,
+        # docs/design.md, Voxelization).
         capacities=dict(conv2=250_000, conv3=150_000, conv4=45_000, conv5=16_000, conv6=5_000,
                         bev=20_000, neck=30_000),
         bn_momentum=0.99,                 # Flax sense; PyTorch momentum 0.01
-        bn_epsilon=1e-3,
-        bn_axis_name="",                  # mapped axis for cross-device BN statistics; "" = local
+        bn_epsilon=1e-3,                  # (the drivers share BN statistics across devices)
     ))
 
 

@@ -15,8 +15,8 @@ def get_config():
     model.compensated_channels = 96
     model.neck_channels = 96
     model.head_channels = 64
-    # Active rows on a procedural frame: conv2 73k, conv3 36k, conv4 7.8k, conv5 1.8k, conv6 380,
-    # neck 3k; about 25 % headroom.
+    # Rows per frame. Active rows on a procedural frame: conv2 73k, conv3 36k, conv4 7.8k,
+    # conv5 1.8k, conv6 380, neck 3k; about 25 % headroom.
     model.capacities = dict(conv2=90_000, conv3=45_000, conv4=10_000, conv5=2_500, conv6=600,
                             bev=3_500, neck=4_500)
     return config

@@ -4,9 +4,9 @@
     predictions = model.apply(variables, voxels)        # eval: running batch statistics
     predictions, updates = model.apply(variables, voxels, train=True, mutable=("batch_stats",))
 
-Every ablation of the paper is a config switch (`build_model(config.model)`): spatial BEV /
-VoxelNeXt collapse / naive 3D, SSK or plain residual blocks, box / stratified / no attention, hybrid
-branch on or off, channel compensation on or off.
+Every ablation of the paper is a config switch (`build_model(config.model, batch_size=B)`):
+spatial BEV / VoxelNeXt collapse / naive 3D, SSK or plain residual blocks, box / stratified / no
+attention, hybrid branch on or off, channel compensation on or off.
 """
 
 from __future__ import annotations
@@ -45,8 +45,10 @@ NUM_FUSED = 3  # the last three stages feed the BEV fusion
 class VoxelKP(nn.Module):
     """The network; fields mirror `config.model` (see experiments/configs/default.py).
 
-    stage_blocks: block kinds of conv3..conv6 (see `stage_blocks`); capacities: rows after each
-    strided conv ("conv2".."conv6"), of the fused tensor ("bev") and after the neck's conv ("neck").
+    stage_blocks: block kinds of conv3..conv6 (see `stage_blocks`); capacities: rows of the
+    compiled tensors (all frames of one application together) after each strided conv
+    ("conv2".."conv6"), of the fused tensor ("bev") and after the neck's conv ("neck").
+    bn_axis_name: the mapped axis (pmap / shard_map) whose replicas share batch statistics.
     """
 
     stage_blocks: Sequence[Sequence[str]]
@@ -119,7 +121,7 @@ MODEL_KEYS = frozenset({
     "block_layout", "ssk", "squeeze_ratio", "attention", "attention_heads", "box_size",
     "stratified_window", "stratified_pool_stride", "hybrid", "hybrid_layers", "bev",
     "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
-    "head_channels", "capacities", "bn_momentum", "bn_epsilon", "bn_axis_name"})
+    "head_channels", "capacities", "bn_momentum", "bn_epsilon"})
 CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
 
 
@@ -147,8 +149,20 @@ def stage_blocks(layout: str, *, ssk: bool, attention: str) -> tuple[tuple[str, 
     return tuple(result)
 
 
-def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
-    """VoxelKP from `config.model`; unknown or missing keys and invalid choices raise ValueError."""
+def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
+                bn_axis_name: str | None = None) -> VoxelKP:
+    """VoxelKP from `config.model`; unknown or missing keys and invalid choices raise ValueError.
+
+    batch_size: frames in one application of the model (the per-device batch under pmap and
+    shard_map, the whole batch under jit). `config.model.capacities` are rows per frame; the
+    compiled capacities are these times `batch_size`, so a batch of dense frames keeps every
+    frame's voxels instead of dropping the last frames' rows.
+    bn_axis_name: the mapped axis whose replicas share batch statistics (None: this application's
+    rows only).
+    """
+    if batch_size < 1:
+        raise ValueError(f"build_model needs batch_size >= 1 (frames per application), got "
+                         f"{batch_size}")
     keys, cap_keys = set(config.keys()), set(config.capacities.keys())
     if keys != MODEL_KEYS or cap_keys != CAPACITY_KEYS:
         raise ValueError(f"config.model has unknown keys {sorted(keys - MODEL_KEYS)} / capacities "
@@ -167,7 +181,7 @@ def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
         stage_channels=tuple(config.stage_channels),
         stage_down_kernels=tuple(config.stage_down_kernels),
         stage_blocks=stage_blocks(config.block_layout, ssk=config.ssk, attention=config.attention),
-        capacities=dict(config.capacities),
+        capacities={name: rows * batch_size for name, rows in config.capacities.items()},
         hybrid=config.hybrid,
         hybrid_layers=config.hybrid_layers,
         squeeze_ratio=config.squeeze_ratio,
@@ -182,5 +196,5 @@ def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
         head_channels=config.head_channels,
         bn_momentum=config.bn_momentum,
         bn_epsilon=config.bn_epsilon,
-        bn_axis_name=config.bn_axis_name or None,
+        bn_axis_name=bn_axis_name,
     )
