@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from train_cases import batch_of_scenes, tiny_config
 
+from train_cases import batch_of_scenes, tiny_config
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.train.optim import make_optimizer
 from voxelkp_jax.train.state import create_train_state

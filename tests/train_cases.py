@@ -5,7 +5,7 @@ import numpy as np
 
 from experiments.configs import default
 from tiny_scenes import make_scene
-from voxelkp_jax.data.batch import Batch, Batcher, BatchConfig
+from voxelkp_jax.data.batch import Batch, BatchConfig, Batcher
 from voxelkp_jax.model.predictions import HeadGrid
 
 # 25.6 m square at 0.2 m x 0.2 m x 0.1 m: sparse shape (61, 128, 128), head grid 16 x 16 cells of
