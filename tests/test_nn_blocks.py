@@ -1,11 +1,14 @@
 """Residual and SSK blocks: SK mixing weights, padding and sample independence."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from voxelkp_jax import sparse
 from voxelkp_jax.nn.blocks import ResidualBlock, SSKBlock
+from voxelkp_jax.nn.norm import MaskedBatchNorm
 from voxelkp_jax.sparse import SparseVoxels
 
 
@@ -82,3 +85,42 @@ def test_sk_in_eval_mode_keeps_samples_independent():
     np.testing.assert_allclose(np.asarray(y_other.features)[sample0],
                                np.asarray(y.features)[sample0], rtol=1e-5, atol=1e-6)
     assert not np.allclose(np.asarray(y_other.features)[~sample0], np.asarray(y.features)[~sample0])
+
+
+def one_sample_per_device(seeds, capacity=60):
+    """A frame per seed, each as its own batch of one, and all of them as one batch."""
+    singles = [voxels(seed, 30, capacity, batch_size=1) for seed in seeds]
+    coords = np.concatenate([np.asarray(x.coords[:int(x.mask.sum())]) + [b, 0, 0, 0]
+                             for b, x in enumerate(singles)])
+    features = np.concatenate([np.asarray(x.features[:int(x.mask.sum())]) for x in singles])
+    together = SparseVoxels.from_coords(coords, features, spatial_shape=singles[0].spatial_shape,
+                                        batch_size=len(seeds), capacity=capacity * len(seeds))
+    return singles, together
+
+
+def test_sk_squeeze_with_one_sample_per_device_normalises_across_replicas():
+    singles, together = one_sample_per_device((4, 5))
+    _, state, variables = apply_ssk(together)
+    (expected,) = state["intermediates"]["sk"]["branch_weights"]            # [2, 2, C]
+
+    block = SSKBlock(0.25, norm=functools.partial(MaskedBatchNorm, axis_name="devices"))
+
+    def replica(x):
+        n3, n5 = sparse.neighbor_table(x, 3), sparse.neighbor_table(x, 5)
+        _, state = block.apply(variables, x, n3, n5, train=True,
+                               mutable=["batch_stats", "intermediates"])
+        return state["intermediates"]["sk"]["branch_weights"][0]
+
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *singles)
+    weights = jax.pmap(replica, axis_name="devices", devices=jax.devices()[:2])(stacked)
+    np.testing.assert_allclose(np.asarray(weights)[:, 0], expected, rtol=1e-4, atol=1e-6)
+    assert not np.allclose(expected[0], expected[1], atol=1e-3)
+
+
+def test_sk_squeeze_of_a_lone_sample_ignores_the_input():
+    """Why training refuses one frame per batch-norm group: the squeeze normalises one value."""
+    first, second = (voxels(seed, 30, 60, batch_size=1) for seed in (6, 7))
+    _, state, variables = apply_ssk(first)
+    _, other, _ = apply_ssk(second, variables)
+    np.testing.assert_allclose(other["intermediates"]["sk"]["branch_weights"][0],
+                               state["intermediates"]["sk"]["branch_weights"][0], atol=1e-6)

@@ -49,6 +49,11 @@ class SelectiveKernelConv(nn.Module):
     The mixing weights come from the per-sample mean of the summed branches (sparse global average
     pooling over that sample's valid voxels), squeezed C -> Z (Linear, BN, ReLU) and expanded Z -> C
     once per branch. They are sown as `intermediates/branch_weights` [B, 2, C].
+
+    The squeeze's batch norm normalises over the samples of its group: this application's, and
+    every replica's with a norm across a mapped axis. A group of one sample normalises to the
+    bias whatever the input, so the weights ignore it; the trainer refuses such a configuration
+    (`voxelkp_jax.train.step.check_batch_norm_groups`).
     """
 
     squeeze_ratio: float
