@@ -71,6 +71,7 @@ def train_config() -> ml_collections.ConfigDict:
         beta1_max=0.95,                   # Adam beta1 at the start and the end of the cycle
         beta1_min=0.85,                   # beta1 at the learning-rate peak
         beta2=0.99,
+        adam_epsilon=1e-8,                # PyTorch's and optax's default, as the released code
         weight_decay=0.01,                # decoupled (AdamW), scaled by the learning rate
         grad_clip_norm=10.0,              # global gradient norm clip
     ))

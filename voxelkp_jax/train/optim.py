@@ -70,7 +70,8 @@ def make_optimizer(train_config: ml_collections.ConfigDict) -> optax.GradientTra
     def clipped_adamw(learning_rate, b1):
         return optax.chain(
             optax.clip_by_global_norm(c.grad_clip_norm),
-            optax.adamw(learning_rate, b1=b1, b2=c.beta2, weight_decay=c.weight_decay))
+            optax.adamw(learning_rate, b1=b1, b2=c.beta2, eps=c.adam_epsilon,
+                        weight_decay=c.weight_decay))
 
     return optax.inject_hyperparams(clipped_adamw)(
         learning_rate=learning_rate_schedule(c), b1=beta1_schedule(c))
