@@ -29,6 +29,10 @@ def tiny_config():
         capacities=dict(conv2=1200, conv3=600, conv4=250, conv5=100, conv6=40, bev=150,
                         neck=250)))
     config.train.num_steps = 10
+    # Adam's first steps are sign(g) x lr, so gradients that are zero but for float noise (a
+    # bias ahead of a batch norm) would step +-lr at random; a larger epsilon makes the update
+    # continuous in the gradient, which lets the drivers' parameters be compared.
+    config.train.adam_epsilon = 1e-3
     return config
 
 
