@@ -14,14 +14,15 @@ from __future__ import annotations
 
 import json
 import resource
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from absl import app, flags
+from absl import flags
 from ml_collections import config_flags
 
+from experiments import cli
+from experiments.bench_timing import timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
@@ -30,9 +31,9 @@ from voxelkp_jax.model import STAGE_NAMES, build_model
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
                                           "model config file")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
-_BATCH = flags.DEFINE_integer("batch", 1, "frames per batch")
-_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement")
-_SEED = flags.DEFINE_integer("seed", 0, "procedural frame seed")
+_BATCH = flags.DEFINE_integer("batch", 1, "frames per batch", lower_bound=1)
+_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1)
+_SEED = flags.DEFINE_integer("seed", 0, "procedural frame seed", lower_bound=0)
 _BACKWARD = flags.DEFINE_boolean("backward", True, "also measure forward+backward")
 
 COMPONENTS = {"stem": ("conv_input", "conv1", "conv2"), **{s: (s,) for s in STAGE_NAMES},
@@ -58,20 +59,6 @@ def parameter_counts(params) -> dict[str, int]:
               for name, parts in COMPONENTS.items()}
     counts["total"] = sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(params))
     return counts
-
-
-def timed(fn, *args, repeats: int) -> tuple[tuple[float, float], float, object]:
-    """((compile wall, compile process-CPU seconds), median run seconds, last result) of a jitted
-    function. The CPU time is the steadier figure on a machine shared with other jobs."""
-    start, start_cpu = time.perf_counter(), time.process_time()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = (time.perf_counter() - start, time.process_time() - start_cpu)
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = jax.block_until_ready(compiled(*args))
-        runs.append(time.perf_counter() - start)
-    return compile_s, float(np.median(runs)), result
 
 
 def peak_memory() -> tuple[float, str]:
@@ -143,6 +130,8 @@ def format_table(result: dict) -> str:
 
 def main(argv):
     del argv
+    if _JSON.value:
+        cli.output_file(_JSON.value)
     result = benchmark(_CONFIG.value, batch=_BATCH.value, repeats=_REPEATS.value, seed=_SEED.value,
                        backward=_BACKWARD.value)
     print(format_table(result))
@@ -151,4 +140,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run_absl(main)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from tiny_scenes import make_scene
-from voxelkp_jax.data.box_geometry import first_box_of_point
+from voxelkp_jax.boxes import first_box_of_point
 from voxelkp_jax.data.frame import HUMAN
 from voxelkp_jax.data.transforms.filters import (
     drop_boxes_outside_range,

@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 from scipy.spatial.transform import Rotation
 
-from experiments import convert_waymo
+from experiments import cli, convert_waymo
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
 from voxelkp_jax.data.sources.waymo.range_image import (
     beam_inclinations,
@@ -245,6 +245,18 @@ def test_boxes_keypoints_join_types_and_visibility(tmp_path, hkp_type):
     assert segment.counts.keypoint_boxes == 2
 
 
+def test_a_keypoint_row_of_other_types_only_is_no_keypoint_label(tmp_path):
+    others = [(2000, "ped", [2, 3], [False, False]), (3000, "thing", [4], [True])]
+    write_segment(tmp_path, hkp=HKP + others)
+    segment = WaymoSegment(tmp_path, "validation", SEG)
+    assert segment.num_frames(keypoint_frames_only=True) == 2
+    f1000, f2000, f3000 = segment.frames()
+    np.testing.assert_array_equal(f2000.has_keypoints, [True, False, False])
+    assert not f2000.visibility[2].any() and not f3000.has_keypoints.any()
+    assert segment.counts.keypoint_boxes == 2
+    assert segment.counts.keypoint_labels_of_other_types == 4
+
+
 def test_keypoint_frames_only(tmp_path):
     write_segment(tmp_path)
     segment = WaymoSegment(tmp_path, "validation", SEG)
@@ -340,7 +352,17 @@ def test_converter_end_to_end(tmp_path, capsys):
     assert Dataset(tmp_path / "two").frame_ids[2:] == ["z_later_segment_1000",
                                                        "z_later_segment_2000"]
 
+
+
+def test_converter_names_a_missing_component_in_one_line(tmp_path, capsys):
+    write_segment(tmp_path / "waymo")
     (tmp_path / "waymo" / "validation" / "lidar_calibration" / f"{SEG}.parquet").unlink()
+    argv = ["--root", str(tmp_path / "waymo"), "--out", str(tmp_path / "none")]
     with pytest.raises(WaymoFileError, match="1 component files are missing.*lidar_calibration/"):
-        convert_waymo.main(["--root", str(tmp_path / "waymo"), "--out", str(tmp_path / "none")])
+        convert_waymo.main(argv)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(convert_waymo.main, argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1
+    assert "error: 1 component files are missing" in err and "Traceback" not in err
     assert not (tmp_path / "none").exists()

@@ -3,18 +3,22 @@ polygons, Sutherland-Hodgman), the overlap area times the z overlap is the inter
 
 Boxes are `(cx, cy, cz, l, w, h, heading)`, heading rotating +x onto the box's forward direction.
 IoU does not depend on the heading sign convention as long as both boxes use the same one.
+
+Training and decoding use the JAX IoU of `voxelkp_jax.boxes` (float32, fixed shapes, gradients);
+this float64 NumPy copy is the metrics' own, exact and independent of it, and it is what the JAX one
+is tested against.
 """
 
 import numpy as np
 
-from voxelkp_jax.boxes import bev_corners
+from voxelkp_jax.boxes.frames import bev_corners
 
 
 def _clip_polygon(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
     """The part of convex polygon `subject [S, 2]` inside the convex counter-clockwise polygon
     `clip [C, 2]`."""
     output = subject
-    for a, b in zip(clip, np.roll(clip, -1, axis=0)):
+    for a, b in zip(clip, np.roll(clip, -1, axis=0), strict=True):
         if len(output) == 0:
             break
         edge = b - a
@@ -72,7 +76,8 @@ def iou_3d_matrix(boxes_a, boxes_b) -> np.ndarray:
     radius_b = np.hypot(boxes_b[:, 3], boxes_b[:, 4]) / 2
     centre_distance = np.linalg.norm(boxes_a[:, None, :2] - boxes_b[None, :, :2], axis=-1)
     iou = np.zeros((len(boxes_a), len(boxes_b)))
-    for i, j in zip(*np.nonzero(centre_distance < radius_a[:, None] + radius_b[None, :])):
+    near = np.nonzero(centre_distance < radius_a[:, None] + radius_b[None, :])
+    for i, j in zip(*near, strict=True):
         inter = intersection_volume(boxes_a[i], boxes_b[j])
         iou[i, j] = inter / (volume_a[i] + volume_b[j] - inter)
     return iou

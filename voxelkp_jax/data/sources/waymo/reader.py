@@ -38,13 +38,14 @@ from voxelkp_jax.keypoints import (
     WAYMO_TYPE_IDS,
 )
 
-__all__ = ["ALL_LASERS", "LASER_NAMES", "TOP", "SegmentCounts", "SegmentLabels", "WaymoFileError",
-           "WaymoSegment", "list_segments", "missing_files", "read_calibration", "read_labels",
-           "read_vehicle_poses"]
+__all__ = ["ALL_LASERS", "LASER_NAMES", "RETURNS", "TOP", "SegmentCounts", "SegmentLabels",
+           "WaymoFileError", "WaymoSegment", "list_segments", "missing_files", "read_calibration",
+           "read_labels", "read_vehicle_poses"]
 
 LASER_NAMES = {1: "TOP", 2: "FRONT", 3: "SIDE_LEFT", 4: "SIDE_RIGHT", 5: "REAR"}
 ALL_LASERS = tuple(LASER_NAMES)
 TOP = 1
+RETURNS = (1, 2)  # the first and second return of each range image
 
 # Waymo `Label.Type`: 1 vehicle, 2 pedestrian, 3 sign, 4 cyclist; 0 (unknown) and others are OTHER.
 CLASS_OF_BOX_TYPE = {1: VEHICLE, 2: HUMAN, 3: SIGN, 4: HUMAN}
@@ -93,7 +94,8 @@ class SegmentLabels:
     Attributes:
       timestamps: [M] int64; boxes: [M, 7] float64 (cx, cy, cz, l, w, h, heading);
       box_class: [M] int32; keypoints: [M, 14, 3] float64 (box centre where missing);
-      visibility: [M, 14] int8; has_keypoints: [M] bool (the box has a `lidar_hkp` row).
+      visibility: [M, 14] int8; has_keypoints: [M] bool (the box's `lidar_hkp` row holds at least
+      one of the 14 types; a row of other types only is no keypoint label).
       keypoint_objects_without_box: `lidar_hkp` rows dropped for want of a box in their frame.
       keypoint_labels_of_other_types: keypoint labels ignored because their type has no slot.
     """
@@ -161,7 +163,7 @@ def read_labels(box_path: Path, hkp_path: Path, segment: str) -> SegmentLabels:
     visibility = np.zeros((m, NUM_KEYPOINTS), np.int8)
     visibility[label_box[keep], slot[keep]] = np.where(occluded[keep], VIS_OCCLUDED, VIS_VISIBLE)
     has_keypoints = np.zeros((m,), bool)
-    has_keypoints[matched] = True
+    has_keypoints[label_box[keep]] = True
     return SegmentLabels(
         timestamps=timestamps, boxes=box_array,
         box_class=_lookup(CLASS_OF_BOX_TYPE, box_types, OTHER).astype(np.int32),
@@ -245,7 +247,7 @@ class WaymoSegment:
         self.lasers = tuple(int(laser) for laser in lasers)
         self.returns = tuple(int(r) for r in returns)
         for name, chosen, allowed in (("lasers", self.lasers, LASER_NAMES),
-                                      ("returns", self.returns, (1, 2))):
+                                      ("returns", self.returns, RETURNS)):
             if not chosen or len(set(chosen)) != len(chosen) or not set(chosen) <= set(allowed):
                 raise ValueError(f"{name} {list(chosen)} must be distinct values of "
                                  f"{list(allowed)}")
