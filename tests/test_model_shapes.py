@@ -28,7 +28,7 @@ def paper_model():
     """(config, params shapes, intermediates, predictions) of the paper model, shapes only."""
     config = voxelkp_waymo.get_config()
     voxels = input_voxels(config)
-    model = build_model(config.model)
+    model = build_model(config.model, batch_size=1)
     variables = jax.eval_shape(model.init, jax.random.key(0), voxels)
     predictions, state = jax.eval_shape(
         functools.partial(model.apply, mutable=["intermediates"]), variables, voxels)
@@ -105,7 +105,7 @@ def test_stage(stage, down, c_in, c_out, blocks, grid):
 
 def test_attention_has_four_heads_of_64_at_256_channels():
     config, *_ = paper_model()
-    model = build_model(config.model)
+    model = build_model(config.model, batch_size=1)
     assert model.attention_heads == 4 and 256 // model.attention_heads == 64
     assert tuple(model.box_size) == (6, 6, 6)
 
@@ -136,7 +136,7 @@ def test_bev_height_encoding_neck_and_heads():
 def test_without_channel_compensation_height_encoding_neck_and_heads_all_run_at_256():
     config = voxelkp_waymo.get_config()
     config.model.channel_compensation = False
-    model = build_model(config.model)
+    model = build_model(config.model, batch_size=1)
     params = jax.eval_shape(model.init, jax.random.key(0), input_voxels(config))["params"]
     for r, depth in enumerate((8, 4, 2)):
         assert kernel(params, "bev", f"height{r}", "conv") == (depth, 1, 1, 256, 256)

@@ -17,8 +17,8 @@ STEPS = 200
 
 
 def tiny_config():
-    """The demo config over a 19.2 m square with a few channels and capacities for two scenes of
-    three humans (about 120 points each)."""
+    """The demo config over a 19.2 m square with a few channels and capacities per scene of three
+    humans (about 120 points each)."""
     config = synthetic_demo.get_config()
     config.data.point_range = (-9.6, -9.6, -2.0, 9.6, 9.6, 4.0)
     config.data.max_voxels = 256
@@ -26,8 +26,8 @@ def tiny_config():
         stem_channels=4, conv2_channels=8, stem_blocks=1, stage_channels=(8, 16, 16, 16),
         block_layout="ssk;ssk;ssk;ssk", ssk=False, attention="none", hybrid=False,
         compensated_channels=16, neck_channels=16, head_channels=16,
-        capacities=dict(conv2=1600, conv3=1100, conv4=400, conv5=180, conv6=64, bev=400,
-                        neck=500)))
+        capacities=dict(conv2=800, conv3=550, conv4=200, conv5=90, conv6=32, bev=200,
+                        neck=250)))
     return config
 
 
@@ -41,7 +41,7 @@ def test_tiny_model_overfits_one_batch():
     frames = [make_scene(seed, with_vehicle=False, num_background=0) for seed in (0, 1)]
     batch = batcher(frames, np.random.default_rng(0))
     grid = HeadGrid.from_voxelization(data.point_range, data.voxel_size)
-    model = build_model(config.model)
+    model = build_model(config.model, batch_size=len(frames))
     variables = jax.jit(model.init)(jax.random.key(0), batch.sparse_voxels())
     optimizer = optax.adam(3e-3)
 

@@ -48,16 +48,36 @@ def model_config() -> ml_collections.ConfigDict:
                                           # height (r + 1) / 3 is (1/3, 2/3, 1)
         neck_channels=384,
         head_channels=384,
-        # Rows kept after each strided conv, the fused BEV and the neck's dilating conv. A
-        # procedural full-range frame (150k points, 59k voxels) needs conv2 156k, conv3 97k, conv4
-        # 25k, conv5 7.7k, conv6 1.8k, neck 15k (`experiments.bench_model` prints these counts);
-        # the sizes below leave room for the denser real frames (~91k voxels, docs/design.md,
-        # Voxelization).
+        # Rows per frame kept after each strided conv, the fused BEV and the neck's dilating conv;
+        # the model compiles these times the frames of one application (`build_model`'s
+        # batch_size). A procedural full-range frame (150k points, 59k voxels) needs conv2 156k,
+        # conv3 97k, conv4 25k, conv5 7.7k, conv6 1.8k, neck 15k (`experiments.bench_model` prints
+        # these counts); the sizes below leave room for the denser real frames (~91k voxels,
+        # docs/design.md, Voxelization).
         capacities=dict(conv2=250_000, conv3=150_000, conv4=45_000, conv5=16_000, conv6=5_000,
                         bev=20_000, neck=30_000),
         bn_momentum=0.99,                 # Flax sense; PyTorch momentum 0.01
-        bn_epsilon=1e-3,
-        bn_axis_name="",                  # mapped axis for cross-device BN statistics; "" = local
+        bn_epsilon=1e-3,                  # (the drivers share BN statistics across devices)
+    ))
+
+
+def train_config() -> ml_collections.ConfigDict:
+    """The training recipe (docs/design.md, Training): AdamW, one-cycle schedule, clipping."""
+    return ml_collections.ConfigDict(dict(
+        num_steps=100_000,                # optimizer steps; the schedule spans exactly these
+        batch_size=2,                     # frames per device (the paper trains 2 per device)
+        driver="jit",                     # "jit" (sharded batch), "pmap" or "shard_map"
+        seed=0,                           # parameter initialisation and the step RNG
+        peak_learning_rate=0.003,
+        div_factor=10.0,                  # the schedule starts at peak / div_factor
+        final_div_factor=1e4,             # and ends at peak / div_factor / final_div_factor
+        pct_start=0.4,                    # fraction of num_steps spent rising to the peak
+        beta1_max=0.95,                   # Adam beta1 at the start and the end of the cycle
+        beta1_min=0.85,                   # beta1 at the learning-rate peak
+        beta2=0.99,
+        adam_epsilon=1e-8,                # PyTorch's and optax's default, as the released code
+        weight_decay=0.01,                # decoupled (AdamW), scaled by the learning rate
+        grad_clip_norm=10.0,              # global gradient norm clip
     ))
 
 
@@ -109,6 +129,7 @@ def get_config() -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.data = data_config()
     config.model = model_config()
+    config.train = train_config()
     config.loss = loss_config()
     config.decode = decode_config(config.data)
     config.lock()
