@@ -8,8 +8,9 @@ block), validates flag values at parse time with the type helpers below, and end
 
 `run` turns the user errors the project raises (OSError for missing, unreadable or unwritable paths;
 ValueError and its subclasses FrameFileError, PredictionFileError, WaymoFileError for bad values
-and corrupt files) into `<command>: error: <what was wrong>; <what to do>`. Any other exception is
-a bug and keeps its traceback.
+and corrupt files) into `<command>: error: <what was wrong>; <what to do>`. A ValueError raised by
+a bug reads the same way, so `--debug` is the way to see where any error came from; any other
+exception keeps its traceback.
 """
 
 from __future__ import annotations

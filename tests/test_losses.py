@@ -91,7 +91,8 @@ def numpy_terms(predictions, targets, c):
         sums["diou"] += 1 - float(distance_iou(jnp.asarray(box, jnp.float32),
                                                jnp.asarray(gt_box, jnp.float32)))
         difference = bones(keypoints) - bones(t.keypoints[s, o])
-        bone_mask = np.array([labelled[a] and labelled[b] for a, b in BONES])
+        has_label = t.visibility[s, o] > 0  # a bone needs both ends labelled, always
+        bone_mask = np.array([has_label[a] and has_label[b] for a, b in BONES])
         bone_differences.append(difference)
         bone_masks.append(bone_mask)
         huber = np.where(np.abs(difference) <= 1, 0.5 * difference ** 2, np.abs(difference) - 0.5)

@@ -100,7 +100,8 @@ def loss_config() -> ml_collections.ConfigDict:
         # wrists (5, 6) and ankles (11, 12) weigh 3
         keypoint_weights=(1.0, 1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 1.0),
         mask_missing_keypoints=False,     # released code: regress missing keypoints to the centre;
-                                          # True drops them (and their bones) from the losses
+                                          # True drops them from the keypoint loss (the skeleton
+                                          # loss always skips bones with a missing end)
         visibility_weight=1.0,
         iou_weight=1.0,
         diou_weight=2.0,

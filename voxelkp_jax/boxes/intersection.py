@@ -15,9 +15,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-# Corner signs of the BEV rectangle in the box frame, counter-clockwise from front-left (the same
-# order as `frames.bev_corners`).
-_CORNER_SIGNS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))
+from voxelkp_jax.boxes.frames import CORNER_SIGNS
+
 # How far outside a rectangle, relative to the pair's largest side, a candidate may lie and still
 # count: float32 rounding puts the corners of identical boxes on either side of the boundary.
 _INSIDE_TOLERANCE = 1e-5
@@ -45,7 +44,7 @@ def rectangle_corners(centre: jax.Array, size: jax.Array, heading: jax.Array) ->
     Returns:
       [..., 4, 2].
     """
-    local = jnp.asarray(_CORNER_SIGNS, centre.dtype) * size[..., None, :] / 2
+    local = jnp.asarray(CORNER_SIGNS, centre.dtype) * size[..., None, :] / 2
     cos, sin = _rotation(heading[..., None])
     x = local[..., 0] * cos - local[..., 1] * sin
     y = local[..., 0] * sin + local[..., 1] * cos

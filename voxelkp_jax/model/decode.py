@@ -23,6 +23,8 @@ from voxelkp_jax.model.predictions import HeadGrid, Predictions
 # instead of atan2's NaN gradient at the origin.
 _TINY_ROTATION = 1e-12
 
+LOG_SIZE_LIMIT = 5.0  # decoded box sizes lie in [e^-5, e^5] metres
+
 
 def _cell_positions(offsets_x: jax.Array, offsets_y: jax.Array, coords: jax.Array,
                     grid: HeadGrid) -> tuple[jax.Array, jax.Array]:
@@ -52,8 +54,10 @@ def decode_boxes(heads: dict[str, jax.Array], coords: jax.Array, grid: HeadGrid)
     """
     x, y = _cell_positions(heads["loc_x"][..., :1], heads["loc_y"][..., :1], coords, grid)
     heading = _heading(heads["rot"][..., 0], heads["rot"][..., 1])
-    return jnp.concatenate([x, y, heads["loc_z"][..., :1], jnp.exp(heads["dim"]),
-                            heading[..., None]], axis=-1)
+    # Clamped before exp, as VoxelNeXt does: an untrained head's large log size would overflow
+    # and give the DIoU loss a NaN gradient. e^5 = 148 m bounds any real box.
+    size = jnp.exp(jnp.clip(heads["dim"], -LOG_SIZE_LIMIT, LOG_SIZE_LIMIT))
+    return jnp.concatenate([x, y, heads["loc_z"][..., :1], size, heading[..., None]], axis=-1)
 
 
 def decode_keypoints(heads: dict[str, jax.Array], coords: jax.Array, grid: HeadGrid

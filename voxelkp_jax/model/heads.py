@@ -21,8 +21,7 @@ from voxelkp_jax.sparse import SparseVoxels
 
 class Neck(nn.Module):
     """Regular sparse conv k3 s1 p1 (no bias; it dilates the active set), BN, ReLU, then SubM k3
-    with
-    bias, BN, ReLU. Returns (voxels, overflow, the 3x3 neighbour table of the output sites)."""
+    with bias, BN, ReLU. Returns (voxels, overflow, the 3x3 neighbour table of the output sites)."""
 
     features: int
     out_capacity: int

@@ -169,7 +169,10 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
 
     predicted_keypoints = decode_keypoints(rows, columns, grid)              # [B, M, 14, 3]
     gt_keypoints = jnp.where(positive[..., None, None], targets.keypoints, 0.0)
-    labelled = keypoint_mask[..., _BONES[:, 0]] & keypoint_mask[..., _BONES[:, 1]]
+    # A bone has a ground-truth length only where both ends are labelled: a missing keypoint sits
+    # at the box centre, whatever `mask_missing_keypoints` says about regressing it there.
+    labelled_keypoint = targets.visibility > 0
+    labelled = labelled_keypoint[..., _BONES[:, 0]] & labelled_keypoint[..., _BONES[:, 1]]
     skeleton = skeleton_loss(predicted_keypoints, gt_keypoints, labelled & positive[..., None],
                              kind=c.skeleton, huber_delta=c.skeleton_huber_delta,
                              num_objects=num_objects, axis_name=axis_name)
