@@ -15,17 +15,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
-import numpy as np
 from tqdm import tqdm
 
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.frame import HUMAN, Dataset, FrameFileError, FrameRecord
-from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
+from voxelkp_jax.data.frame import Dataset, FrameFileError
+from voxelkp_jax.evaluation import (format_markdown, ground_truth_poses, json_safe,
+                                    predicted_poses, table_rows)
+from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics import (DEFAULT_PCK_THRESHOLDS, MATCHERS, PEM_PENALTY, FramePrediction,
-                                 KeypointMetrics, Poses, PredictionFileError, read_prediction_dir)
+                                 KeypointMetrics, PredictionFileError, read_prediction_dir)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -49,22 +49,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def ground_truth_poses(frame: FrameRecord) -> Poses:
-    """The frame's human boxes with their keypoints."""
-    humans = frame.box_class == HUMAN
-    return Poses.create(frame.boxes[humans], frame.keypoints[humans], frame.visibility[humans])
-
-
-def predicted_poses(prediction: FramePrediction | None,
-                    visibility_threshold: float | None) -> Poses:
-    """The frame's predicted humans; none for a frame without a prediction file."""
-    if prediction is None:
-        return Poses.empty(NUM_KEYPOINTS)
-    if visibility_threshold is not None:
-        prediction = prediction.with_visibility_threshold(visibility_threshold)
-    return Poses.create(prediction.boxes, prediction.keypoints, prediction.visibility)
-
-
 def score(dataset: Dataset, predictions: dict[str, FramePrediction], metrics: KeypointMetrics,
           visibility_threshold: float | None = None) -> dict:
     """Feeds every frame of `dataset` to `metrics`; returns its result and the frame counts."""
@@ -74,50 +58,6 @@ def score(dataset: Dataset, predictions: dict[str, FramePrediction], metrics: Ke
     return {"frames": len(dataset),
             "frames_without_predictions": sum(fid not in predictions for fid in dataset.frame_ids),
             "metrics": metrics.result()}
-
-
-def table_rows(result: dict, pck_thresholds) -> list[dict]:
-    """One row per part group: MPJPE, PEM, OKS AP and PCK at each threshold."""
-    metrics = result["metrics"]
-    rows = []
-    for part in PART_GROUPS:
-        row = {"part": part, "MPJPE": metrics[f"MPJPE/{part}"], "PEM": metrics[f"PEM/{part}"],
-               "OKS AP": metrics[f"OKS/{part} AP"]}
-        row.update({f"PCK @ {t:.2f}": metrics[f"PCK/{part} @ {t:.2f}"] for t in pck_thresholds})
-        rows.append(row)
-    return rows
-
-
-def format_markdown(result: dict, rows: list[dict]) -> str:
-    """A summary line (matcher, frames, match counts) and the per-part table; NaN shows as n/a."""
-    metrics = result["metrics"]
-    headings = list(rows[0])
-    lines = [
-        f"Matcher: `{metrics['MATCHER']}`; {result['frames']} frames "
-        f"({result['frames_without_predictions']} without predictions); "
-        f"{metrics['COUNT/MATCHED']} matched, {metrics['COUNT/FALSE_NEGATIVES']} false negatives, "
-        f"{metrics['COUNT/FALSE_POSITIVES']} false positives. MPJPE, PEM and PCK thresholds in "
-        "metres.",
-        "",
-        "| " + " | ".join(headings) + " |",
-        "|" + "|".join(["---"] + ["---:"] * (len(headings) - 1)) + "|",
-    ]
-    for row in rows:
-        values = list(row.values())[1:]
-        cells = [row["part"]] + ["n/a" if math.isnan(v) else f"{v:.4f}" for v in values]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def _json_safe(value):
-    """NaN (nothing to average) becomes null, which strict JSON readers accept."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (float, np.floating)) and math.isnan(value):
-        return None
-    return value
 
 
 def main(argv=None) -> dict:
@@ -138,11 +78,12 @@ def main(argv=None) -> dict:
     except (FrameFileError, PredictionFileError) as e:
         raise SystemExit(f"error: {e}") from e
     result.update({"gt": str(args.gt), "pred": str(args.pred)})
-    rows = table_rows(result, args.pck_thresholds)
+    rows = table_rows(result["metrics"], args.pck_thresholds)
     result["table"] = rows
-    markdown = format_markdown(result, rows)
+    markdown = format_markdown(result["metrics"], rows, result["frames"],
+                               result["frames_without_predictions"])
     print(markdown, end="")
-    text = json.dumps(_json_safe(result), indent=1, allow_nan=False)
+    text = json.dumps(json_safe(result), indent=1, allow_nan=False)
     if args.out:
         write_text_atomic(f"{args.out}/scores.md", markdown)
         write_text_atomic(f"{args.out}/scores.json", text)
