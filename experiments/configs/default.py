@@ -3,7 +3,12 @@ here and change only what differs. The returned config is locked: a misspelt key
 being silently added, on the command line (`--config.model.atention=box`) and in code.
 """
 
+import dataclasses
+
 import ml_collections
+
+from voxelkp_jax.data.augment import AugmentConfig
+from voxelkp_jax.data.synthetic import SyntheticConfig
 
 
 def data_config() -> ml_collections.ConfigDict:
@@ -73,10 +78,52 @@ def train_config() -> ml_collections.ConfigDict:
     ))
 
 
+def input_config() -> ml_collections.ConfigDict:
+    """The dataset, its splits, batching and augmentation (SPEC section 8)."""
+    return ml_collections.ConfigDict(dict(
+        dataset="synthetic",              # "synthetic": procedural splits made on first use;
+                                          # "folder": existing data_dir/train and data_dir/val
+        data_dir="data/synthetic",        # holds the train/ and val/ dataset folders
+        train_frames=2000,                # synthetic: frames generated per split
+        val_frames=200,
+        train_seed=1,                     # synthetic: different seeds share no frame
+        val_seed=2,
+        generator_workers=1,              # processes generating procedural frames
+        synthetic=SyntheticConfig().to_dict(),   # the generator (SyntheticConfig, LidarConfig)
+        point_capacity=200_000,           # points per frame before voxelization; more are counted
+        max_objects=32,                   # boxes per frame; more are counted
+        augment_enabled=True,
+        augment=dataclasses.asdict(AugmentConfig()),  # the paper's numbers (AugmentConfig)
+        prefetch=2,                       # batches prepared ahead by the input thread
+        frame_workers=1,                  # threads reading and augmenting a batch's frames
+    ))
+
+
+def run_config() -> dict:
+    """How a training run reports and saves itself (added to `config.train`)."""
+    return dict(
+        log_every=50,                     # steps between metrics.jsonl / TensorBoard records
+        checkpoint_every=1000,            # steps between checkpoints (and one at the end)
+        keep_checkpoints=3,               # latest checkpoints kept, besides the best
+    )
+
+
+def eval_config() -> ml_collections.ConfigDict:
+    """Validation on the held-out split during and after training (SPEC section 7)."""
+    return ml_collections.ConfigDict(dict(
+        every=1000,                       # steps between validations (0: only at the end)
+        frames=0,                         # validation frames used (0: all)
+        matcher="mean_error",             # "mean_error" (official PEM matcher) or "box_iou"
+    ))
+
+
 def get_config() -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.data = data_config()
     config.model = model_config()
     config.train = train_config()
+    config.train.update(run_config())
+    config.input = input_config()
+    config.eval = eval_config()
     config.lock()
     return config
