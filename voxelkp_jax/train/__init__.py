@@ -1,4 +1,4 @@
-"""Training: targets, losses, optimizer, train step, checkpoints and run folders.
+"""Training: targets, losses, optimizer, train state and step, checkpoints and run folders.
 
 `restore(workdir, step=None) -> (config, variables)` is the way to get a trained model.
 """
