@@ -13,13 +13,11 @@ from pathlib import Path
 import ml_collections
 
 from experiments.make_synthetic import make_dataset
-from voxelkp_jax.data import filters
-from voxelkp_jax.data.augment import AugmentConfig
-from voxelkp_jax.data.batch import Batcher, BatchConfig
+from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
-from voxelkp_jax.data.synthetic import SyntheticConfig
-from voxelkp_jax.data.training_transform import training_transform
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig
+from voxelkp_jax.data.transforms import AugmentConfig, filters, training_transform
 
 DATASET_KINDS = ("synthetic", "folder")
 SPLITS = ("train", "val")

@@ -22,11 +22,23 @@ from tqdm import tqdm
 from experiments import cli
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
-from voxelkp_jax.evaluation import (format_markdown, ground_truth_poses, json_safe,
-                                    predicted_poses, table_rows)
+from voxelkp_jax.evaluation import (
+    format_markdown,
+    ground_truth_poses,
+    json_safe,
+    predicted_poses,
+    table_rows,
+)
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
-from voxelkp_jax.metrics import (DEFAULT_PCK_THRESHOLDS, MATCHERS, PEM_PENALTY, FramePrediction,
-                                 KeypointMetrics, PredictionFileError, read_prediction_dir)
+from voxelkp_jax.metrics import (
+    DEFAULT_PCK_THRESHOLDS,
+    MATCHERS,
+    PEM_PENALTY,
+    FramePrediction,
+    KeypointMetrics,
+    PredictionFileError,
+    read_prediction_dir,
+)
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from voxelkp_jax.data.batch import Batcher, BatchConfig
+from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.frame import FrameRecord
 from voxelkp_jax.train.drops import MIN_BATCHES, DropWatch, batch_drops
 

@@ -16,7 +16,7 @@ from voxelkp_jax.sparse import SparseVoxels
 SHAPE = (29, 64, 64)
 CAPACITY = 300
 
-# The rows of SPEC section 10, as overrides of the full model.
+# The rows of the paper's table (docs/design.md, Ablations), as overrides of the full model.
 VARIANTS = {
     "voxelnext_baseline": dict(ssk=False, attention="none", hybrid=False, bev="voxelnext"),
     "spatial_bev": dict(ssk=False, attention="none", hybrid=False),
@@ -80,7 +80,7 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
 
     variables = {
         "params": treedef.unflatten([random_param(path, leaf, key)
-                                     for (path, leaf), key in zip(paths, keys)]),
+                                     for (path, leaf), key in zip(paths, keys, strict=True)]),
         "batch_stats": jax.tree_util.tree_map_with_path(
             lambda path, leaf: jnp.full(leaf.shape, "var" in jax.tree_util.keystr(path),
                                         leaf.dtype),

@@ -1,9 +1,9 @@
 """The bridge from frame records and predicted humans to the metrics, shared by
 `experiments.score` and the trainer's validation, so both report the same numbers the same way.
 
-`voxelkp_jax.metrics` stays free of the data and model packages: this module is where frame records
-(data) meet `Poses` (metrics). Only human boxes are ground truth; boxes without a visible keypoint only
-absorb predictions (docs/design.md, Metrics).
+`voxelkp_jax.metrics` stays free of the data and model packages: this module is where frame
+records (data) meet `Poses` (metrics). Only human boxes are ground truth; boxes without a visible
+keypoint only absorb predictions (docs/design.md, Metrics).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Shared base config: the paper's VoxelKP on Waymo (SPEC sections 2 and 4). Other configs start
+"""Shared base config: the paper's VoxelKP on Waymo (docs/design.md, Voxelization and
+Network). Other configs start
 here and change only what differs. The returned config is locked: a misspelt key raises instead of
 being silently added, on the command line (`--config.model.atention=box`) and in code.
 """
@@ -7,12 +8,13 @@ import dataclasses
 
 import ml_collections
 
-from voxelkp_jax.data.augment import AugmentConfig
-from voxelkp_jax.data.synthetic import SyntheticConfig
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig
+from voxelkp_jax.data.transforms import AugmentConfig
 
 
 def data_config() -> ml_collections.ConfigDict:
-    """Voxelization (SPEC section 2): grid 1504 x 1504 x 60, sparse shape (61, 1504, 1504)."""
+    """Voxelization (docs/design.md, Voxelization): grid 1504 x 1504 x 60, sparse shape
+    (61, 1504, 1504)."""
     return ml_collections.ConfigDict(dict(
         point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0),   # x0, y0, z0, x1, y1, z1 (metres)
         voxel_size=(0.1, 0.1, 0.1),
@@ -22,8 +24,8 @@ def data_config() -> ml_collections.ConfigDict:
 
 
 def model_config() -> ml_collections.ConfigDict:
-    """The network (SPEC section 4); every paper ablation is one of the switches marked
-    [ablation]."""
+    """The network (docs/design.md, Network and Heads); every paper ablation is one of the
+    switches marked [ablation]."""
     return ml_collections.ConfigDict(dict(
         stem_channels=32,                 # conv_input and conv1
         conv2_channels=64,

@@ -25,7 +25,7 @@ from voxelkp_jax.keypoints import NUM_KEYPOINTS
 
 @dataclasses.dataclass(frozen=True)
 class BatchConfig:
-    """Voxelization (SPEC section 2) and padding sizes of a batch."""
+    """Voxelization (docs/design.md, Voxelization) and padding sizes of a batch."""
 
     point_range: tuple[float, ...] = (-75.2, -75.2, -2.0, 75.2, 75.2, 4.0)
     voxel_size: tuple[float, ...] = (0.1, 0.1, 0.1)
@@ -89,7 +89,7 @@ class Batch:
             coords=coords.reshape(b * cap, 4), mask=jnp.reshape(self.voxel_mask, (b * cap,)),
             spatial_shape=self.spatial_shape, batch_size=b)
 
-    def split_for_devices(self, num_devices: int) -> "Batch":
+    def split_for_devices(self, num_devices: int) -> Batch:
         """Reshapes the leading axis B to [num_devices, B / num_devices] (pmap-style layouts)."""
         if self.batch_size % num_devices:
             raise ValueError(f"a batch of {self.batch_size} frames does not split over "

@@ -1,5 +1,5 @@
-"""From the 3D backbone to the 2D head grid (SPEC section 4): spatially aware multi-scale BEV
-fusion, the VoxelNeXt collapse, and the naive-3D ablation that skips the projection.
+"""From the 3D backbone to the 2D head grid (docs/design.md, Network): spatially aware multi-scale
+BEV fusion, the VoxelNeXt collapse, and the naive-3D ablation that skips the projection.
 
 Scale r (r = 0, 1, 2 for conv4, conv5, conv6) moves a voxel's (y, x) to (y * 2^r + o_r, x * 2^r +
 o_r) on the finest input's grid, with o_r = r in the spatially aware fusion (so scales never share a
@@ -90,7 +90,7 @@ def _fuse_3d(xs: Sequence[SparseVoxels], scales: Sequence[int], out_capacity: in
     sorted (b, z, y, x)."""
     depth, height, width = xs[0].spatial_shape
     folded = []
-    for r, (x, scale) in enumerate(zip(xs, scales)):
+    for r, (x, scale) in enumerate(zip(xs, scales, strict=True)):
         zyx = x.coords[:, 1:] * scale + r
         inside = x.mask & jnp.all(zyx < jnp.array((depth, height, width)), axis=1)
         fold_y = jnp.where(inside, zyx[:, 0] * height + zyx[:, 1], depth * height)

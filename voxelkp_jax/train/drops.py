@@ -57,7 +57,8 @@ class DropWatch:
         for name, count in overflowed.items():
             self.overflowing[name] = self.overflowing.get(name, 0) + 1
             self.lost[name] = self.lost.get(name, 0) + count
-        if self.warned or self.batches < MIN_BATCHES or 2 * self.batches_overflowing <= self.batches:
+        mostly = 2 * self.batches_overflowing > self.batches
+        if self.warned or self.batches < MIN_BATCHES or not mostly:
             return None
         self.warned = True
         return self.message()

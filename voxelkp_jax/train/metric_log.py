@@ -2,8 +2,9 @@
 files in WORKDIR/tensorboard, written without TensorFlow (tensorboardX), so `tensorboard --logdir
 WORKDIR` shows them.
 
-A resumed run continues both from its checkpoint: records of later steps, written before the kill,
-are dropped from metrics.jsonl and purged from TensorBoard, because the resumed run writes them again.
+A resumed run continues both from its checkpoint: records of later steps, written before the
+kill, are dropped from metrics.jsonl and purged from TensorBoard (the resumed run writes them
+again).
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ class MetricLog:
         self._file.close()
         self._board.close()
 
-    def __enter__(self) -> "MetricLog":
+    def __enter__(self) -> MetricLog:
         return self
 
     def __exit__(self, *exc) -> None:

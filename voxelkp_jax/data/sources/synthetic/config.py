@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from voxelkp_jax.data.synthetic.lidar import LidarConfig
+from voxelkp_jax.data.sources.synthetic.lidar import LidarConfig
 
 DEFAULT_POSE_WEIGHTS = (("standing", 0.28), ("walking", 0.34), ("running", 0.07), ("cycling", 0.12),
                         ("crouching", 0.07), ("sitting", 0.12))
@@ -77,7 +77,7 @@ class SyntheticConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "SyntheticConfig":
+    def from_dict(cls, values: dict[str, Any]) -> SyntheticConfig:
         values = dict(values)
         if "lidar" in values:
             lidar = dict(values["lidar"])
