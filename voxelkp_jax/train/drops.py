@@ -1,35 +1,20 @@
-"""What a training batch lost to fixed capacities, counted per batch and never silent
-(docs/design.md, Training).
+"""Capacity overflow during training, never silent (docs/design.md, Training).
 
 The input side drops points over `input.point_capacity`, voxels over `data.max_voxels` and boxes
-over `input.max_objects`; the network drops rows over each `model.capacities` entry. `batch_drops`
-turns a host batch into counts for the metrics log; `DropWatch` remembers how often each capacity
-overflowed and, once most batches have overflowed something, says so once with the numbers.
+over `input.max_objects`; the network drops rows over each `model.capacities` entry. The train
+step counts all of them per batch ("dropped/..." and "overflow/..." metrics); `DropWatch`
+remembers how often each overflowed and, once most batches have overflowed something, says so
+once with the numbers.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 
-import numpy as np
-
-from voxelkp_jax.data.batch import Batch
-
 MIN_BATCHES = 10  # batches seen before judging whether overflow is the rule
-
-
-def batch_drops(batch: Batch) -> dict[str, int]:
-    """{name: count summed over the batch's frames} of what the input pipeline dropped."""
-    stats = batch.voxelize_stats
-    return {"dropped_points_over_capacity": int(np.sum(batch.points_over_capacity)),
-            "dropped_points_out_of_range": int(np.sum(stats.points_out_of_range)),
-            "dropped_points_nonfinite": int(np.sum(stats.points_nonfinite)),
-            "dropped_points_in_dropped_voxels": int(np.sum(stats.points_in_dropped_voxels)),
-            "dropped_voxels": int(np.sum(stats.voxels_dropped)),
-            "dropped_objects": int(np.sum(batch.objects_over_capacity))}
-
-
-OVERFLOWING = ("dropped_points_over_capacity", "dropped_voxels", "dropped_objects")
+# Step metrics that count rows lost to a capacity (other "dropped/" counts, such as points out of
+# range, are not capacity problems).
+CAPACITY_COUNTS = ("dropped/points_over_capacity", "dropped/voxels", "dropped/objects")
 
 
 class DropWatch:
@@ -48,10 +33,10 @@ class DropWatch:
         self.warned = False
 
     def update(self, counts: Mapping[str, int]) -> str | None:
-        """Adds one batch's counts ("overflow/<capacity>" and the `OVERFLOWING` input counts
-        matter); returns the one-time warning when most batches so far overflowed, else None."""
+        """Adds one batch's step metrics ("overflow/<capacity>" and `CAPACITY_COUNTS` matter);
+        returns the one-time warning when most batches so far overflowed, else None."""
         overflowed = {k: int(v) for k, v in counts.items()
-                      if (k.startswith("overflow/") or k in OVERFLOWING) and int(v) > 0}
+                      if (k.startswith("overflow/") or k in CAPACITY_COUNTS) and int(v) > 0}
         self.batches += 1
         self.batches_overflowing += bool(overflowed)
         for name, count in overflowed.items():
