@@ -39,8 +39,9 @@ class _DropUnscoredWarning(logging.Filter):
 logging.getLogger("absl").addFilter(_DropUnscoredWarning())
 
 
-class CheckpointError(RuntimeError):
-    """A checkpoint is missing, unreadable or does not fit the run."""
+class CheckpointError(ValueError):
+    """A checkpoint is missing, unreadable or does not fit the run (a user error: commands report
+    it in one line)."""
 
 
 def checkpoint_dir(workdir: str | os.PathLike) -> Path:
