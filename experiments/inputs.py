@@ -8,6 +8,7 @@ The dataclasses of the data package are built here from the one run config: `Bat
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import ml_collections
@@ -43,9 +44,11 @@ def synthetic_config(input_config: ml_collections.ConfigDict) -> SyntheticConfig
 
 
 def _split_spec(input_config: ml_collections.ConfigDict, split: str) -> dict:
-    """What a procedural split's index.json must record to be this config's split."""
-    return {"seed": input_config[f"{split}_seed"], "frames": input_config[f"{split}_frames"],
-            "config": synthetic_config(input_config).to_dict()}
+    """What a procedural split's index.json must record to be this config's split (as JSON
+    values: tuples are lists there)."""
+    return json.loads(json.dumps({"seed": input_config[f"{split}_seed"],
+                                  "frames": input_config[f"{split}_frames"],
+                                  "config": synthetic_config(input_config).to_dict()}))
 
 
 def _recorded(dataset: Dataset) -> dict:
@@ -94,15 +97,4 @@ def train_iterator(config: ml_collections.ConfigDict, source: Dataset, batcher: 
                          transform=transform, indices=filters.frames_with_keypoints(source),
                          process_index=process_index, process_count=process_count,
                          prefetch=c.prefetch, frame_workers=c.frame_workers)
-
-
-def val_iterator(config: ml_collections.ConfigDict, source: Dataset, batcher: Batcher, *,
-                 batch_size: int, frames: int) -> InputIterator:
-    """One pass in order over the first `frames` validation frames (all for 0), filtered as
-    training frames are (points of unlabelled boxes removed) but not augmented."""
-    count = len(source) if frames == 0 else min(frames, len(source))
-    transform = lambda frame, rng: filters.remove_points_in_unlabelled_boxes(frame)  # noqa: E731
-    return InputIterator(source, batcher, batch_size=min(batch_size, count), seed=0,
-                         transform=transform, indices=range(count), shuffle=False, num_epochs=1,
-                         prefetch=config.input.prefetch, frame_workers=config.input.frame_workers)
 
