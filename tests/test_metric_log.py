@@ -28,14 +28,14 @@ def test_records_go_to_jsonl_and_tensorboard(tmp_path):
     with MetricLog(tmp_path) as log:
         log.write(1, "train", {"loss": 2.5, "lr": 1e-3})
         log.write(2, "train", {"loss": float("nan"), "lr": 2e-3})
-        log.write(2, "val", {"mpjpe": 0.25})
+        log.write(2, "val", {"OKS/ALL AP": 0.25})
     assert read_metrics(tmp_path) == [
         {"step": 1, "split": "train", "loss": 2.5, "lr": 1e-3},
         {"step": 2, "split": "train", "loss": None, "lr": 2e-3},
-        {"step": 2, "split": "val", "mpjpe": 0.25}]
+        {"step": 2, "split": "val", "OKS/ALL AP": 0.25}]
     scalars = _event_scalars(tmp_path)
     assert math.isclose(scalars[("train/loss", 1)], 2.5)
-    assert math.isclose(scalars[("val/mpjpe", 2)], 0.25)
+    assert math.isclose(scalars[("val/OKS/ALL_AP", 2)], 0.25)
     assert ("train/loss", 2) not in scalars
 
 

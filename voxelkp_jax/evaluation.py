@@ -34,7 +34,7 @@ def predicted_poses(prediction: FramePrediction | None,
 
 
 def table_rows(metrics: dict, pck_thresholds=()) -> list[dict]:
-    """One row per part group (ALL first as in PART_GROUPS' order): MPJPE, PEM, OKS AP and PCK at
+    """One row per part group (in PART_GROUPS' order, ALL last): MPJPE, PEM, OKS AP and PCK at
     each of `pck_thresholds`, from a `KeypointMetrics.result()`."""
     rows = []
     for part in PART_GROUPS:

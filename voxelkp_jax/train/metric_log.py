@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -21,6 +22,11 @@ from voxelkp_jax.atomic import write_text_atomic
 
 METRICS_FILE = "metrics.jsonl"
 TENSORBOARD_DIR = "tensorboard"
+
+
+def tensorboard_tag(split: str, name: str) -> str:
+    """TensorBoard's tag for a metric: characters it rejects (spaces, @) become "_"."""
+    return re.sub(r"[^-/\w.]", "_", f"{split}/{name}")
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -54,7 +60,7 @@ class MetricLog:
         self._file.flush()
         for name, value in record.items():
             if name not in ("step", "split") and value is not None:
-                self._board.add_scalar(f"{split}/{name}", value, int(step))
+                self._board.add_scalar(tensorboard_tag(split, name), value, int(step))
         return record
 
     def close(self) -> None:
