@@ -19,4 +19,16 @@ def get_config():
     # conv5 1.8k, conv6 380, neck 3k; about 25 % headroom.
     model.capacities = dict(conv2=90_000, conv3=45_000, conv4=10_000, conv5=2_500, conv6=600,
                             bev=3_500, neck=4_500)
+    # Procedural splits for this range: people within 25 m, the sensor's returns within the
+    # square's corners.
+    config.input.data_dir = "data/synthetic_demo"
+    config.input.train_frames, config.input.val_frames = 400, 50  # 2.5 s a frame to make
+    config.input.synthetic.human_distance = (3.0, 25.0)
+    config.input.synthetic.lidar.max_range = 37.0
+    config.input.point_capacity = 160_000  # 135k to 145k points a frame
+    config.input.generator_workers = 2
+    config.train.num_steps = 2_000
+    config.train.log_every = 10
+    config.train.checkpoint_every = 250
+    config.eval.every = 500
     return config
