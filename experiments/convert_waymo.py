@@ -28,6 +28,7 @@ from voxelkp_jax.data.sources.waymo import (
     ALL_LASERS,
     COMPONENTS,
     EGO_MOTION_COMPONENTS,
+    RETURNS,
     TOP,
     SegmentCounts,
     WaymoFileError,
@@ -35,7 +36,6 @@ from voxelkp_jax.data.sources.waymo import (
     list_segments,
     missing_files,
 )
-from voxelkp_jax.data.sources.waymo.reader import RETURNS
 
 COLUMNS = (  # (SegmentCounts field, table heading)
     ("frames", "frames"),
