@@ -123,5 +123,5 @@ def test_gradients_across_replicas_equal_those_of_the_concatenation():
                                           devices=jax.devices()[:2])(features, mask, probe)
     close = functools.partial(np.testing.assert_allclose, rtol=1e-4, atol=1e-5)
     for replica in range(2):
-        jax.tree.map(lambda a, b: close(a[replica], b), param_grads, expected[0])
+        jax.tree.map(close, jax.tree.map(lambda g, r=replica: g[r], param_grads), expected[0])
     close(np.asarray(feature_grads).reshape(16, 3), expected[1])

@@ -8,7 +8,11 @@ import pytest
 
 from experiments.configs import default
 from voxelkp_jax.train.optim import (
-    beta1_schedule, current_hyperparams, learning_rate_schedule, make_optimizer)
+    beta1_schedule,
+    current_hyperparams,
+    learning_rate_schedule,
+    make_optimizer,
+)
 
 NUM_STEPS = 1000  # peak at step 400
 

@@ -1,7 +1,7 @@
 """VoxelKP assembled from config, and the predictions it hands to training and decoding.
 
-    model = build_model(config.model)          # VoxelKP, a Flax module
-    predictions = model.apply(variables, voxels)   # Predictions on the head grid
+    model = build_model(config.model, batch_size=B)   # VoxelKP for B frames per application
+    predictions = model.apply(variables, voxels)      # Predictions on the head grid
 """
 
 from voxelkp_jax.model.heads import Heads, Neck
