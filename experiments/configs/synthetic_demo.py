@@ -31,4 +31,6 @@ def get_config():
     config.train.log_every = 10
     config.train.checkpoint_every = 250
     config.eval.every = 500
+    # A 64 x 64 head grid holding a few dozen humans: fewer candidates than Waymo's 150 m range.
+    config.decode.update(top_k=128, nms_pre=128, nms_post=64, max_humans=64)
     return config
