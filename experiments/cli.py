@@ -78,8 +78,13 @@ def run_absl(main: Callable[[list[str]], object]) -> None:
     def parse_flags(argv: list[str]) -> list[str]:
         try:
             return flags.FLAGS(argv)
-        except flags.Error as e:
-            fail(f"{e}; see --helpfull")
+        except (flags.Error, AttributeError, KeyError, TypeError, ValueError) as e:
+            # ml_collections reports an unknown --config.KEY as an AttributeError around a
+            # KeyError whose text is the message.
+            while e.args and isinstance(e.args[0], BaseException):
+                e = e.args[0]
+            text = str(e.args[0]) if isinstance(e, KeyError) and e.args else str(e)
+            fail(f"{' '.join(text.split())}; see --helpfull")
 
     run(lambda argv: app.run(main, [sys.argv[0], *argv], flags_parser=parse_flags))
 

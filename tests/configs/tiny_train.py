@@ -29,4 +29,6 @@ def get_config():
     config.train.log_every = 1
     config.train.checkpoint_every = 2
     config.eval.every = 0
+    config.decode.top_k, config.decode.nms_pre = 64, 64
+    config.decode.nms_post = config.decode.max_humans = 16
     return config

@@ -1,0 +1,191 @@
+"""Trains VoxelKP, resumably, and scores it on the held-out split.
+
+    python -m experiments.train --config=experiments/configs/synthetic_demo.py --workdir=DIR \
+        [--config.train.num_steps=2000] [--config.train.driver=pmap]
+
+Rerunning the same command on the same DIR resumes from its latest checkpoint (bit for bit on CPU);
+a different config is refused with the keys that differ. DIR receives:
+
+    config.json          the resolved config: enough to rebuild the run (voxelkp_jax.train.restore)
+    checkpoints/<step>/  orbax checkpoints: the last train.keep_checkpoints and the best by MPJPE
+    metrics.jsonl        every train.log_every steps and every validation, one JSON object a line
+    tensorboard/         the same as TensorBoard events (`tensorboard --logdir DIR`)
+    eval/scores.json     the final per-part table (MPJPE, PEM, OKS AP) under "model"; scores.md
+
+Several processes (one per host) train together when given --coordinator_address,
+--num_processes and --process_id (or JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID);
+each reads its own share of the training frames (docs/design.md, Training).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from absl import flags, logging
+from jax.experimental import multihost_utils
+from ml_collections import config_flags
+from tqdm import tqdm
+from voxelkp_jax.train.step import make_train_step
+
+from experiments import cli, inputs
+from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.data.batch import Batcher
+from voxelkp_jax.evaluation import format_markdown, json_safe, table_rows
+from voxelkp_jax.model.predictions import HeadGrid
+from voxelkp_jax.train import run_dir, validation
+from voxelkp_jax.train.checkpoint import Checkpoints
+from voxelkp_jax.train.drops import DropWatch
+from voxelkp_jax.train.metric_log import MetricLog
+from voxelkp_jax.train.optim import make_optimizer
+from voxelkp_jax.train.state import create_train_state
+
+_CONFIG = config_flags.DEFINE_config_file("config", None, "run config file (get_config())",
+                                          lock_config=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "the run's folder (created, or resumed)")
+_COORDINATOR = flags.DEFINE_string(
+    "coordinator_address", os.environ.get("JAX_COORDINATOR_ADDRESS"),
+    "host:port of process 0, to train with several processes")
+_NUM_PROCESSES = flags.DEFINE_integer("num_processes",
+                                      int(os.environ.get("JAX_NUM_PROCESSES", "1")),
+                                      "processes training together")
+_PROCESS_ID = flags.DEFINE_integer("process_id", int(os.environ.get("JAX_PROCESS_ID", "0")),
+                                   "this process's index, 0 to num_processes - 1")
+flags.mark_flags_as_required(["config", "workdir"])
+
+
+def initialize_distributed() -> None:
+    """Joins the other processes when a coordinator is given; on CPU the collectives go over
+    gloo."""
+    if not _COORDINATOR.value:
+        return
+    if jax.config.jax_platforms in (None, "", "cpu"):
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(_COORDINATOR.value, _NUM_PROCESSES.value, _PROCESS_ID.value)
+
+
+def open_data(config):
+    """The train and validation splits; process 0 makes missing procedural splits first."""
+    if jax.process_index() == 0:
+        splits = inputs.open_splits(config.input)
+    multihost_utils.sync_global_devices("data splits ready")
+    return splits if jax.process_index() == 0 else inputs.open_splits(config.input,
+                                                                       make_missing=False)
+
+
+def resume(checkpoints, driver, example_batch, config, train_batches):
+    """(state placed for the driver, first step): the latest checkpoint's, or a fresh state."""
+    rng = jax.random.key(config.train.seed)
+    start = checkpoints.latest_step()
+    if start is None:
+        return driver.init_state(example_batch, rng), 0
+    first_frame = jax.tree.map(lambda x: x[:1], example_batch)
+    local = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    target = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=local),
+                          jax.eval_shape(functools.partial(create_train_state, driver.model,
+                                                           driver.optimizer), first_frame, rng))
+    state, position = checkpoints.restore(start, target)
+    train_batches.restore(position)
+    return driver.place_state(state), start
+
+
+def host_scalars(metrics) -> dict[str, float]:
+    return {k: float(v) for k, v in jax.device_get(metrics).items()}
+
+
+def train(config, workdir: str) -> dict:
+    """Trains to `config.train.num_steps` (resuming `workdir`), validating every `eval.every`
+    steps and at the end; returns the final validation result."""
+    initialize_distributed()
+    main_process = jax.process_index() == 0
+    root = run_dir.prepare(workdir, config)
+    splits = open_data(config)
+    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
+    driver = make_train_step(config.train.driver, model_config=config.model,
+                             optimizer=make_optimizer(config.train), grid=grid,
+                             loss_config=config.loss, batch_size=config.train.batch_size)
+    batcher = Batcher(inputs.batch_config(config))
+    train_batches = inputs.train_iterator(
+        config, splits["train"], batcher,
+        batch_size=driver.frames_per_step // jax.process_count(),
+        process_index=jax.process_index(), process_count=jax.process_count())
+    validator = validation.Validator(config, grid, splits["val"], batcher)
+    checkpoints = Checkpoints(root, keep=config.train.keep_checkpoints)
+    state, start = resume(checkpoints, driver, train_batches.make_batch(0, 0), config,
+                          train_batches)
+    log = MetricLog(root, resume_step=start) if main_process else None
+    watch = DropWatch({f"overflow/{k}": v for k, v in config.model.capacities.items()})
+    num_steps, log_every = config.train.num_steps, config.train.log_every
+
+    def validate(step, state):
+        result = validator(driver.host_state(state)) if main_process else None
+        mpjpe = float(multihost_utils.broadcast_one_to_all(
+            np.float32(result["metrics"]["MPJPE/ALL"] if main_process else 0.0)))
+        if main_process:
+            log.write(step, "val", validation.logged_values(result["metrics"]))
+        # Without a matched keypoint there is no MPJPE, and no ranking for keeping the best.
+        return result, mpjpe if np.isfinite(mpjpe) else None
+
+    bar = tqdm(total=num_steps, initial=start, unit="step", desc="training", file=sys.stderr,
+               disable=not main_process, dynamic_ncols=True)
+    window_start, window_steps, result = time.perf_counter(), 0, None
+    with train_batches, bar:
+        for step in range(start + 1, num_steps + 1):
+            state, metrics = driver.step(state, driver.place_batch(next(train_batches)))
+            metrics = host_scalars(metrics)
+            window_steps += 1
+            warning = watch.update(metrics)
+            if warning and main_process:
+                tqdm.write(f"warning: {warning}", file=sys.stderr)
+            bar.update(1)
+            if step % log_every == 0 or step == num_steps:
+                steps_per_second = window_steps / (time.perf_counter() - window_start)
+                window_start, window_steps = time.perf_counter(), 0
+                bar.set_postfix(loss=f"{metrics['loss']:.3f}",
+                                lr=f"{metrics['learning_rate']:.2e}",
+                                steps_s=f"{steps_per_second:.2f}")
+                if main_process:
+                    log.write(step, "train", {**metrics, "steps_per_second": steps_per_second})
+            mpjpe = None
+            every = config.eval.every
+            if step == num_steps or (every and step % every == 0):
+                result, mpjpe = validate(step, state)
+                window_start = time.perf_counter()  # steps/s counts training only
+            if step == num_steps or step % config.train.checkpoint_every == 0:
+                checkpoints.save(step, driver.host_state(state), train_batches.state(), mpjpe)
+    checkpoints.close()
+    if result is None:  # resumed after the last step: nothing was trained, score what is saved
+        result, _ = validate(num_steps, state)
+    if main_process:
+        log.close()
+        write_scores(root / "eval", result, num_steps)
+    return result
+
+
+def write_scores(folder: Path, result: dict, step: int) -> None:
+    """eval/scores.json ({"model": ...}) and eval/scores.md, and the table on stdout."""
+    rows = table_rows(result["metrics"])
+    markdown = (f"Step {step}.\n\n" + format_markdown(
+        result["metrics"], rows, result["frames"], result["frames_without_predictions"]))
+    record = {"model": {"step": step, **result, "table": rows}}
+    write_text_atomic(folder / "scores.json",
+                      json.dumps(json_safe(record), indent=1, allow_nan=False))
+    write_text_atomic(folder / "scores.md", markdown)
+    print(markdown, end="")
+
+
+def main(argv):
+    logging.set_verbosity(logging.WARNING)  # orbax reports every file it writes at INFO
+    if len(argv) > 1:
+        raise ValueError(f"unexpected arguments {argv[1:]}; settings go in --config.KEY=VALUE")
+    train(_CONFIG.value, _WORKDIR.value)
+
+
+if __name__ == "__main__":
+    cli.run_absl(main)
