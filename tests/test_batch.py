@@ -12,7 +12,7 @@ from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.frame import FrameRecord
 
 CONFIG = BatchConfig(point_range=(-10.0, -10.0, -1.0, 10.0, 10.0, 3.0), voxel_size=(0.5, 0.5, 0.5),
-                     max_points_per_voxel=1000, voxel_capacity=256, point_capacity=400,
+                     max_points_per_voxel=1000, max_voxels=256, point_capacity=400,
                      max_objects=3)
 
 

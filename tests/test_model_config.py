@@ -60,10 +60,10 @@ def test_layouts_and_switches():
 
 def test_configs_build_what_they_name():
     paper = build_model(voxelkp_waymo.get_config().model, batch_size=1)
-    assert (paper.bev_mode, paper.hybrid, paper.squeeze_ratio) == ("spatial", True, 0.25)
+    assert (paper.bev, paper.hybrid, paper.squeeze_ratio) == ("spatial", True, 0.25)
     assert paper.height_weights == (1.0, 2.0, 3.0)
     baseline = build_model(voxelnext_baseline.get_config().model, batch_size=1)
-    assert baseline.bev_mode == "voxelnext" and not baseline.hybrid
+    assert baseline.bev == "voxelnext" and not baseline.hybrid
     assert all(set(blocks) == {"res"} for blocks in baseline.stage_blocks)
     demo = synthetic_demo.get_config()
     assert demo.data.point_range == (-25.6, -25.6, -2.0, 25.6, 25.6, 4.0)

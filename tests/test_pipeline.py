@@ -107,7 +107,7 @@ def test_restore_resumes_on_the_exact_next_batch():
     database = build_gt_database(make_scene(100 + s, num_humans=4) for s in range(3))
     transform = training_transform(POINT_RANGE, database=database)
     batcher = Batcher(BatchConfig(point_range=POINT_RANGE, voxel_size=(0.5, 0.5, 0.5),
-                                  voxel_capacity=256, point_capacity=2000, max_objects=16))
+                                  max_voxels=256, point_capacity=2000, max_objects=16))
 
     def make():
         return InputIterator(FRAMES, batcher, batch_size=3, seed=7, transform=transform, prefetch=2)

@@ -39,7 +39,7 @@ def grid(config) -> HeadGrid:
 def batch_of_scenes(seeds) -> Batch:
     """One frame per seed: three humans with keypoints among background points."""
     batcher = Batcher(BatchConfig(point_range=POINT_RANGE, voxel_size=VOXEL_SIZE,
-                                  voxel_capacity=VOXELS_PER_FRAME, point_capacity=512,
+                                  max_voxels=VOXELS_PER_FRAME, point_capacity=512,
                                   max_objects=4))
     frames = [make_scene(seed, with_vehicle=False) for seed in seeds]
     return batcher(frames, np.random.default_rng(0))

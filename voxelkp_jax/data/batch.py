@@ -32,13 +32,13 @@ class BatchConfig:
     point_range: tuple[float, ...] = (-75.2, -75.2, -2.0, 75.2, 75.2, 4.0)
     voxel_size: tuple[float, ...] = (0.1, 0.1, 0.1)
     max_points_per_voxel: int = 5
-    voxel_capacity: int = 150_000
+    max_voxels: int = 150_000
     point_capacity: int = 200_000
     max_objects: int = 32
     voxelize_seed: int = 0
 
     def __post_init__(self):
-        for name in ("max_points_per_voxel", "voxel_capacity", "point_capacity", "max_objects"):
+        for name in ("max_points_per_voxel", "max_voxels", "point_capacity", "max_objects"):
             if getattr(self, name) < 1:
                 raise ValueError(f"BatchConfig.{name} must be at least 1, "
                                  f"got {getattr(self, name)}")
@@ -131,12 +131,12 @@ class Batcher:
         c = self.config
         voxels, stats = sparse.voxelize_batch(
             points, point_mask, point_range=c.point_range, voxel_size=c.voxel_size,
-            max_points_per_voxel=c.max_points_per_voxel, capacity=c.voxel_capacity,
+            max_points_per_voxel=c.max_points_per_voxel, capacity=c.max_voxels,
             seed=c.voxelize_seed)
         b = points.shape[0]
-        return (voxels.features.reshape(b, c.voxel_capacity, -1),
-                voxels.coords[:, 1:].reshape(b, c.voxel_capacity, 3),
-                voxels.mask.reshape(b, c.voxel_capacity), stats)
+        return (voxels.features.reshape(b, c.max_voxels, -1),
+                voxels.coords[:, 1:].reshape(b, c.max_voxels, 3),
+                voxels.mask.reshape(b, c.max_voxels), stats)
 
     def __call__(self, frames: Sequence[FrameRecord], rng: np.random.Generator,
                  frame_index: Sequence[int] | None = None) -> Batch:

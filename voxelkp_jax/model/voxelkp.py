@@ -67,14 +67,20 @@ class VoxelKP(nn.Module):
     box_size: Sequence[int] = (6, 6, 6)
     stratified_window: Sequence[int] = (12, 12, 12)
     stratified_pool_stride: int = 2
-    bev_mode: str = "spatial"
-    bev_channels: int = 384
+    bev: str = "spatial"
+    channel_compensation: bool = True
+    compensated_channels: int = 384
     height_weights: Sequence[float] = (1.0, 2.0, 3.0)
     neck_channels: int = 384
     head_channels: int = 384
     bn_momentum: float = 0.99
     bn_epsilon: float = 1e-3
     bn_axis_name: str | None = None
+
+    @property
+    def bev_channels(self) -> int:
+        """Channels of the height encoding: compensated, or the fused stages' own."""
+        return self.compensated_channels if self.channel_compensation else self.stage_channels[-1]
 
     @nn.compact
     def __call__(self, voxels: SparseVoxels, train: bool = False) -> Predictions:
@@ -102,12 +108,12 @@ class VoxelKP(nn.Module):
             x, overflow[name] = Stage(
                 channels, tuple(blocks), down_kernel=kernel, out_capacity=caps[name],
                 hybrid=self.hybrid, hybrid_layers=self.hybrid_layers,
-                squeeze_ratio=self.squeeze_ratio, num_heads=self.attention_heads,
+                squeeze_ratio=self.squeeze_ratio, attention_heads=self.attention_heads,
                 box_size=tuple(self.box_size), window_size=tuple(self.stratified_window),
                 pool_stride=self.stratified_pool_stride, norm=norm, name=name)(x, train=train)
             outputs.append(x)
 
-        fused, overflow["bev"] = BEVFusion(self.bev_mode, self.bev_channels,
+        fused, overflow["bev"] = BEVFusion(self.bev, self.bev_channels,
                                            tuple(self.height_weights), caps["bev"], norm=norm,
                                            name="bev")(outputs[-NUM_FUSED:], train=train)
         x, overflow["neck"], neighbors = Neck(self.neck_channels, caps["neck"], norm=norm,
@@ -173,7 +179,6 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
                          f"{sorted(CAPACITY_KEYS - cap_keys)}")
     if config.bev not in BEV_MODES:
         raise ValueError(f"model.bev must be one of {BEV_MODES}, got {config.bev!r}")
-    fused_channels = config.stage_channels[-1]
     if len(set(config.stage_channels[-NUM_FUSED:])) != 1:
         raise ValueError(f"the fused stages need equal channels, got {config.stage_channels}")
     return VoxelKP(
@@ -191,8 +196,9 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
         box_size=tuple(config.box_size),
         stratified_window=tuple(config.stratified_window),
         stratified_pool_stride=config.stratified_pool_stride,
-        bev_mode=config.bev,
-        bev_channels=config.compensated_channels if config.channel_compensation else fused_channels,
+        bev=config.bev,
+        channel_compensation=config.channel_compensation,
+        compensated_channels=config.compensated_channels,
         height_weights=tuple(config.height_weights),
         neck_channels=config.neck_channels,
         head_channels=config.head_channels,

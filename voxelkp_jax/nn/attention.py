@@ -48,14 +48,14 @@ def projections(channels: int) -> tuple[nn.Dense, nn.Dense, nn.Dense, nn.Dense]:
 class BoxSelfAttention(nn.Module):
     """Each voxel attends to the voxels of its own box."""
 
-    num_heads: int = 4
+    attention_heads: int = 4
 
     @nn.compact
     def __call__(self, features: jax.Array, partition: BoxPartition) -> jax.Array:
         """features: [cap, C] (padding rows ignored) -> [cap, C]."""
         cap, channels = features.shape
         query, key, value, out = projections(channels)
-        q, k, v = (partition.gather(split_heads(layer(features), self.num_heads))
+        q, k, v = (partition.gather(split_heads(layer(features), self.attention_heads))
                    for layer in (query, key, value))
         attended = masked_attention(q, k, v, partition.table < cap)
         return out(partition.scatter(attended).reshape(cap, channels))
@@ -68,7 +68,7 @@ class StratifiedSelfAttention(nn.Module):
     window (here the mean feature of each `pool_stride` cell), and one softmax runs over the union.
     """
 
-    num_heads: int = 4
+    attention_heads: int = 4
 
     @nn.compact
     def __call__(self, features: jax.Array, partition: StratifiedPartition) -> jax.Array:
@@ -83,9 +83,9 @@ class StratifiedSelfAttention(nn.Module):
                                     num_pooled)
         pooled = total / jnp.maximum(count, 1)
 
-        q, k, v = (boxes.gather(split_heads(layer(features), self.num_heads))
+        q, k, v = (boxes.gather(split_heads(layer(features), self.attention_heads))
                    for layer in (query, key, value))
-        far_k, far_v = (windows.gather(split_heads(layer(pooled), self.num_heads))
+        far_k, far_v = (windows.gather(split_heads(layer(pooled), self.attention_heads))
                         for layer in (key, value))
         window = partition.window_of_box
         far_k, far_v = (a.at[window].get(mode="fill", fill_value=0) for a in (far_k, far_v))
@@ -100,7 +100,7 @@ class AttentionBlock(nn.Module):
     """Pre-norm transformer block: x + Attn(LN(x)), then x + MLP(LN(x)), MLP = Linear, GELU,
     Linear."""
 
-    num_heads: int = 4
+    attention_heads: int = 4
     stratified: bool = False
 
     @nn.compact
@@ -109,7 +109,7 @@ class AttentionBlock(nn.Module):
         """x: [cap, C] -> [cap, C]; partition: the stage's shared box (or stratified) partition."""
         channels = x.num_channels
         attention = (StratifiedSelfAttention if self.stratified else BoxSelfAttention)(
-            self.num_heads, name="attention")
+            self.attention_heads, name="attention")
         f = x.features
         f = f + attention(nn.LayerNorm(LAYER_NORM_EPSILON, name="norm1")(f), partition)
         h = nn.LayerNorm(LAYER_NORM_EPSILON, name="norm2")(f)

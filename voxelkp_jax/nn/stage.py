@@ -37,7 +37,7 @@ class Stage(nn.Module):
       out_capacity: rows after downsampling.
       hybrid: add a PerVoxelMLP of the blocks' input to their output.
       squeeze_ratio: SSK squeeze Z / C.
-      num_heads, box_size: attention heads and box extent in voxels of this stage.
+      attention_heads, box_size: attention heads and box extent in voxels of this stage.
       window_size, pool_stride: stratified attention's wider window and pooled cell edge.
     """
 
@@ -48,7 +48,7 @@ class Stage(nn.Module):
     hybrid: bool = False
     hybrid_layers: int = 3
     squeeze_ratio: float = 0.25
-    num_heads: int = 4
+    attention_heads: int = 4
     box_size: Sequence[int] = (6, 6, 6)
     window_size: Sequence[int] = (12, 12, 12)
     pool_stride: int = 2
@@ -91,8 +91,8 @@ class Stage(nn.Module):
         scanned = nn.scan(BlockGroup, variable_axes={"params": 0, "batch_stats": 0,
                                                      "intermediates": 0},
                           split_rngs={"params": True}, in_axes=nn.broadcast, length=repeats)
-        y, _ = scanned(unit, train, self.squeeze_ratio, self.num_heads, self.norm, name="blocks")(
-            x, (neighbors3, neighbors5, boxes, strata))
+        y, _ = scanned(unit, train, self.squeeze_ratio, self.attention_heads, self.norm,
+                       name="blocks")(x, (neighbors3, neighbors5, boxes, strata))
         if self.hybrid:
             branch = PerVoxelMLP(self.hybrid_layers, norm=self.norm, name="mlp_branch")(
                 x, train=train)
@@ -115,7 +115,7 @@ class BlockGroup(nn.Module):
     unit: tuple[str, ...]
     train: bool
     squeeze_ratio: float
-    num_heads: int
+    attention_heads: int
     norm: NormFactory
 
     @nn.compact
@@ -129,6 +129,6 @@ class BlockGroup(nn.Module):
                 x = SSKBlock(self.squeeze_ratio, norm=self.norm, name=name)(
                     x, neighbors3, neighbors5, train=self.train)
             else:
-                x = AttentionBlock(self.num_heads, stratified=kind == "stratified", name=name)(
-                    x, boxes if kind == "box" else strata)
+                x = AttentionBlock(self.attention_heads, stratified=kind == "stratified",
+                                   name=name)(x, boxes if kind == "box" else strata)
         return x, None
