@@ -95,6 +95,17 @@ def resume(checkpoints, driver, example_batch, config, train_batches):
     return driver.place_state(state), start
 
 
+def step_warnings(step: int, metrics: dict[str, float], watch: DropWatch) -> list[str]:
+    """What the user must hear about a step: capacities overflowing on most batches (once), a
+    step skipped because its loss or gradient was not finite."""
+    warnings = [watch.update(metrics)]
+    if metrics["skipped"]:
+        terms = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k.startswith("loss"))
+        warnings.append(f"step {step} skipped, its loss or gradient is not finite ({terms}, "
+                        f"gradient norm {metrics['grad_norm']:.4g}); the state is unchanged")
+    return [w for w in warnings if w]
+
+
 def host_scalars(metrics) -> dict[str, float]:
     return {k: float(v) for k, v in jax.device_get(metrics).items()}
 
@@ -123,11 +134,11 @@ def train(config, workdir: str) -> dict:
     watch = DropWatch({f"overflow/{k}": v for k, v in config.model.capacities.items()})
     num_steps, log_every = config.train.num_steps, config.train.log_every
 
-    def validate(step, state):
+    def validate(step, state, logged=True):
         result = validator(driver.host_state(state)) if main_process else None
         mpjpe = float(multihost_utils.broadcast_one_to_all(
             np.float32(result["metrics"]["MPJPE/ALL"] if main_process else 0.0)))
-        if main_process:
+        if main_process and logged:
             log.write(step, "val", validation.logged_values(result["metrics"]))
         # Without a matched keypoint there is no MPJPE, and no ranking for keeping the best.
         return result, mpjpe if np.isfinite(mpjpe) else None
@@ -140,8 +151,7 @@ def train(config, workdir: str) -> dict:
             state, metrics = driver.step(state, driver.place_batch(next(train_batches)))
             metrics = host_scalars(metrics)
             window_steps += 1
-            warning = watch.update(metrics)
-            if warning and main_process:
+            for warning in step_warnings(step, metrics, watch) if main_process else ():
                 tqdm.write(f"warning: {warning}", file=sys.stderr)
             bar.update(1)
             if step % log_every == 0 or step == num_steps:
@@ -156,12 +166,12 @@ def train(config, workdir: str) -> dict:
             every = config.eval.every
             if step == num_steps or (every and step % every == 0):
                 result, mpjpe = validate(step, state)
-                window_start = time.perf_counter()  # steps/s counts training only
+                window_start, window_steps = time.perf_counter(), 0  # steps/s: training only
             if step == num_steps or step % config.train.checkpoint_every == 0:
                 checkpoints.save(step, driver.host_state(state), train_batches.state(), mpjpe)
     checkpoints.close()
-    if result is None:  # resumed after the last step: nothing was trained, score what is saved
-        result, _ = validate(num_steps, state)
+    if result is None:  # resumed after the last step: score what is saved, already logged
+        result, _ = validate(num_steps, state, logged=False)
     if main_process:
         log.close()
         write_scores(root / "eval", result, num_steps)

@@ -83,9 +83,11 @@ def test_a_killed_run_resumes_to_the_same_final_state(tmp_path):
     assert "| ALL |" in resumed.stdout
     assert list((killed_dir / "tensorboard").glob("events.out.tfevents.*"))
 
-    # The same command on a finished run changes nothing; another config is refused.
+    # The same command on a finished run scores it again and logs nothing new; another config is
+    # refused.
     again = _run(_command(killed_dir, data))
     assert again.returncode == 0, again.stderr[-3000:]
+    assert read_metrics(killed_dir) == records and "| ALL |" in again.stdout
     refused = _run(_command(killed_dir, data, "--config.train.num_steps=7"))
     assert refused.returncode == 2
     assert "train.num_steps (6 stored, 7 given)" in refused.stderr
