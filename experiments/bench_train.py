@@ -20,11 +20,10 @@ import time
 
 import jax
 import numpy as np
-from absl import app, flags
+from absl import flags
 from ml_collections import config_flags
-from voxelkp_jax.train.step import make_train_step
 
-from experiments import inputs
+from experiments import cli, inputs
 from experiments.bench_model import peak_memory
 from experiments.make_synthetic import make_dataset
 from voxelkp_jax.atomic import write_text_atomic
@@ -32,6 +31,7 @@ from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.train.optim import make_optimizer
+from voxelkp_jax.train.step import make_train_step
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/synthetic_demo.py",
                                           "run config file")
@@ -95,4 +95,4 @@ def main(argv):
 
 
 if __name__ == "__main__":
-    app.run(main)
+    cli.run_absl(main)

@@ -32,7 +32,6 @@ from absl import flags, logging
 from jax.experimental import multihost_utils
 from ml_collections import config_flags
 from tqdm import tqdm
-from voxelkp_jax.train.step import make_train_step
 
 from experiments import cli, inputs
 from voxelkp_jax.atomic import write_text_atomic
@@ -45,6 +44,7 @@ from voxelkp_jax.train.drops import DropWatch
 from voxelkp_jax.train.metric_log import MetricLog
 from voxelkp_jax.train.optim import make_optimizer
 from voxelkp_jax.train.state import create_train_state
+from voxelkp_jax.train.step import make_train_step
 
 _CONFIG = config_flags.DEFINE_config_file("config", None, "run config file (get_config())",
                                           lock_config=True)
