@@ -119,7 +119,7 @@ class Batcher:
         self.spatial_shape = sparse.sparse_shape(config.point_range, config.voxel_size)
         self.traces = 0
         try:
-            self._device = jax.devices("cpu")[0]
+            self._device = jax.local_devices(backend="cpu")[0]  # this process's, multi-host too
         except RuntimeError as e:
             raise RuntimeError("the input pipeline voxelizes on the CPU backend, which is not "
                                "enabled; add 'cpu' to JAX_PLATFORMS (e.g. JAX_PLATFORMS=cuda,cpu)"
