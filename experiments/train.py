@@ -170,7 +170,7 @@ def train(config, workdir: str) -> dict:
             if step == num_steps or step % config.train.checkpoint_every == 0:
                 checkpoints.save(step, driver.host_state(state), train_batches.state(), mpjpe)
     checkpoints.close()
-    if result is None:  # resumed after the last step: score what is saved, already logged
+    if start == num_steps:  # resumed after the last step: score what is saved, already logged
         result, _ = validate(num_steps, state, logged=False)
     if main_process:
         log.close()
