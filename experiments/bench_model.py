@@ -13,7 +13,6 @@ in train mode (batch statistics updated). Times are medians over `--repeats` run
 from __future__ import annotations
 
 import json
-import resource
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +22,7 @@ from ml_collections import config_flags
 
 from experiments import cli
 from experiments.bench_timing import timed
+from experiments.memory import peak_memory
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
@@ -59,14 +59,6 @@ def parameter_counts(params) -> dict[str, int]:
               for name, parts in COMPONENTS.items()}
     counts["total"] = sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(params))
     return counts
-
-
-def peak_memory() -> tuple[float, str]:
-    """(peak bytes, source): the device allocator's peak when it reports one, else host peak RSS."""
-    stats = jax.devices()[0].memory_stats() or {}
-    if "peak_bytes_in_use" in stats:
-        return float(stats["peak_bytes_in_use"]), f"{jax.devices()[0].platform} peak_bytes_in_use"
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0, "host peak RSS (process)"
 
 
 def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) -> dict:

@@ -24,8 +24,8 @@ from absl import flags
 from ml_collections import config_flags
 
 from experiments import cli, inputs
-from experiments.bench_model import peak_memory
 from experiments.make_synthetic import make_dataset
+from experiments.memory import peak_memory
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset

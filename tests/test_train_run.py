@@ -5,6 +5,7 @@ state), its logs and scores; and the one-line refusals that need no compile."""
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -92,6 +93,32 @@ def test_a_killed_run_resumes_to_the_same_final_state(tmp_path):
     assert refused.returncode == 2
     assert "train.num_steps (6 stored, 7 given)" in refused.stderr
     assert "Traceback" not in refused.stderr
+
+
+@pytest.mark.slow
+def test_two_processes_train_together(tmp_path):
+    with socket.socket() as probe:  # a free port for the coordinator
+        probe.bind(("localhost", 0))
+        port = probe.getsockname()[1]
+    # Output goes to files: a full pipe would stall one process and the other with it.
+    logs = [(tmp_path / f"out{i}", tmp_path / f"err{i}") for i in (0, 1)]
+    processes = []
+    for i, (out, err) in enumerate(logs):
+        with out.open("w") as stdout, err.open("w") as stderr:
+            processes.append(subprocess.Popen(
+                _command(tmp_path / "run", tmp_path / "data",
+                         f"--coordinator_address=localhost:{port}", "--num_processes=2",
+                         f"--process_id={i}"),
+                cwd=ROOT, env=_env(), stdout=stdout, stderr=stderr))
+    for process, (_, err) in zip(processes, logs, strict=True):
+        assert process.wait(timeout=900) == 0, err.read_text()[-3000:]
+    reports = [out.read_text() for out, _ in logs]
+    assert "| ALL |" in reports[0] and "| ALL |" not in reports[1]  # process 0 reports
+    with Checkpoints(tmp_path / "run") as checkpoints:
+        assert checkpoints.all_steps() == list(range(CHECKPOINT_EVERY, NUM_STEPS + 1,
+                                                     CHECKPOINT_EVERY))
+    records = read_metrics(tmp_path / "run")
+    assert [r["step"] for r in records if r["split"] == "train"] == list(range(1, NUM_STEPS + 1))
 
 
 def test_bad_workdirs_and_keys_fail_in_one_line(tmp_path):
