@@ -83,7 +83,7 @@ def train_config() -> ml_collections.ConfigDict:
 
 
 def input_config() -> ml_collections.ConfigDict:
-    """The dataset, its splits, batching and augmentation (SPEC section 8)."""
+    """The dataset, its splits, batching and augmentation (docs/design.md, Data)."""
     return ml_collections.ConfigDict(dict(
         dataset="synthetic",              # "synthetic": procedural splits made on first use;
                                           # "folder": existing data_dir/train and data_dir/val
@@ -113,7 +113,7 @@ def run_config() -> dict:
 
 
 def eval_config() -> ml_collections.ConfigDict:
-    """Validation on the held-out split during and after training (SPEC section 7)."""
+    """Validation on the held-out split during and after training (docs/design.md, Metrics)."""
     return ml_collections.ConfigDict(dict(
         every=1000,                       # steps between validations (0: only at the end)
         frames=0,                         # validation frames used (0: all)
