@@ -123,12 +123,17 @@ def test_each_term_matches_numpy(seed, changes):
     assert 0 < float(terms["iou"]) and 0 < float(terms["diou"])
 
 
-def test_padding_rows_and_padded_objects_change_no_loss_and_no_gradient():
+def test_padding_rows_padded_objects_and_unassigned_objects_change_no_loss_and_no_gradient():
     c = config()
     clean, targets, (boxes, box_mask, keypoints, visibility), rng = case(2)
     noisy = with_garbage_padding(clean, rng)
-    noisy_targets = assign(with_garbage_objects(boxes, box_mask, rng), box_mask, keypoints,
-                           visibility, noisy, GRID)
+    noisy_boxes = with_garbage_objects(boxes, box_mask, rng)
+    # A valid object far outside the grid has no positive and must count for nothing either.
+    far_mask = box_mask.copy()
+    far_mask[1, -1] = True
+    noisy_boxes[1, -1] = (40.0, 40.0, 0.9, 0.8, 0.6, 1.7, 0.0)
+    noisy_targets = assign(noisy_boxes, far_mask, keypoints, visibility, noisy, GRID)
+    assert int(noisy_targets.objects_without_positive[1]) == 1
     loss = jax.jit(jax.value_and_grad(lambda h, p, t: total_loss(
         dataclasses.replace(p, heads=h), t, GRID, c)[0]))
     value_a, grad_a = loss(clean.heads, clean, targets)
@@ -150,13 +155,13 @@ def test_gradients_finite_for_coincident_boxes_and_zero_size_bones():
     perfect = predictions_from_targets(predictions, targets)  # decoded boxes coincide with gt
     for kind in ("huber", "batch_mean"):
         c = config(skeleton=kind)
-        grad = jax.jit(jax.grad(lambda h, c=c: total_loss(
-            dataclasses.replace(perfect, heads=h), targets, GRID, c)[0]))
-        for g in jax.tree.leaves(grad(perfect.heads)):
+        loss = jax.jit(jax.value_and_grad(lambda h, c=c: total_loss(
+            dataclasses.replace(perfect, heads=h), targets, GRID, c), has_aux=True))
+        (_, terms), grads = loss(perfect.heads)
+        for g in jax.tree.leaves(grads):
             assert np.all(np.isfinite(g))
-    _, terms = jitted_loss(c)(perfect, targets)
-    for name in ("box", "keypoints", "visibility", "iou", "skeleton"):
-        np.testing.assert_allclose(terms[name], 0.0, atol=1e-4, err_msg=name)
+        for name in ("box", "keypoints", "visibility", "iou", "skeleton"):
+            np.testing.assert_allclose(terms[name], 0.0, atol=1e-4, err_msg=f"{kind} {name}")
 
 
 def test_replica_shares_add_up_to_the_single_device_loss():
@@ -217,3 +222,14 @@ def test_compiles_once_and_rejects_bad_config():
         total_loss(predictions, targets, GRID, config(keypoint_weights=(1.0,) * 13))
     with pytest.raises(ValueError, match="skeleton"):
         total_loss(predictions, targets, GRID, config(skeleton="l2"))
+
+
+def test_naive3d_rows_give_the_bev_loss():
+    """The same rows as (b, z, y, x) at one z level: the same targets and the same loss."""
+    c = config()
+    predictions, targets, humans, _ = case(10)
+    naive = dataclasses.replace(predictions, coords=np.insert(predictions.coords, 1, 0, axis=1),
+                                spatial_shape=(1, *predictions.spatial_shape))
+    total, _ = jitted_loss(c)(predictions, targets)
+    naive_total, _ = jitted_loss(c)(naive, assign(*humans, naive, GRID))
+    np.testing.assert_allclose(naive_total, total, rtol=1e-6)
