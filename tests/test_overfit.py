@@ -36,7 +36,7 @@ def test_tiny_model_overfits_one_batch():
     config = tiny_config()
     data = config.data
     batcher = Batcher(BatchConfig(point_range=data.point_range, voxel_size=data.voxel_size,
-                                  voxel_capacity=data.max_voxels, point_capacity=512,
+                                  max_voxels=data.max_voxels, point_capacity=512,
                                   max_objects=4))
     frames = [make_scene(seed, with_vehicle=False, num_background=0) for seed in (0, 1)]
     batch = batcher(frames, np.random.default_rng(0))

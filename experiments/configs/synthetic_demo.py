@@ -7,7 +7,9 @@ from experiments.configs import default
 def get_config():
     config = default.get_config()
     config.data.point_range = (-25.6, -25.6, -2.0, 25.6, 25.6, 4.0)  # sparse shape (61, 512, 512)
-    config.data.max_voxels = 48_000  # the procedural frame holds 40k voxels in this range
+    # The procedural frame holds 40k voxels in this range; augmented training frames up to 53k
+    # (the scene rotation brings points from beyond the square's sides into it).
+    config.data.max_voxels = 64_000
     model = config.model
     model.stem_channels = 16
     model.conv2_channels = 16
@@ -16,8 +18,9 @@ def get_config():
     model.neck_channels = 96
     model.head_channels = 64
     # Rows per frame. Active rows on a procedural frame: conv2 73k, conv3 36k, conv4 7.8k,
-    # conv5 1.8k, conv6 380, neck 3k; about 25 % headroom.
-    model.capacities = dict(conv2=90_000, conv3=45_000, conv4=10_000, conv5=2_500, conv6=600,
+    # conv5 1.8k, conv6 380, neck 3k; about 25 % headroom. An augmented training batch
+    # overflowed conv2 = 90k by 2.9k rows (experiments.bench_train), so conv2 and conv3 have more.
+    model.capacities = dict(conv2=110_000, conv3=55_000, conv4=10_000, conv5=2_500, conv6=600,
                             bev=3_500, neck=4_500)
     # Procedural splits for this range: people within 25 m, the sensor's returns within the
     # square's corners.
