@@ -13,7 +13,6 @@ in train mode (batch statistics updated). Times are medians over `--repeats` run
 from __future__ import annotations
 
 import json
-import resource
 
 import jax
 import jax.numpy as jnp
@@ -22,10 +21,12 @@ from absl import flags
 from ml_collections import config_flags
 
 from experiments import cli
-from experiments.reporting import markdown_table, timed
+from experiments.memory import peak_memory
+from experiments.reporting import timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
+from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.model import STAGE_NAMES, build_model
 
 _CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
@@ -59,14 +60,6 @@ def parameter_counts(params) -> dict[str, int]:
               for name, parts in COMPONENTS.items()}
     counts["total"] = sum(int(np.prod(leaf.shape)) for leaf in jax.tree.leaves(params))
     return counts
-
-
-def peak_memory() -> tuple[float, str]:
-    """(peak bytes, source): the device allocator's peak when it reports one, else host peak RSS."""
-    stats = jax.devices()[0].memory_stats() or {}
-    if "peak_bytes_in_use" in stats:
-        return float(stats["peak_bytes_in_use"]), f"{jax.devices()[0].platform} peak_bytes_in_use"
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0, "host peak RSS (process)"
 
 
 def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) -> dict:

@@ -26,10 +26,11 @@ from absl import flags
 from ml_collections import config_flags
 
 from experiments import cli
-from experiments.reporting import markdown_table, timed
+from experiments.reporting import timed
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import distance_iou, iou3d, iou_bev_matrix
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
+from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.model.decode import decode
 from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
 from voxelkp_jax.train.losses import total_loss

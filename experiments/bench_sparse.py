@@ -22,11 +22,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import cli
-from experiments.reporting import Timing, markdown_table, timed
+from experiments.reporting import Timing, timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
 from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
+from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.sparse.neighbors import kernel_map, output_shape, strided_output_sites
 
 WAYMO = dict(point_range=WAYMO_POINT_RANGE, voxel_size=WAYMO_VOXEL_SIZE, max_points_per_voxel=5)

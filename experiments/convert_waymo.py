@@ -22,7 +22,6 @@ from collections.abc import Iterator
 from tqdm import tqdm
 
 from experiments import cli
-from experiments.reporting import markdown_table
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, write_dataset
 from voxelkp_jax.data.sources.waymo import (
@@ -37,6 +36,7 @@ from voxelkp_jax.data.sources.waymo import (
     list_segments,
     missing_files,
 )
+from voxelkp_jax.markdown import markdown_table
 
 COLUMNS = (  # (SegmentCounts field, table heading)
     ("frames", "frames"),

@@ -13,7 +13,6 @@ import time
 import numpy as np
 
 from experiments import cli
-from experiments.reporting import markdown_table
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import SyntheticConfig, generate_synthetic_frame
 from voxelkp_jax.data.sources.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
@@ -24,6 +23,7 @@ from voxelkp_jax.data.sources.synthetic.faithfulness import (
     human_rows,
     voxel_stats,
 )
+from voxelkp_jax.markdown import markdown_table
 
 
 def measure(frames: int, seed: int, config: SyntheticConfig, pose_samples: int = 200) -> dict:

@@ -3,7 +3,8 @@
 import jax.numpy as jnp
 import pytest
 
-from experiments.reporting import markdown_table, timed
+from experiments.reporting import timed
+from voxelkp_jax.markdown import markdown_table
 
 
 def test_markdown_table_pads_and_aligns_columns():

@@ -10,7 +10,6 @@ from voxelkp_jax.model.decode import (
     decode,
     decode_boxes,
     decode_keypoints,
-    detections_to_prediction,
 )
 from voxelkp_jax.model.heads import Heads, Neck
 from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
@@ -26,5 +25,5 @@ from voxelkp_jax.model.voxelkp import (
 __all__ = [
     "ATTENTION_KINDS", "BLOCK_LAYOUTS", "HEAD_STRIDE", "HEAD_WIDTHS", "Detections", "HeadGrid",
     "Heads", "Neck", "Predictions", "STAGE_NAMES", "VoxelKP", "build_model", "decode",
-    "decode_boxes", "decode_keypoints", "detections_to_prediction", "stage_blocks",
+    "decode_boxes", "decode_keypoints", "stage_blocks",
 ]

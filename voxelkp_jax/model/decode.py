@@ -12,11 +12,8 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from voxelkp_jax.boxes import rotated_nms
-from voxelkp_jax.keypoints import NUM_KEYPOINTS
-from voxelkp_jax.metrics.predictions import FramePrediction
 from voxelkp_jax.model.predictions import HeadGrid, Predictions
 
 # Below this squared norm (cos, sin) has no direction; the heading is taken as 0 with zero gradient
@@ -148,25 +145,3 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
 
     # lax.map, not vmap: NMS skips the IoU rows of suppressed boxes only outside vmap.
     return jax.lax.map(decode_sample, jnp.arange(predictions.batch_size))
-
-
-def detections_to_prediction(detections: Detections, sample: int, frame_id: str
-                             ) -> FramePrediction:
-    """One sample's detections as the metrics' prediction (host side, NumPy).
-
-    Visibility codes are the regressed visibility rounded to 0 / 1 / 2; `visibility_score` is it
-    divided by 2 and clipped to [0, 1], so the metrics' default threshold (0.5) calls a keypoint
-    visible from a regressed 1 upwards (`metrics.predictions.visibility_from_scores`).
-    """
-    if not 0 <= sample < detections.mask.shape[0]:
-        raise ValueError(f"sample {sample} is outside the batch of {detections.mask.shape[0]}")
-    mask = np.asarray(detections.mask[sample])
-    visibility = np.asarray(detections.visibility[sample], np.float64)[mask]
-    return FramePrediction(
-        frame_id=frame_id,
-        boxes=np.asarray(detections.boxes[sample], np.float64)[mask],
-        scores=np.asarray(detections.scores[sample], np.float64)[mask],
-        keypoints=np.asarray(detections.keypoints[sample], np.float64)[mask].reshape(
-            -1, NUM_KEYPOINTS, 3),
-        visibility=np.rint(np.clip(visibility, 0, 2)).astype(np.int8),
-        visibility_score=np.clip(visibility / 2, 0, 1))

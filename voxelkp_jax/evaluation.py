@@ -1,0 +1,104 @@
+"""The bridge from frame records and predicted humans to the metrics, shared by
+`experiments.score` and the trainer's validation, so both report the same numbers the same way.
+
+`voxelkp_jax.metrics` stays free of the data and model packages: this module is where frame
+records (data) meet `Poses` (metrics). Only human boxes are ground truth; boxes without a visible
+keypoint only absorb predictions (docs/design.md, Metrics).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from voxelkp_jax.data.frame import HUMAN, FrameRecord
+from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
+from voxelkp_jax.markdown import markdown_table
+from voxelkp_jax.metrics import FramePrediction, Poses
+
+if TYPE_CHECKING:  # the bridge reads Detections without importing JAX
+    from voxelkp_jax.model.decode import Detections
+
+
+def ground_truth_poses(frame: FrameRecord) -> Poses:
+    """The frame's human boxes with their keypoints."""
+    humans = frame.box_class == HUMAN
+    return Poses.create(frame.boxes[humans], frame.keypoints[humans], frame.visibility[humans])
+
+
+def predicted_poses(prediction: FramePrediction | None,
+                    visibility_threshold: float | None = None) -> Poses:
+    """The frame's predicted humans; none for a frame without a prediction."""
+    if prediction is None:
+        return Poses.empty(NUM_KEYPOINTS)
+    if visibility_threshold is not None:
+        prediction = prediction.with_visibility_threshold(visibility_threshold)
+    return Poses.create(prediction.boxes, prediction.keypoints, prediction.visibility)
+
+
+def table_rows(metrics: dict, pck_thresholds=()) -> list[dict]:
+    """One row per part group (in PART_GROUPS' order, ALL last): MPJPE, PEM, OKS AP and PCK at
+    each of `pck_thresholds`, from a `KeypointMetrics.result()`."""
+    rows = []
+    for part in PART_GROUPS:
+        row = {"part": part, "MPJPE": metrics[f"MPJPE/{part}"], "PEM": metrics[f"PEM/{part}"],
+               "OKS AP": metrics[f"OKS/{part} AP"]}
+        row.update({f"PCK @ {t:.2f}": metrics[f"PCK/{part} @ {t:.2f}"] for t in pck_thresholds})
+        rows.append(row)
+    return rows
+
+
+def format_markdown(metrics: dict, rows: list[dict], frames: int,
+                    frames_without_predictions: int) -> str:
+    """A summary line (matcher, frames, match counts) and the per-part table; NaN shows as n/a."""
+    headings = list(rows[0])
+    lines = [
+        f"Matcher: `{metrics['MATCHER']}`; {frames} frames "
+        f"({frames_without_predictions} without predictions); "
+        f"{metrics['COUNT/MATCHED']} matched, {metrics['COUNT/FALSE_NEGATIVES']} false negatives, "
+        f"{metrics['COUNT/FALSE_POSITIVES']} false positives. MPJPE, PEM and PCK thresholds in "
+        "metres.",
+        "",
+        markdown_table(headings, ([row["part"], *("n/a" if math.isnan(v) else f"{v:.4f}"
+                                                  for v in list(row.values())[1:])]
+                                  for row in rows), align="l" + "r" * (len(headings) - 1)),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def json_safe(value):
+    """NaN (nothing to average) becomes null, which strict JSON readers accept; NumPy scalars
+    become Python numbers."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return None if math.isnan(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def detections_to_prediction(detections: Detections, sample: int, frame_id: str
+                             ) -> FramePrediction:
+    """One sample's detections as the metrics' prediction (host side, NumPy).
+
+    Visibility codes are the regressed visibility rounded to 0 / 1 / 2; `visibility_score` is it
+    divided by 2 and clipped to [0, 1], so the metrics' default threshold (0.5) calls a keypoint
+    visible from a regressed 1 upwards (`metrics.predictions.visibility_from_scores`).
+    """
+    if not 0 <= sample < detections.mask.shape[0]:
+        raise ValueError(f"sample {sample} is outside the batch of {detections.mask.shape[0]}")
+    mask = np.asarray(detections.mask[sample])
+    visibility = np.asarray(detections.visibility[sample], np.float64)[mask]
+    return FramePrediction(
+        frame_id=frame_id,
+        boxes=np.asarray(detections.boxes[sample], np.float64)[mask],
+        scores=np.asarray(detections.scores[sample], np.float64)[mask],
+        keypoints=np.asarray(detections.keypoints[sample], np.float64)[mask].reshape(
+            -1, NUM_KEYPOINTS, 3),
+        visibility=np.rint(np.clip(visibility, 0, 2)).astype(np.int8),
+        visibility_score=np.clip(visibility / 2, 0, 1))
