@@ -72,7 +72,8 @@ def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
 def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int) -> _Schedule:
     m = kmap.shape[0]
     length = -(-m // chunk) * chunk
-    active = kmap[:, list(taps)].T < num_inputs                                    # [T, M]
+    # taps is always a leading range of columns: a slice, where a list index would be a gather
+    active = kmap[:, :len(taps)].T < num_inputs                                    # [T, M]
     position = _inclusive_count(active) - 1
     # inactive pairs go to one in-bounds trash slot (out-of-bounds drops make the scatter slower)
     trash = len(taps) * length
