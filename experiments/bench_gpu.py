@@ -1,0 +1,153 @@
+"""Everything one short GPU session should measure, written to one JSON file.
+
+    pip install -e '.[cuda]'        # the CUDA build of jaxlib (README, "Speed" for the version)
+    python -m experiments.bench_gpu [--out bench_gpu.json] [--quick]
+
+In order, each part's results written as soon as it ends (so a session cut short keeps them):
+1. `oracle`: subm_conv (3x3x3, 5x5x5, dilated) and sparse_conv (k3 s2, k5 s2) forward and
+   gradients on the device against `lax.conv_general_dilated` on the zero-filled dense grid
+   (`voxelkp_jax.sparse.testing`), at highest matmul precision so that only the sparse index logic
+   is compared; the error at the default precision (TF32 on recent GPUs) is reported beside it.
+2. `sparse`: `experiments.bench_sparse` on its two frames (no scaling rows).
+3. `model`: `experiments.bench_model` on the paper config at batch 2 (forward, forward+backward,
+   peak device memory, useful FLOP). A training step is not measured: `voxelkp_jax.train.step` is
+   not on main yet.
+About 4 minutes on one GPU. `--quick` shrinks every part (a few thousand voxels, a small model
+without attention) to check the script end to end on a CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # peak memory = what is used
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from experiments import bench_model, bench_sparse  # noqa: E402
+from experiments.configs import synthetic_demo, voxelkp_waymo  # noqa: E402
+from voxelkp_jax import sparse  # noqa: E402
+from voxelkp_jax.atomic import write_text_atomic  # noqa: E402
+from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites  # noqa: E402
+
+ORACLE_TOLERANCE = 1e-4  # max |sparse - dense| over max |dense|, f32 at highest precision
+# (name, kernel, stride, padding, dilation); stride None is a submanifold conv
+ORACLE_CASES = (("subm 3x3x3", 3, None, 1, 1), ("subm 5x5x5", 5, None, 2, 1),
+                ("subm 3x3x3 dilation 2", 3, None, 2, 2), ("sparse k3 s2 p1", 3, 2, 1, 1),
+                ("sparse k5 s2 p2", 5, 2, 2, 1))
+
+
+def _oracle_case(x, name, kernel, stride, padding, dilation, channels) -> dict:
+    weight = jax.random.normal(jax.random.key(kernel), (kernel,) * 3 + (channels, channels))
+    weight = weight / np.sqrt(kernel ** 3 * channels)
+    cotangent_key = jax.random.key(7)
+    if stride is None:
+        conv = lambda f, w: sparse.subm_conv(x.replace(features=f), w, dilation=dilation)
+        geometry = dict(stride=(1,) * 3, padding=(padding,) * 3, dilation=(dilation,) * 3)
+    else:
+        conv = lambda f, w: sparse.sparse_conv(x.replace(features=f), w, stride=stride,
+                                               padding=padding, out_capacity=4 * x.capacity)[0]
+        geometry = dict(stride=(stride,) * 3, padding=(padding,) * 3, dilation=(1,) * 3)
+
+    def losses(f, w):
+        out = conv(f, w)
+        cotangent = jax.random.normal(cotangent_key, out.features.shape) * out.mask[:, None]
+        dense = read_sites(dense_conv(x, f, w, **geometry), out.coords) * out.mask[:, None]
+        return jnp.sum(out.features * cotangent), jnp.sum(dense * cotangent), out.features, dense
+
+    def compared(f, w):
+        """Relative errors of the sparse forward, feature and weight gradients (one compile)."""
+        _, _, got, want = losses(f, w)
+        sparse_grads = jax.grad(lambda f, w: losses(f, w)[0], argnums=(0, 1))(f, w)
+        dense_grads = jax.grad(lambda f, w: losses(f, w)[1], argnums=(0, 1))(f, w)
+        mask = x.mask[:, None]
+        pairs = ((got, want), (sparse_grads[0] * mask, dense_grads[0] * mask),
+                 (sparse_grads[1], dense_grads[1]))
+        return jnp.stack([jnp.max(jnp.abs(a - b)) / jnp.maximum(jnp.max(jnp.abs(b)), 1e-30)
+                          for a, b in pairs])
+
+    def errors():
+        return [float(e) for e in jax.jit(compared)(x.features, weight)]
+
+    with jax.default_matmul_precision("highest"):
+        forward, d_features, d_weight = errors()
+    # XLA:CPU computes f32 products at full precision either way
+    default_forward = forward if jax.default_backend() == "cpu" else errors()[0]
+    worst = max(forward, d_features, d_weight)
+    return dict(case=name, forward_error=forward, feature_grad_error=d_features,
+                weight_grad_error=d_weight, worst_error=worst,
+                default_precision_forward_error=default_forward, passed=worst <= ORACLE_TOLERANCE)
+
+
+def oracle_check(quick: bool) -> list[dict]:
+    """Every `ORACLE_CASES` conv against the dense oracle on the default device."""
+    channels = 4 if quick else 16
+    x = random_voxels(0, spatial_shape=(9, 10, 11) if quick else (16, 40, 40), batch_size=2,
+                      num_active=60 if quick else 1500, capacity=160 if quick else 3200,
+                      channels=channels)
+    x = x.replace(features=jnp.where(x.mask[:, None], x.features, 0))
+    cases = (ORACLE_CASES[0], ORACLE_CASES[3]) if quick else ORACLE_CASES
+    return [_oracle_case(x, *case, channels) for case in cases]
+
+
+def quick_model_config():
+    """synthetic_demo with one block per stage and no attention or hybrid branch: few convs, so a
+    CPU compiles it in seconds."""
+    config = synthetic_demo.get_config()
+    config.model.block_layout = "res;res;res;res"
+    config.model.attention = "none"
+    config.model.hybrid = False
+    config.model.stem_blocks = 1
+    return config
+
+
+def run(out_path: str, quick: bool) -> dict:
+    result = dict(devices=[str(d) for d in jax.devices()],
+                  device_kind=jax.devices()[0].device_kind, jax=jax.__version__, quick=quick)
+
+    def part(name, fn):
+        start = time.perf_counter()
+        result[name] = fn()
+        result[f"{name}_wall_s"] = round(time.perf_counter() - start, 1)
+        write_text_atomic(out_path, json.dumps(result, indent=2))
+        print(f"{name}: done in {result[f'{name}_wall_s']} s", flush=True)
+
+    part("oracle", lambda: oracle_check(quick))
+    if quick:
+        part("sparse", lambda: bench_sparse.run(4, 1, quick=True, max_voxels=1500,
+                                                frames=("scan",)))
+        part("model", lambda: bench_model.benchmark(quick_model_config(), batch=1, repeats=1,
+                                                    seed=0, backward=True))
+    else:
+        part("sparse", lambda: bench_sparse.run(4, 5, quick=False, scaling=False))
+        part("model", lambda: bench_model.benchmark(voxelkp_waymo.get_config(), batch=2,
+                                                    repeats=3, seed=0, backward=True))
+    result["oracle_passed"] = all(case["passed"] for case in result["oracle"])
+    write_text_atomic(out_path, json.dumps(result, indent=2))
+    return result
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="bench_gpu.json", help="the JSON file to write")
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny inputs and model: checks the script end to end on a CPU")
+    args = parser.parse_args(argv)
+    result = run(args.out, args.quick)
+    print(bench_sparse.format_table(result["sparse"]))
+    print(bench_model.format_table(result["model"]))
+    print("oracle (worst relative error of forward and gradients): " + ", ".join(
+        f"{c['case']} {'ok' if c['passed'] else 'FAILED'} {c['worst_error']:.1e}"
+        for c in result["oracle"]))
+    if not result["oracle_passed"]:
+        raise SystemExit("bench_gpu: a conv disagrees with the dense oracle on this device "
+                         f"(see {args.out}, \"oracle\")")
+
+
+if __name__ == "__main__":
+    main()
