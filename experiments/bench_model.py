@@ -8,6 +8,11 @@ The input is a procedural Waymo-like frame (`voxelkp_jax.data.sources.synthetic.
 about 160k points at full range), voxelized with the config's `data` settings and repeated `--batch`
 times. Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs
 in train mode (batch statistics updated). Times are medians over `--repeats` runs after compilation.
+
+Useful FLOP (`experiments.model_flops`): per component and in total, counted from the forward's
+active work on this frame (sparse conv pairs, non-empty Dense rows), with its time at the measured
+dense f32 matmul rate (`experiments.matmul_peak`) and the fraction of that rate the measured
+forward reaches.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ import numpy as np
 from absl import app, flags
 from ml_collections import config_flags
 
+from experiments.matmul_peak import matmul_peak_flops
+from experiments.model_flops import flops_by_component, useful_flops
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
@@ -34,6 +41,7 @@ _BATCH = flags.DEFINE_integer("batch", 1, "frames per batch")
 _REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement")
 _SEED = flags.DEFINE_integer("seed", 0, "procedural frame seed")
 _BACKWARD = flags.DEFINE_boolean("backward", True, "also measure forward+backward")
+_FLOPS = flags.DEFINE_boolean("flops", True, "count the forward's useful FLOP (one more compile)")
 
 COMPONENTS = {"stem": ("conv_input", "conv1", "conv2"), **{s: (s,) for s in STAGE_NAMES},
               "bev": ("bev",), "neck": ("neck",), "heads": ("heads",)}
@@ -82,7 +90,8 @@ def peak_memory() -> tuple[float, str]:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0, "host peak RSS (process)"
 
 
-def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) -> dict:
+def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool,
+              flops: bool = True) -> dict:
     model = build_model(config.model)
     voxels, voxel_counts = input_voxels(config, batch, seed)
     variables = jax.jit(model.init)(jax.random.key(0), voxels)
@@ -112,6 +121,12 @@ def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) ->
         result.update(train_compile_s=compile_s[0], train_compile_cpu_s=compile_s[1],
                       forward_backward_s=run_s)
     result["peak_memory_bytes"], result["peak_memory_source"] = peak_memory()
+    if flops:
+        per_component = flops_by_component(useful_flops(model.apply, variables, voxels),
+                                           COMPONENTS)
+        peak = matmul_peak_flops()
+        result.update(useful_flops=per_component, matmul_peak_flops=peak,
+                      forward_of_peak=per_component["total"] / peak / result["forward_s"])
     return result
 
 
@@ -138,13 +153,23 @@ def format_table(result: dict) -> str:
                   f"| forward+backward | {result['forward_backward_s']:.3f} s |"]
     lines.append(f"| peak memory ({result['peak_memory_source']}) | "
                  f"{result['peak_memory_bytes'] / 2 ** 30:.2f} GiB |")
+    if "useful_flops" in result:
+        peak = result["matmul_peak_flops"]
+        lines += ["", f"Useful FLOP of the forward; bound = its time at the measured dense f32 "
+                      f"matmul rate, {peak / 1e9:.1f} GFLOP/s:", "",
+                  "| component | useful GFLOP | bound s |", "|---|---|---|"]
+        lines += [f"| {name} | {flop / 1e9:.2f} | {flop / peak:.4f} |"
+                  for name, flop in result["useful_flops"].items()]
+        lines.append(f"forward reaches {100 * result['forward_of_peak']:.1f} % of the matmul rate "
+                     f"({result['useful_flops']['total'] / result['forward_s'] / 1e9:.1f} "
+                     f"useful GFLOP/s)")
     return "\n".join(lines)
 
 
 def main(argv):
     del argv
     result = benchmark(_CONFIG.value, batch=_BATCH.value, repeats=_REPEATS.value, seed=_SEED.value,
-                       backward=_BACKWARD.value)
+                       backward=_BACKWARD.value, flops=_FLOPS.value)
     print(format_table(result))
     if _JSON.value:
         write_text_atomic(_JSON.value, json.dumps(result, indent=2))
