@@ -7,7 +7,6 @@ is from the limit: 1.0 would be an op that does nothing but dense matmul arithme
 
 from __future__ import annotations
 
-import statistics
 import time
 
 import jax
@@ -15,7 +14,8 @@ import jax.numpy as jnp
 
 
 def matmul_peak_flops(size: int = 2048, repeats: int = 5) -> float:
-    """FLOP/s of a jitted f32 [size, size] @ [size, size] product, median of `repeats` runs."""
+    """FLOP/s of a jitted f32 [size, size] @ [size, size] product, its fastest of `repeats` runs
+    (a peak: on a shared machine the slower runs measure the other jobs)."""
     a = jax.random.normal(jax.random.key(0), (size, size), jnp.float32)
     b = jax.random.normal(jax.random.key(1), (size, size), jnp.float32)
     product = jax.jit(lambda a, b: a @ b).lower(a, b).compile()
@@ -25,4 +25,4 @@ def matmul_peak_flops(size: int = 2048, repeats: int = 5) -> float:
         start = time.perf_counter()
         jax.block_until_ready(product(a, b))
         runs.append(time.perf_counter() - start)
-    return 2 * size ** 3 / statistics.median(runs)
+    return 2 * size ** 3 / min(runs)
