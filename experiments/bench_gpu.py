@@ -8,12 +8,14 @@ In order, each part's results written as soon as it ends (so a session cut short
    gradients on the device against `lax.conv_general_dilated` on the zero-filled dense grid
    (`voxelkp_jax.sparse.testing`), at highest matmul precision so that only the sparse index logic
    is compared; the error at the default precision (TF32 on recent GPUs) is reported beside it.
-2. `sparse`: `experiments.bench_sparse` on its two frames (no scaling rows).
+2. `sparse`: `experiments.bench_sparse` on its two frames at 64 and 128 channels (no scaling
+   rows).
 3. `model`: `experiments.bench_model` on the paper config at batch 2 (forward, forward+backward,
    peak device memory, useful FLOP). A training step is not measured: `voxelkp_jax.train.step` is
    not on main yet.
-About 4 minutes on one GPU. `--quick` shrinks every part (a few thousand voxels, a small model
-without attention) to check the script end to end on a CPU.
+Sized to finish within 5 minutes on one GPU (not yet run on one); the parts most worth having come
+first, so a session cut short loses the least. `--quick` shrinks every part (a few thousand
+voxels, a small model without attention) to check the script end to end on a CPU.
 """
 
 from __future__ import annotations
@@ -124,7 +126,8 @@ def run(out_path: str, quick: bool) -> dict:
         part("model", lambda: bench_model.benchmark(quick_model_config(), batch=1, repeats=1,
                                                     seed=0, backward=True))
     else:
-        part("sparse", lambda: bench_sparse.run(4, 5, quick=False, scaling=False))
+        part("sparse", lambda: bench_sparse.run(4, 5, quick=False, scaling=False,
+                                                channels=(64, 128)))
         part("model", lambda: bench_model.benchmark(voxelkp_waymo.get_config(), batch=2,
                                                     repeats=3, seed=0, backward=True))
     result["oracle_passed"] = all(case["passed"] for case in result["oracle"])

@@ -193,12 +193,12 @@ def strided_rows(frame: Frame, name: str, c_in: int, c_out: int, backward: bool)
     return rows
 
 
-def frame_rows(frame: Frame, quick: bool) -> list[dict]:
-    """The 3x3x3 ops (all widths unless quick), then the 5x5x5 and strided ones."""
-    rows = subm_rows(frame, 3, (64,) if quick else CHANNELS, with_index=True, backward=True)
+def frame_rows(frame: Frame, quick: bool, channels=CHANNELS) -> list[dict]:
+    """The 3x3x3 ops (at `channels` unless quick: 64 only), then the 5x5x5 and strided ones."""
+    rows = subm_rows(frame, 3, (64,) if quick else channels, with_index=True, backward=True)
     rows += strided_rows(frame, "k3 s2 p1", 64, 64, backward=not quick)
     if not quick:
-        rows += subm_rows(frame, 5, CHANNELS, with_index=True, backward=True)
+        rows += subm_rows(frame, 5, channels, with_index=True, backward=True)
         rows += strided_rows(frame, "k5 s2 p2", 32, 64, backward=True)
     return rows
 
@@ -207,9 +207,9 @@ FRAMES = ("scan", "dense street")
 
 
 def run(seed: int, repeats: int, quick: bool, max_voxels: int | None = None,
-        frames: tuple[str, ...] = FRAMES, scaling: bool = True) -> dict:
-    """The benchmark's rows on `frames` (each capped at its `max_voxels` nearest voxels), then,
-    unless quick or capped, the scaling rows."""
+        frames: tuple[str, ...] = FRAMES, scaling: bool = True, channels=CHANNELS) -> dict:
+    """The benchmark's rows on `frames` (each capped at its `max_voxels` nearest voxels; SubM
+    widths `channels`), then, unless quick or capped, the scaling rows."""
     peak = matmul_peak_flops()
     cap = (lambda x: x) if max_voxels is None else (lambda x: nearest_voxels(x, max_voxels))
     scan, scan_stats = scan_voxels((seed,), MAX_VOXELS)
@@ -223,7 +223,7 @@ def run(seed: int, repeats: int, quick: bool, max_voxels: int | None = None,
         active = int(voxels.mask.sum())
         summary[name] = dict(voxels=active, voxelization=stats,
                              pairs_per_site_3x3x3=round(subm_pairs(voxels, 3) / active, 2))
-        rows += frame_rows(Frame(name, voxels, peak, repeats), quick)
+        rows += frame_rows(Frame(name, voxels, peak, repeats), quick, channels)
     if scaling and not quick and max_voxels is None:
         union, _ = scan_voxels((seed, seed + 1), MAX_VOXELS)
         for n, scaled in ((25_000, nearest_voxels(scan, 25_000)),
