@@ -20,7 +20,6 @@ voxels, a small model without attention) to check the script end to end on a CPU
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import time
@@ -31,7 +30,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments import bench_model, bench_sparse  # noqa: E402
+from experiments import bench_model, bench_sparse, cli  # noqa: E402
 from experiments.configs import synthetic_demo, voxelkp_waymo  # noqa: E402
 from voxelkp_jax import sparse  # noqa: E402
 from voxelkp_jax.atomic import write_text_atomic  # noqa: E402
@@ -136,8 +135,9 @@ def run(out_path: str, quick: bool) -> dict:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="bench_gpu.json", help="the JSON file to write")
+    parser = cli.ArgumentParser(__doc__.splitlines()[0])
+    parser.add_argument("--out", type=cli.output_file, default="bench_gpu.json",
+                        help="the JSON file to write")
     parser.add_argument("--quick", action="store_true",
                         help="tiny inputs and model: checks the script end to end on a CPU")
     args = parser.parse_args(argv)
@@ -148,9 +148,9 @@ def main(argv=None) -> None:
         f"{c['case']} {'ok' if c['passed'] else 'FAILED'} {c['worst_error']:.1e}"
         for c in result["oracle"]))
     if not result["oracle_passed"]:
-        raise SystemExit("bench_gpu: a conv disagrees with the dense oracle on this device "
-                         f"(see {args.out}, \"oracle\")")
+        cli.fail(f"a conv disagrees with the dense oracle on this device (see {args.out}, "
+                 "\"oracle\"); report it with that file")
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

@@ -25,7 +25,6 @@ only each frame's nearest N voxels (a smoke test).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -35,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments import cli
 from experiments.matmul_peak import matmul_peak_flops
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
@@ -259,20 +259,17 @@ def format_table(result: dict) -> str:
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = cli.ArgumentParser(__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true",
                         help="3x3x3 64-channel ops only, on both frames")
-    parser.add_argument("--json", help="also write the results to this JSON file")
-    parser.add_argument("--seed", type=int, default=4,
+    parser.add_argument("--json", type=cli.output_file,
+                        help="also write the results to this JSON file")
+    parser.add_argument("--seed", type=cli.non_negative_int, default=4,
                         help="procedural frame seed (4: about 82k voxels, the closest to Waymo)")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs per op")
-    parser.add_argument("--max-voxels", type=int,
+    parser.add_argument("--repeats", type=cli.positive_int, default=5, help="timed runs per op")
+    parser.add_argument("--max-voxels", type=cli.positive_int,
                         help="keep only each frame's N voxels nearest the sensor (smoke test)")
     args = parser.parse_args(argv)
-    if args.repeats < 1:
-        parser.error("--repeats must be at least 1")
-    if args.max_voxels is not None and args.max_voxels < 1:
-        parser.error("--max-voxels must be at least 1")
     result = run(args.seed, args.repeats, args.quick, args.max_voxels)
     print(format_table(result))
     if args.json:
@@ -280,4 +277,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)

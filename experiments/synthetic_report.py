@@ -7,12 +7,12 @@ poses are: per activity, percentiles of elbow and knee flexion, arm elevation an
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
 
+from experiments import cli
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import SyntheticConfig, generate_synthetic_frame
 from voxelkp_jax.data.sources.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
@@ -90,19 +90,15 @@ def print_poses(poses: dict) -> None:
 
 
 def main(argv=None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=20,
+    parser = cli.ArgumentParser(__doc__)
+    parser.add_argument("--frames", type=cli.positive_int, default=20,
                         help="frames to generate (seeds seed..seed+frames-1)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--pose-samples", type=int, default=200,
+    parser.add_argument("--seed", type=cli.non_negative_int, default=0)
+    parser.add_argument("--pose-samples", type=cli.positive_int, default=200,
                         help="people sampled per activity for the pose summary")
-    parser.add_argument("--json", help="also write the result as JSON to this path")
+    parser.add_argument("--json", type=cli.output_file,
+                        help="also write the result as JSON to this path")
     args = parser.parse_args(argv)
-    if args.frames < 1:
-        parser.error("--frames must be at least 1")
-    if args.pose_samples < 1:
-        parser.error("--pose-samples must be at least 1")
     result = measure(args.frames, args.seed, SyntheticConfig(), args.pose_samples)
     _print(result)
     if args.json:
@@ -111,4 +107,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)
