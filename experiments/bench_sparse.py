@@ -8,10 +8,12 @@ from uniform random voxels):
 - "scan": one procedural LiDAR sweep (`voxelkp_jax.data.sources.synthetic.generate_frame`: 64
   beams, ground, buildings, vehicles, people; about 140k points, 82k voxels, 4.5 active pairs per
   3x3x3 site).
-- "dense street": the same built-up street (walls, trees, parked cars, people) swept from
-  `DENSE_SWEEPS` sensor positions 1 m apart along the road, as a car at 10 m/s accumulates four
-  10 Hz sweeps; the union's `DENSE_VOXELS` voxels nearest the first position are kept. Surfaces
-  are then scanned about four times as densely: 7.9 active pairs per 3x3x3 site at seed 4.
+- "dense street": the same built-up street (walls, trees, parked cars) swept from `DENSE_SWEEPS`
+  sensor positions 1 m apart along the road, as a car at 10 m/s accumulates four 10 Hz sweeps; the
+  union's `DENSE_VOXELS` voxels nearest the first position are kept. Surfaces are then scanned
+  about four times as densely: 7.9 active pairs per 3x3x3 site at seed 4. The generator places
+  people relative to the sensor, so they move with it (each appears four times, 1 m apart): a
+  small share of the voxels.
 
 Reported per op: active pairs per output site, compile time, median run time over `--repeats` runs
 (wall clock) and the process CPU time of that run (steadier on a shared machine), voxels per
@@ -64,7 +66,8 @@ def scan_voxels(seeds: tuple[int, ...], capacity: int) -> tuple[sparse.SparseVox
 
 def dense_street_voxels(seed: int) -> tuple[sparse.SparseVoxels, dict]:
     """The street of `seed` swept from `DENSE_SWEEPS` positions `DENSE_STEP_M` apart along x (the
-    scene and its people stay put), its `DENSE_VOXELS` voxels nearest the first position."""
+    street stays put, its people move with the sensor), its `DENSE_VOXELS` voxels nearest the
+    first position."""
     sensor = np.array(LidarConfig().position)
     sweeps = [generate_frame(seed, SyntheticConfig(lidar=LidarConfig(
         position=tuple(sensor + (i * DENSE_STEP_M, 0.0, 0.0))))).points
