@@ -14,8 +14,9 @@ In order, each part's results written as soon as it ends (so a session cut short
    peak device memory, useful FLOP). A training step is not measured: `voxelkp_jax.train.step` is
    not on main yet.
 Sized to finish within 5 minutes on one GPU (not yet run on one); the parts most worth having come
-first, so a session cut short loses the least. `--quick` shrinks every part (a few thousand
-voxels, a small model without attention) to check the script end to end on a CPU.
+first, so a session cut short loses the least. `--quick` shrinks every part (1,500 voxels, a
+small model without attention, its forward only) to check the script end to end on a CPU: about
+two minutes on 2 busy cores, most of it compiling the model.
 """
 
 from __future__ import annotations
@@ -122,8 +123,10 @@ def run(out_path: str, quick: bool) -> dict:
     if quick:
         part("sparse", lambda: bench_sparse.run(4, 1, quick=True, max_voxels=1500,
                                                 frames=("scan",)))
+        # forward only: compiling the backward would double the run, and it is bench_model's
+        # long-standing path; the useful-FLOP count is what the GPU run adds
         part("model", lambda: bench_model.benchmark(quick_model_config(), batch=1, repeats=1,
-                                                    seed=0, backward=True))
+                                                    seed=0, backward=False))
     else:
         part("sparse", lambda: bench_sparse.run(4, 5, quick=False, scaling=False,
                                                 channels=(64, 128)))

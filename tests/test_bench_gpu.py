@@ -24,7 +24,7 @@ def test_oracle_check_catches_a_wrong_conv(monkeypatch):
 
 @pytest.mark.slow
 def test_quick_run_writes_every_part(tmp_path, capsys):
-    # slow: it compiles a small model forward and backward, which takes minutes on 2 cores
+    # slow: it compiles a small model's forward twice (timed, counted), a minute or two on 2 cores
     out = tmp_path / "bench_gpu.json"
     bench_gpu.main(["--quick", "--out", str(out)])
     result = json.loads(out.read_text())
@@ -34,6 +34,6 @@ def test_quick_run_writes_every_part(tmp_path, capsys):
     assert "subm_conv 3x3x3 fwd + neighbor_table" in ops
     assert all(row["time_s"] > 0 for row in result["sparse"]["rows"])
     model = result["model"]
-    assert model["forward_s"] > 0 and model["forward_backward_s"] > 0
+    assert model["forward_s"] > 0
     assert model["useful_flops"]["total"] > 0
     assert "oracle" in capsys.readouterr().out
