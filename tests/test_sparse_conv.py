@@ -160,7 +160,7 @@ def test_no_recompilation_when_the_number_of_valid_voxels_changes():
 @pytest.mark.parametrize("length", [1, 63, 64, 1000])
 def test_pair_positions_count_like_a_cumsum(length):
     # the conv schedule's blocked prefix count, across block edges and on all-active rows
-    active = np.random.default_rng(length).random((3, length)) < 0.4
-    active[1] = True
+    active = np.random.default_rng(length).random((length, 3)) < 0.4
+    active[:, 1] = True
     count = jax.jit(sparse.gather_matmul._inclusive_count)(jnp.asarray(active))
-    np.testing.assert_array_equal(count, np.cumsum(active, axis=1))
+    np.testing.assert_array_equal(count, np.cumsum(active, axis=0))

@@ -51,38 +51,40 @@ class _Schedule(NamedTuple):
 
 
 def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
-    """Running count of True along the last axis: [T, M] bool -> [T, M] int32.
+    """Running count of True down the first axis: [M, T] bool -> [M, T] int32.
 
-    Within blocks of `block` entries the count is a matmul with a triangular matrix of ones, exact
+    Within blocks of `block` rows the count is a matmul with a triangular matrix of ones, exact
     at any matmul precision (0/1 operands, sums <= block); the block totals are then carried by a
     short cumsum. It runs as fast on XLA:CPU as an associative scan, which is otherwise the
     cheapest prefix sum there, and compiles in a seventh of the time (0.1 s against 0.8 s per
-    conv), which adds up over a network's dozens of convs.
+    conv), which adds up over a network's dozens of convs. Counting down the kernel map's own
+    layout, not along its transpose, saves a third of the time (0.15 s against 0.21 s for the
+    85k x 125 map of a k5 s2 conv on a dense frame).
     """
-    num_rows, m = active.shape
+    m, num_columns = active.shape
     padded = -(-m // block) * block
-    blocks = jnp.pad(active.astype(jnp.float32), ((0, 0), (0, padded - m))).reshape(
-        num_rows, padded // block, block)
-    within = (blocks @ jnp.triu(jnp.ones((block, block), jnp.float32))).astype(jnp.int32)
-    totals = within[..., -1]
-    count = within + (jnp.cumsum(totals, axis=1) - totals)[..., None]
-    return count.reshape(num_rows, padded)[:, :m]
+    blocks = jnp.pad(active.astype(jnp.float32), ((0, padded - m), (0, 0))).reshape(
+        padded // block, block, num_columns)
+    lower = jnp.tril(jnp.ones((block, block), jnp.float32))
+    within = jnp.einsum("ij,bjt->bit", lower, blocks).astype(jnp.int32)
+    totals = within[:, -1]
+    count = within + (jnp.cumsum(totals, axis=0) - totals)[:, None]
+    return count.reshape(padded, num_columns)[:m]
 
 
 def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int) -> _Schedule:
     m = kmap.shape[0]
     length = -(-m // chunk) * chunk
     # taps is always a leading range of columns: a slice, where a list index would be a gather
-    active = kmap[:, :len(taps)].T < num_inputs                                    # [T, M]
+    active = kmap[:, :len(taps)] < num_inputs                                      # [M, T]
     position = _inclusive_count(active) - 1
     # inactive pairs go to one in-bounds trash slot (out-of-bounds drops make the scatter slower)
     trash = len(taps) * length
-    flat = jnp.where(active, jnp.arange(len(taps), dtype=jnp.int32)[:, None] * length + position,
-                     trash)
-    rows = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), active.shape)
+    flat = jnp.where(active, jnp.arange(len(taps), dtype=jnp.int32) * length + position, trash)
+    rows = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32)[:, None], active.shape)
     out_rows = jnp.full((trash + 1,), m, jnp.int32).at[flat.reshape(-1)].set(
         rows.reshape(-1), mode="promise_in_bounds")[:trash]
-    chunks = -(-(position[:, -1] + 1) // chunk)                                    # [T]
+    chunks = -(-(position[-1] + 1) // chunk)                                       # [T]
     chunk_end = jnp.cumsum(chunks)
     index = jnp.arange(trash // chunk, dtype=jnp.int32)
     tap = jnp.minimum(jnp.searchsorted(chunk_end, index, side="right"), len(taps) - 1)
