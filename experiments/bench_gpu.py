@@ -145,8 +145,8 @@ def main(argv=None) -> None:
                         help="tiny inputs and model: checks the script end to end on a CPU")
     args = parser.parse_args(argv)
     result = run(args.out, args.quick)
-    print(bench_sparse.format_table(result["sparse"]))
-    print(bench_model.format_table(result["model"]))
+    print(bench_sparse.format_report(result["sparse"]))
+    print(bench_model.format_report(result["model"]))
     print("oracle (worst relative error of forward and gradients): " + ", ".join(
         f"{c['case']} {'ok' if c['passed'] else 'FAILED'} {c['worst_error']:.1e}"
         for c in result["oracle"]))

@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import time
 
 import jax
 import jax.numpy as jnp
@@ -38,15 +37,16 @@ import numpy as np
 
 from experiments import cli
 from experiments.matmul_peak import matmul_peak_flops
+from experiments.reporting import Timing, markdown_table, timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import generate_frame
 from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
 from voxelkp_jax.data.sources.synthetic.lidar import LidarConfig
+from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.sparse.neighbors import kernel_map, output_shape, strided_output_sites
 
-WAYMO = dict(point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0), voxel_size=(0.1, 0.1, 0.1),
-             max_points_per_voxel=5)
+WAYMO = dict(point_range=WAYMO_POINT_RANGE, voxel_size=WAYMO_VOXEL_SIZE, max_points_per_voxel=5)
 MAX_VOXELS = 150_000
 CHANNELS = (32, 64, 128)
 STRIDED = {"k3 s2 p1": (3, 2, 1), "k5 s2 p2": (5, 2, 2)}
@@ -88,22 +88,6 @@ def nearest_voxels(x: sparse.SparseVoxels, n: int) -> sparse.SparseVoxels:
                                            spatial_shape=x.spatial_shape, batch_size=1, capacity=n)
 
 
-def timed(fn, *args, repeats: int) -> tuple[float, float, float]:
-    """(compile seconds, median run seconds, process CPU seconds of the median run) of
-    jit(fn)(*args)."""
-    start = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    compile_s = time.perf_counter() - start
-    jax.block_until_ready(compiled(*args))
-    runs = []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        jax.block_until_ready(compiled(*args))
-        runs.append((time.perf_counter() - start, time.process_time() - start_cpu))
-    run_s, cpu_s = sorted(runs)[(len(runs) - 1) // 2]
-    return compile_s, run_s, cpu_s
-
-
 @dataclasses.dataclass(frozen=True)
 class Frame:
     """A benchmark input: its name, voxels, and the measured matmul rate rows are bounded by."""
@@ -114,13 +98,14 @@ class Frame:
     repeats: int
 
 
-def _row(op, frame: Frame, c_in, c_out, pairs, flops, compile_s, run_s, cpu_s):
-    voxels = int(frame.voxels.mask.sum())
+def _row(op, frame: Frame, c_in, c_out, pairs, flops, timing: Timing):
+    voxels, run_s = int(frame.voxels.mask.sum()), timing.run_s
     bound_s = flops / frame.peak_flops if flops else None
     return dict(op=op, frame=frame.name, voxels=voxels,
                 channels=f"{c_in}->{c_out}" if c_in else "",
-                pairs_per_site=round(pairs / max(voxels, 1), 2), compile_s=round(compile_s, 2),
-                time_s=round(run_s, 4), cpu_s=round(cpu_s, 4),
+                pairs_per_site=round(pairs / max(voxels, 1), 2),
+                compile_s=round(timing.compile_s, 2), time_s=round(run_s, 4),
+                cpu_s=round(timing.run_cpu_s, 4),
                 mvoxels_per_s=round(voxels / run_s / 1e6, 3),
                 gflops=round(flops / run_s / 1e9, 1) if flops else None,
                 bound_s=None if bound_s is None else round(bound_s, 4),
@@ -156,21 +141,21 @@ def subm_rows(frame: Frame, kernel: int, channels, with_index: bool, backward: b
     table = sparse.neighbor_table(x, kernel)
     pairs = int((table < x.capacity).sum())
     rows = [_row(f"neighbor_table {name}", frame, 0, 0, pairs, 0,
-                 *timed(lambda v: sparse.neighbor_table(v, kernel), x, repeats=repeats))]
+                 timed(lambda v: sparse.neighbor_table(v, kernel), x, repeats=repeats))]
     for c in channels:
         v, w = _with_features(x, c), _weight((kernel,) * 3, c, c)
         flops = 2 * pairs * c * c
         forward = lambda v, w, t: sparse.subm_conv(v, w, neighbors=t).features
         rows.append(_row(f"subm_conv {name} fwd", frame, c, c, pairs, flops,
-                         *timed(forward, v, w, table, repeats=repeats)))
+                         timed(forward, v, w, table, repeats=repeats)))
         if with_index:
             with_table = lambda v, w: sparse.subm_conv(v, w).features
             rows.append(_row(f"subm_conv {name} fwd + neighbor_table", frame, c, c, pairs, flops,
-                             *timed(with_table, v, w, repeats=repeats)))
+                             timed(with_table, v, w, repeats=repeats)))
         if backward:
             grad = jax.grad(_summed_output(forward), argnums=(0, 1))
             rows.append(_row(f"subm_conv {name} fwd+bwd", frame, c, c, pairs, 3 * flops,
-                             *timed(grad, v.features, w, v, table, repeats=repeats)))
+                             timed(grad, v.features, w, v, table, repeats=repeats)))
     return rows
 
 
@@ -188,11 +173,11 @@ def strided_rows(frame: Frame, name: str, c_in: int, c_out: int, backward: bool)
     forward = lambda v, w: sparse.sparse_conv(v, w, stride=s, padding=p,
                                               out_capacity=out_capacity)[0].features
     rows = [_row(f"sparse_conv {name} fwd", frame, c_in, c_out, pairs, flops,
-                 *timed(forward, v, w, repeats=repeats))]
+                 timed(forward, v, w, repeats=repeats))]
     if backward:
         grad = jax.grad(_summed_output(forward), argnums=(0, 1))
         rows.append(_row(f"sparse_conv {name} fwd+bwd", frame, c_in, c_out, pairs, 3 * flops,
-                         *timed(grad, v.features, w, v, repeats=repeats)))
+                         timed(grad, v.features, w, v, repeats=repeats)))
     return rows
 
 
@@ -246,19 +231,17 @@ COLUMNS = {"op": "op", "frame": "frame", "voxels": "voxels", "channels": "C",
            "bound_s": "bound s", "of_bound": "bound/time"}
 
 
-def format_table(result: dict) -> str:
-    lines = ["| " + " | ".join(COLUMNS.values()) + " |", "|" + "---|" * len(COLUMNS)]
-    for row in result["rows"]:
-        cells = ("" if row[c] is None else str(row[c]) for c in COLUMNS)
-        lines.append("| " + " | ".join(cells) + " |")
+def format_report(result: dict) -> str:
+    table = markdown_table(list(COLUMNS.values()),
+                           ([row[c] for c in COLUMNS] for row in result["rows"]),
+                           align="llrlrrrrrrrr")
     load = tuple(round(a, 1) for a in result["load_average"])
     frames = "; ".join(
         f"{name}: {f['voxelization']['points']} points -> {f['voxels']} voxels, "
         f"{f['pairs_per_site_3x3x3']} active pairs per 3x3x3 site"
         for name, f in result["frames"].items())
     return (f"{frames}\ndense f32 matmul peak {result['matmul_peak_gflops']} GFLOP/s "
-            f"(the bound column: useful FLOP at that rate); load average {load}\n"
-            + "\n".join(lines))
+            f"(the bound column: useful FLOP at that rate); load average {load}\n" + table)
 
 
 def main(argv=None) -> None:
@@ -274,7 +257,7 @@ def main(argv=None) -> None:
                         help="keep only each frame's N voxels nearest the sensor (smoke test)")
     args = parser.parse_args(argv)
     result = run(args.seed, args.repeats, args.quick, args.max_voxels)
-    print(format_table(result))
+    print(format_report(result))
     if args.json:
         write_text_atomic(args.json, json.dumps(result, indent=2))
 

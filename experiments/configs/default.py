@@ -6,13 +6,15 @@ being silently added, on the command line (`--config.model.atention=box`) and in
 
 import ml_collections
 
+from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
+
 
 def data_config() -> ml_collections.ConfigDict:
     """Voxelization (docs/design.md, Voxelization): grid 1504 x 1504 x 60, sparse shape
     (61, 1504, 1504)."""
     return ml_collections.ConfigDict(dict(
-        point_range=(-75.2, -75.2, -2.0, 75.2, 75.2, 4.0),   # x0, y0, z0, x1, y1, z1 (metres)
-        voxel_size=(0.1, 0.1, 0.1),
+        point_range=WAYMO_POINT_RANGE,                       # x0, y0, z0, x1, y1, z1 (metres)
+        voxel_size=WAYMO_VOXEL_SIZE,
         max_points_per_voxel=5,
         max_voxels=150_000,                                  # voxel capacity per frame
     ))
@@ -38,22 +40,88 @@ def model_config() -> ml_collections.ConfigDict:
         hybrid=True,                      # [ablation] per-voxel MLP branch beside each stage
         hybrid_layers=3,
         bev="spatial",                    # [ablation] "spatial", "voxelnext" or "naive3d"
-        channel_compensation=True,        # [ablation] height encoding 256 -> compensated_channels
+        # [ablation] True: height encoding 256 -> compensated_channels, then the neck and heads at
+        # their widths; False: all three at the fused stages' width (256), as released.
+        channel_compensation=True,
         compensated_channels=384,
         height_weights=(1.0, 2.0, 3.0),   # conv4, conv5, conv6: released 1/2/3; paper normalised
                                           # height (r + 1) / 3 is (1/3, 2/3, 1)
         neck_channels=384,
         head_channels=384,
-        # Rows kept after each strided conv, the fused BEV and the neck's dilating conv. A
-        # procedural full-range frame (150k points, 59k voxels) needs conv2 156k, conv3 97k, conv4
-        # 25k, conv5 7.7k, conv6 1.8k, neck 15k (`experiments.bench_model` prints these counts);
-        # the sizes below leave room for the denser real frames (~91k voxels, docs/design.md,
-        # Voxelization).
+        # Rows per frame kept after each strided conv, the fused BEV and the neck's dilating conv;
+        # the model compiles these times the frames of one application (`build_model`'s
+        # batch_size). A procedural full-range frame (150k points, 59k voxels) needs conv2 156k,
+        # conv3 97k, conv4 25k, conv5 7.7k, conv6 1.8k, neck 15k (`experiments.bench_model` prints
+        # these counts); the sizes below leave room for the denser real frames (~91k voxels,
+        # docs/design.md, Voxelization).
         capacities=dict(conv2=250_000, conv3=150_000, conv4=45_000, conv5=16_000, conv6=5_000,
                         bev=20_000, neck=30_000),
         bn_momentum=0.99,                 # Flax sense; PyTorch momentum 0.01
-        bn_epsilon=1e-3,
-        bn_axis_name="",                  # mapped axis for cross-device BN statistics; "" = local
+        bn_epsilon=1e-3,                  # (the drivers share BN statistics across devices)
+    ))
+
+
+def train_config() -> ml_collections.ConfigDict:
+    """The training recipe (docs/design.md, Training): AdamW, one-cycle schedule, clipping."""
+    return ml_collections.ConfigDict(dict(
+        num_steps=100_000,                # optimizer steps; the schedule spans exactly these
+        batch_size=2,                     # frames per device (the paper trains 2 per device)
+        driver="jit",                     # "jit" (sharded batch), "pmap" or "shard_map"
+        seed=0,                           # parameter initialisation and the step RNG
+        peak_learning_rate=0.003,
+        div_factor=10.0,                  # the schedule starts at peak / div_factor
+        final_div_factor=1e4,             # and ends at peak / div_factor / final_div_factor
+        pct_start=0.4,                    # fraction of num_steps spent rising to the peak
+        beta1_max=0.95,                   # Adam beta1 at the start and the end of the cycle
+        beta1_min=0.85,                   # beta1 at the learning-rate peak
+        beta2=0.99,
+        adam_epsilon=1e-8,                # PyTorch's and optax's default, as the released code
+        weight_decay=0.01,                # decoupled (AdamW), scaled by the learning rate
+        grad_clip_norm=10.0,              # global gradient norm clip
+    ))
+
+
+def loss_config() -> ml_collections.ConfigDict:
+    """Targets and losses (docs/design.md, Targets and losses). The total is
+    heatmap_weight * heatmap + regression_scale * (box_weight * box + keypoint_weight * keypoints)
+    + visibility_weight * visibility + iou_weight * iou + diou_weight * diou
+    + skeleton_weight * skeleton: with these numbers the paper's heatmap + (box + keypoints) / 2
+    + visibility + iou + DIoU + skeleton."""
+    return ml_collections.ConfigDict(dict(
+        gaussian_overlap=0.1,             # CenterNet gaussian_radius min_overlap
+        gaussian_min_radius=2,            # head cells, after flooring
+        focal_alpha=2.0,
+        focal_beta=4.0,
+        heatmap_clamp=1e-4,               # sigmoid clamped to [clamp, 1 - clamp]
+        heatmap_weight=1.0,
+        regression_scale=0.5,             # the paper's (box + keypoints) / 2
+        box_weight=2.0,
+        keypoint_weight=2.0,
+        # wrists (5, 6) and ankles (11, 12) weigh 3
+        keypoint_weights=(1.0, 1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 1.0, 1.0, 1.0, 1.0, 3.0, 3.0, 1.0),
+        mask_missing_keypoints=False,     # released code: regress missing keypoints to the centre;
+                                          # True drops them (and their bones) from the losses
+        visibility_weight=1.0,
+        iou_weight=1.0,
+        diou_weight=2.0,
+        skeleton="huber",                 # "huber" per object (paper); "batch_mean" L1 (released)
+        skeleton_huber_delta=1.0,         # metres
+        skeleton_weight=1.0,
+    ))
+
+
+def decode_config(data: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """Head outputs to humans (docs/design.md, Decoding); the centre range follows
+    `data.point_range`."""
+    return ml_collections.ConfigDict(dict(
+        top_k=500,                 # voxels per sample by heatmap
+        score_threshold=0.3,       # on the heatmap sigmoid (VoxelNeXt's Waymo config: 0.1)
+        iou_rectify=0.68,          # a in hm^(1 - a) * iou^a
+        nms_iou=0.8,               # rotated BEV IoU above which the lower score is dropped
+        nms_pre=2048,              # candidates entering NMS (at most top_k take part)
+        nms_post=200,              # kept by NMS
+        max_humans=200,            # Detections rows per sample, at most nms_post
+        point_range=data.get_ref("point_range"),
     ))
 
 
@@ -61,5 +129,8 @@ def get_config() -> ml_collections.ConfigDict:
     config = ml_collections.ConfigDict()
     config.data = data_config()
     config.model = model_config()
+    config.train = train_config()
+    config.loss = loss_config()
+    config.decode = decode_config(config.data)
     config.lock()
     return config

@@ -5,9 +5,9 @@
     predictions = model.apply(variables, voxels)        # eval: running batch statistics
     predictions, updates = model.apply(variables, voxels, train=True, mutable=("batch_stats",))
 
-Every ablation of the paper is a config switch (`build_model(config.model)`): spatial BEV /
-VoxelNeXt collapse / naive 3D, SSK or plain residual blocks, box / stratified / no attention, hybrid
-branch on or off, channel compensation on or off.
+Every ablation of the paper is a config switch (`build_model(config.model, batch_size=B)`):
+spatial BEV / VoxelNeXt collapse / naive 3D, SSK or plain residual blocks, box / stratified / no
+attention, hybrid branch on or off, channel compensation on or off.
 """
 
 from __future__ import annotations
@@ -47,8 +47,10 @@ NUM_FUSED = 3  # the last three stages feed the BEV fusion
 class VoxelKP(nn.Module):
     """The network; fields mirror `config.model` (see experiments/configs/default.py).
 
-    stage_blocks: block kinds of conv3..conv6 (see `stage_blocks`); capacities: rows after each
-    strided conv ("conv2".."conv6"), of the fused tensor ("bev") and after the neck's conv ("neck").
+    stage_blocks: block kinds of conv3..conv6 (see `stage_blocks`); capacities: rows of the
+    compiled tensors (all frames of one application together) after each strided conv
+    ("conv2".."conv6"), of the fused tensor ("bev") and after the neck's conv ("neck").
+    bn_axis_name: the mapped axis (pmap / shard_map) whose replicas share batch statistics.
     """
 
     stage_blocks: Sequence[Sequence[str]]
@@ -121,7 +123,7 @@ MODEL_KEYS = frozenset({
     "block_layout", "ssk", "squeeze_ratio", "attention", "attention_heads", "box_size",
     "stratified_window", "stratified_pool_stride", "hybrid", "hybrid_layers", "bev",
     "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
-    "head_channels", "capacities", "bn_momentum", "bn_epsilon", "bn_axis_name"})
+    "head_channels", "capacities", "bn_momentum", "bn_epsilon"})
 CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
 
 
@@ -149,8 +151,20 @@ def stage_blocks(layout: str, *, ssk: bool, attention: str) -> tuple[tuple[str, 
     return tuple(result)
 
 
-def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
-    """VoxelKP from `config.model`; unknown or missing keys and invalid choices raise ValueError."""
+def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
+                bn_axis_name: str | None = None) -> VoxelKP:
+    """VoxelKP from `config.model`; unknown or missing keys and invalid choices raise ValueError.
+
+    batch_size: frames in one application of the model (the per-device batch under pmap and
+    shard_map, the whole batch under jit). `config.model.capacities` are rows per frame; the
+    compiled capacities are these times `batch_size`, so a batch of dense frames keeps every
+    frame's voxels instead of dropping the last frames' rows.
+    bn_axis_name: the mapped axis whose replicas share batch statistics (None: this application's
+    rows only).
+    """
+    if batch_size < 1:
+        raise ValueError(f"build_model needs batch_size >= 1 (frames per application), got "
+                         f"{batch_size}")
     keys, cap_keys = set(config.keys()), set(config.capacities.keys())
     if keys != MODEL_KEYS or cap_keys != CAPACITY_KEYS:
         raise ValueError(f"config.model has unknown keys {sorted(keys - MODEL_KEYS)} / capacities "
@@ -162,6 +176,13 @@ def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
     fused_channels = config.stage_channels[-1]
     if len(set(config.stage_channels[-NUM_FUSED:])) != 1:
         raise ValueError(f"the fused stages need equal channels, got {config.stage_channels}")
+    if config.channel_compensation:
+        bev_channels = config.compensated_channels
+        neck_channels, head_channels = config.neck_channels, config.head_channels
+    else:
+        # As released, one width sets the height encoding, the neck and the heads, so without
+        # compensation all three run at the fused stages' width (docs/design.md, Network).
+        bev_channels = neck_channels = head_channels = fused_channels
     return VoxelKP(
         stem_channels=config.stem_channels,
         conv2_channels=config.conv2_channels,
@@ -169,7 +190,7 @@ def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
         stage_channels=tuple(config.stage_channels),
         stage_down_kernels=tuple(config.stage_down_kernels),
         stage_blocks=stage_blocks(config.block_layout, ssk=config.ssk, attention=config.attention),
-        capacities=dict(config.capacities),
+        capacities={name: rows * batch_size for name, rows in config.capacities.items()},
         hybrid=config.hybrid,
         hybrid_layers=config.hybrid_layers,
         squeeze_ratio=config.squeeze_ratio,
@@ -178,11 +199,11 @@ def build_model(config: ml_collections.ConfigDict) -> VoxelKP:
         stratified_window=tuple(config.stratified_window),
         stratified_pool_stride=config.stratified_pool_stride,
         bev_mode=config.bev,
-        bev_channels=config.compensated_channels if config.channel_compensation else fused_channels,
+        bev_channels=bev_channels,
         height_weights=tuple(config.height_weights),
-        neck_channels=config.neck_channels,
-        head_channels=config.head_channels,
+        neck_channels=neck_channels,
+        head_channels=head_channels,
         bn_momentum=config.bn_momentum,
         bn_epsilon=config.bn_epsilon,
-        bn_axis_name=config.bn_axis_name or None,
+        bn_axis_name=bn_axis_name,
     )
