@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from voxelkp_jax import sparse
-from voxelkp_jax.nn.conv import SparseConv, SubMConv, kernel_shape
+from voxelkp_jax.nn.conv import SparseConv, SubMConv
 from voxelkp_jax.sparse.neighbors import as_tuple, kernel_map
 
 
@@ -32,7 +32,7 @@ def _subm_pairs(module: SubMConv, x: sparse.SparseVoxels, neighbors) -> jax.Arra
 def _strided_pairs(module: SparseConv, x: sparse.SparseVoxels, out: sparse.SparseVoxels
                    ) -> jax.Array:
     dims = x.num_dims
-    geometry = dict(kernel_size=kernel_shape(module.kernel_size, dims),
+    geometry = dict(kernel_size=as_tuple(module.kernel_size, dims, "kernel_size"),
                     stride=as_tuple(module.strides, dims, "stride"),
                     padding=as_tuple(module.padding, dims, "padding"), dilation=(1,) * dims)
     return jnp.sum(kernel_map(x, out.coords, out.mask, **geometry) < x.capacity)
