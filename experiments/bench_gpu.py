@@ -11,12 +11,13 @@ In order, each part's results written as soon as it ends (so a session cut short
 2. `sparse`: `experiments.bench_sparse` on its two frames at 64 and 128 channels (no scaling
    rows).
 3. `model`: `experiments.bench_model` on the paper config at batch 2 (forward, forward+backward,
-   peak device memory, useful FLOP). A training step is not measured: `voxelkp_jax.train.step` is
-   not on main yet.
+   peak device memory, useful FLOP).
+4. `train_step`: `voxelkp_jax.train.step`'s jit driver on the paper config, 2 procedural frames per
+   device: compile (with the first step) and the median step.
 Sized to finish within 5 minutes on one GPU (not yet run on one); the parts most worth having come
 first, so a session cut short loses the least. `--quick` shrinks every part (1,500 voxels, a
-small model without attention, its forward only) to check the script end to end on a CPU: about
-two minutes on 2 busy cores, most of it compiling the model.
+small model without attention: its forward, and a train step on one frame) to check the script end
+to end on a CPU: a few minutes on 2 busy cores, most of it compiling.
 """
 
 from __future__ import annotations
@@ -35,7 +36,12 @@ from experiments import bench_model, bench_sparse, cli  # noqa: E402
 from experiments.configs import synthetic_demo, voxelkp_waymo  # noqa: E402
 from voxelkp_jax import sparse  # noqa: E402
 from voxelkp_jax.atomic import write_text_atomic  # noqa: E402
+from voxelkp_jax.data.batch import BatchConfig, Batcher  # noqa: E402
+from voxelkp_jax.data.sources.synthetic import generate_frame  # noqa: E402
+from voxelkp_jax.model.predictions import HeadGrid  # noqa: E402
 from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites  # noqa: E402
+from voxelkp_jax.train.optim import make_optimizer  # noqa: E402
+from voxelkp_jax.train.step import make_train_step  # noqa: E402
 
 ORACLE_TOLERANCE = 1e-4  # max |sparse - dense| over max |dense|, f32 at highest precision
 # (name, kernel, stride, padding, dilation); stride None is a submanifold conv
@@ -97,6 +103,34 @@ def oracle_check(quick: bool) -> list[dict]:
     return [_oracle_case(x, *case, channels) for case in cases]
 
 
+def train_step_timing(config, *, batch_size: int, repeats: int, seed: int) -> dict:
+    """The jit training driver on `batch_size` procedural frames: the first step's seconds
+    (compile included) and the median of `repeats` further steps on the same batch."""
+    data = config.data
+    batcher = Batcher(BatchConfig(point_range=tuple(data.point_range),
+                                  voxel_size=tuple(data.voxel_size),
+                                  max_points_per_voxel=data.max_points_per_voxel,
+                                  voxel_capacity=data.max_voxels))
+    batch = batcher([generate_frame(seed + i) for i in range(batch_size)],
+                    np.random.default_rng(seed))
+    driver = make_train_step("jit", model_config=config.model,
+                             optimizer=make_optimizer(config.train),
+                             grid=HeadGrid.from_voxelization(data.point_range, data.voxel_size),
+                             loss_config=config.loss, batch_size=batch_size)
+    state, placed = driver.init_state(batch, jax.random.key(0)), driver.place_batch(batch)
+    runs = []
+    for _ in range(1 + repeats):
+        start = time.perf_counter()
+        state, metrics = driver.step(state, placed)
+        jax.block_until_ready(metrics)
+        runs.append(time.perf_counter() - start)
+    finite = all(bool(np.all(np.isfinite(np.asarray(v)))) for v in jax.tree.leaves(metrics))
+    peak_bytes, peak_source = bench_model.peak_memory()
+    return dict(batch_per_device=batch_size, first_step_s=runs[0],
+                step_s=float(np.median(runs[1:])), metrics_finite=finite,
+                peak_memory_bytes=peak_bytes, peak_memory_source=peak_source)
+
+
 def quick_model_config():
     """synthetic_demo with one block per stage and no attention or hybrid branch: few convs, so a
     CPU compiles it in seconds."""
@@ -127,11 +161,15 @@ def run(out_path: str, quick: bool) -> dict:
         # long-standing path; the useful-FLOP count is what the GPU run adds
         part("model", lambda: bench_model.benchmark(quick_model_config(), batch=1, repeats=1,
                                                     seed=0, backward=False))
+        part("train_step", lambda: train_step_timing(quick_model_config(), batch_size=1,
+                                                     repeats=1, seed=0))
     else:
         part("sparse", lambda: bench_sparse.run(4, 5, quick=False, scaling=False,
                                                 channels=(64, 128)))
         part("model", lambda: bench_model.benchmark(voxelkp_waymo.get_config(), batch=2,
                                                     repeats=3, seed=0, backward=True))
+        part("train_step", lambda: train_step_timing(voxelkp_waymo.get_config(), batch_size=2,
+                                                     repeats=3, seed=0))
     result["oracle_passed"] = all(case["passed"] for case in result["oracle"])
     write_text_atomic(out_path, json.dumps(result, indent=2))
     return result
@@ -147,6 +185,9 @@ def main(argv=None) -> None:
     result = run(args.out, args.quick)
     print(bench_sparse.format_report(result["sparse"]))
     print(bench_model.format_report(result["model"]))
+    train = result["train_step"]
+    print(f"train step, {train['batch_per_device']} frames per device: first (with compile) "
+          f"{train['first_step_s']:.1f} s, then {train['step_s']:.3f} s")
     print("oracle (worst relative error of forward and gradients): " + ", ".join(
         f"{c['case']} {'ok' if c['passed'] else 'FAILED'} {c['worst_error']:.1e}"
         for c in result["oracle"]))

@@ -36,4 +36,5 @@ def test_quick_run_writes_every_part(tmp_path, capsys):
     model = result["model"]
     assert model["forward_s"] > 0
     assert model["useful_flops"]["total"] > 0
+    assert result["train_step"]["step_s"] > 0 and result["train_step"]["metrics_finite"]
     assert "oracle" in capsys.readouterr().out
