@@ -14,10 +14,10 @@ In order, each part's results written as soon as it ends (so a session cut short
    peak device memory, useful FLOP).
 4. `train_step`: `voxelkp_jax.train.step`'s jit driver on the paper config, 2 procedural frames per
    device: compile (with the first step) and the median step.
-Sized to finish within 5 minutes on one GPU (not yet run on one); the parts most worth having come
-first, so a session cut short loses the least. `--quick` shrinks every part (1,500 voxels, a
-small model without attention: its forward, and a train step on one frame) to check the script end
-to end on a CPU: a few minutes on 2 busy cores, most of it compiling.
+Estimated at 5 minutes on one GPU, mostly compiles (not yet run on one); the parts most worth
+having come first, so a session cut short loses the least. `--quick` shrinks every part (1,500
+voxels, a small model without attention: its forward, and a train step on one frame) to check the
+script end to end on a CPU: a few minutes on 2 busy cores, most of it compiling.
 """
 
 from __future__ import annotations
