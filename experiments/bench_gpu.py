@@ -104,15 +104,15 @@ def oracle_check(quick: bool) -> list[dict]:
 
 
 def train_step_timing(config, *, batch_size: int, repeats: int, seed: int) -> dict:
-    """The jit training driver on `batch_size` procedural frames: the first step's seconds
-    (compile included) and the median of `repeats` further steps on the same batch."""
+    """The jit training driver on `batch_size` procedural frames per local device: the first
+    step's seconds (compile included) and the median of `repeats` further steps on that batch."""
     data = config.data
     batcher = Batcher(BatchConfig(point_range=tuple(data.point_range),
                                   voxel_size=tuple(data.voxel_size),
                                   max_points_per_voxel=data.max_points_per_voxel,
                                   voxel_capacity=data.max_voxels))
-    batch = batcher([generate_frame(seed + i) for i in range(batch_size)],
-                    np.random.default_rng(seed))
+    frames = batch_size * jax.local_device_count()
+    batch = batcher([generate_frame(seed + i) for i in range(frames)], np.random.default_rng(seed))
     driver = make_train_step("jit", model_config=config.model,
                              optimizer=make_optimizer(config.train),
                              grid=HeadGrid.from_voxelization(data.point_range, data.voxel_size),
@@ -126,7 +126,7 @@ def train_step_timing(config, *, batch_size: int, repeats: int, seed: int) -> di
         runs.append(time.perf_counter() - start)
     finite = all(bool(np.all(np.isfinite(np.asarray(v)))) for v in jax.tree.leaves(metrics))
     peak_bytes, peak_source = bench_model.peak_memory()
-    return dict(batch_per_device=batch_size, first_step_s=runs[0],
+    return dict(batch_per_device=batch_size, devices=jax.local_device_count(), first_step_s=runs[0],
                 step_s=float(np.median(runs[1:])), metrics_finite=finite,
                 peak_memory_bytes=peak_bytes, peak_memory_source=peak_source)
 
