@@ -8,6 +8,11 @@ The input is a procedural Waymo-like frame (`voxelkp_jax.data.sources.synthetic.
 about 160k points at full range), voxelized with the config's `data` settings and repeated `--batch`
 times. Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs
 in train mode (batch statistics updated). Times are medians over `--repeats` runs after compilation.
+
+Useful FLOP (`experiments.model_flops`): per component and in total, counted from the forward's
+active work on this frame (sparse conv pairs, non-empty Dense rows), with its time at the measured
+dense f32 matmul rate (`experiments.matmul_peak`) and the fraction of that rate the measured
+forward reaches.
 """
 
 from __future__ import annotations
@@ -21,7 +26,9 @@ from absl import flags
 from ml_collections import config_flags
 
 from experiments import cli
+from experiments.matmul_peak import matmul_peak_flops
 from experiments.memory import peak_memory
+from experiments.model_flops import flops_by_component, useful_flops
 from experiments.reporting import timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
@@ -36,6 +43,7 @@ _BATCH = flags.DEFINE_integer("batch", 1, "frames per batch", lower_bound=1)
 _REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1)
 _SEED = flags.DEFINE_integer("seed", 0, "procedural frame seed", lower_bound=0)
 _BACKWARD = flags.DEFINE_boolean("backward", True, "also measure forward+backward")
+_FLOPS = flags.DEFINE_boolean("flops", True, "count the forward's useful FLOP (one more compile)")
 
 COMPONENTS = {"stem": ("conv_input", "conv1", "conv2"), **{s: (s,) for s in STAGE_NAMES},
               "bev": ("bev",), "neck": ("neck",), "heads": ("heads",)}
@@ -62,7 +70,8 @@ def parameter_counts(params) -> dict[str, int]:
     return counts
 
 
-def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) -> dict:
+def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool,
+              flops: bool = True) -> dict:
     model = build_model(config.model, batch_size=batch)
     voxels, voxel_counts = input_voxels(config, batch, seed)
     variables = jax.jit(model.init)(jax.random.key(0), voxels)
@@ -93,6 +102,12 @@ def benchmark(config, *, batch: int, repeats: int, seed: int, backward: bool) ->
         result.update(train_compile_s=timing.compile_s, train_compile_cpu_s=timing.compile_cpu_s,
                       forward_backward_s=timing.run_s)
     result["peak_memory_bytes"], result["peak_memory_source"] = peak_memory()
+    if flops:
+        per_component = flops_by_component(useful_flops(model.apply, variables, voxels),
+                                           COMPONENTS)
+        peak = matmul_peak_flops()
+        result.update(useful_flops=per_component, matmul_peak_flops=peak,
+                      forward_of_peak=per_component["total"] / peak / result["forward_s"])
     return result
 
 
@@ -118,10 +133,20 @@ def format_report(result: dict) -> str:
             ("forward+backward", f"{result['forward_backward_s']:.3f} s")]
     measurements.append((f"peak memory ({result['peak_memory_source']})",
                          f"{result['peak_memory_bytes'] / 2 ** 30:.2f} GiB"))
-    return "\n\n".join([
-        source, parameters,
-        markdown_table(["tensor", "active", "capacity", "overflow"], tensors, "lrrr"),
-        markdown_table(["measurement", "value"], measurements)])
+    parts = [source, parameters,
+             markdown_table(["tensor", "active", "capacity", "overflow"], tensors, "lrrr"),
+             markdown_table(["measurement", "value"], measurements)]
+    if "useful_flops" in result:
+        peak = result["matmul_peak_flops"]
+        parts += [f"Useful FLOP of the forward; bound = its time at the measured dense f32 matmul "
+                  f"rate, {peak / 1e9:.1f} GFLOP/s:",
+                  markdown_table(["component", "useful GFLOP", "bound s"],
+                                 ((name, f"{flop / 1e9:.2f}", f"{flop / peak:.4f}")
+                                  for name, flop in result["useful_flops"].items()), "lrr"),
+                  f"forward reaches {100 * result['forward_of_peak']:.1f} % of the matmul rate "
+                  f"({result['useful_flops']['total'] / result['forward_s'] / 1e9:.1f} useful "
+                  f"GFLOP/s)"]
+    return "\n\n".join(parts)
 
 
 def main(argv):
@@ -129,7 +154,7 @@ def main(argv):
     if _JSON.value:
         cli.output_file(_JSON.value)
     result = benchmark(_CONFIG.value, batch=_BATCH.value, repeats=_REPEATS.value, seed=_SEED.value,
-                       backward=_BACKWARD.value)
+                       backward=_BACKWARD.value, flops=_FLOPS.value)
     print(format_report(result))
     if _JSON.value:
         write_text_atomic(_JSON.value, json.dumps(result, indent=2))

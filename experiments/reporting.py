@@ -14,12 +14,13 @@ import jax
 class Timing:
     """compile_s: wall seconds to lower and compile; compile_cpu_s: process CPU seconds of the same
     (the steadier figure on a machine shared with other jobs); run_s: median wall seconds of one
-    run; result: the last run's output."""
+    run; result: the last run's output; run_cpu_s: median process CPU seconds of one run."""
 
     compile_s: float
     compile_cpu_s: float
     run_s: float
     result: object
+    run_cpu_s: float
 
 
 def timed(fn: Callable, *args, repeats: int) -> Timing:
@@ -31,9 +32,12 @@ def timed(fn: Callable, *args, repeats: int) -> Timing:
     compiled = jax.jit(fn).lower(*args).compile()
     compile_s, compile_cpu_s = time.perf_counter() - start, time.process_time() - start_cpu
     jax.block_until_ready(compiled(*args))
-    runs = []
+    runs, cpu_runs = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         result = jax.block_until_ready(compiled(*args))
         runs.append(time.perf_counter() - start)
-    return Timing(compile_s, compile_cpu_s, statistics.median(runs), result)
+        cpu_runs.append(time.process_time() - start_cpu)
+    return Timing(compile_s, compile_cpu_s, statistics.median(runs), result,
+                  statistics.median(cpu_runs))
+
