@@ -4,6 +4,7 @@ state), its logs and scores; and the one-line refusals that need no compile."""
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -22,6 +23,11 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = "tests/configs/tiny_train.py"
 NUM_STEPS, CHECKPOINT_EVERY = 6, 2  # as tests/configs/tiny_train.py sets them
 
+
+
+def has_table(text: str) -> bool:
+    """Whether `text` holds the per-part table's ALL row (cells are padded)."""
+    return re.search(r"^\| ALL +\|", text, re.M) is not None
 
 def _env() -> dict:
     cache = os.environ.get("VOXELKP_JAX_CACHE", str(ROOT / ".jax_cache"))
@@ -80,15 +86,15 @@ def test_a_killed_run_resumes_to_the_same_final_state(tmp_path):
     assert [r["step"] for r in records if r["split"] == "val"] == [NUM_STEPS]
     scores = json.loads((killed_dir / "eval" / "scores.json").read_text())["model"]
     assert scores["step"] == NUM_STEPS and scores["table"][-1]["part"] == "ALL"
-    assert "| ALL |" in (killed_dir / "eval" / "scores.md").read_text()
-    assert "| ALL |" in resumed.stdout
+    assert has_table((killed_dir / "eval" / "scores.md").read_text())
+    assert has_table(resumed.stdout)
     assert list((killed_dir / "tensorboard").glob("events.out.tfevents.*"))
 
     # The same command on a finished run scores it again and logs nothing new; another config is
     # refused.
     again = _run(_command(killed_dir, data))
     assert again.returncode == 0, again.stderr[-3000:]
-    assert read_metrics(killed_dir) == records and "| ALL |" in again.stdout
+    assert read_metrics(killed_dir) == records and has_table(again.stdout)
     refused = _run(_command(killed_dir, data, "--config.train.num_steps=7"))
     assert refused.returncode == 2
     assert "train.num_steps (6 stored, 7 given)" in refused.stderr
@@ -113,7 +119,7 @@ def test_two_processes_train_together(tmp_path):
     for process, (_, err) in zip(processes, logs, strict=True):
         assert process.wait(timeout=900) == 0, err.read_text()[-3000:]
     reports = [out.read_text() for out, _ in logs]
-    assert "| ALL |" in reports[0] and "| ALL |" not in reports[1]  # process 0 reports
+    assert has_table(reports[0]) and not has_table(reports[1])  # process 0 reports
     with Checkpoints(tmp_path / "run") as checkpoints:
         assert checkpoints.all_steps() == list(range(CHECKPOINT_EVERY, NUM_STEPS + 1,
                                                      CHECKPOINT_EVERY))
