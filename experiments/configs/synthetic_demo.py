@@ -19,8 +19,9 @@ def get_config():
     model.head_channels = 64
     # Rows per frame. Active rows on a procedural frame: conv2 73k, conv3 36k, conv4 7.8k,
     # conv5 1.8k, conv6 380, neck 3k; about 25 % headroom. An augmented training batch
-    # overflowed conv2 = 90k by 2.9k rows (experiments.bench_train), so conv2 and conv3 have more.
-    model.capacities = dict(conv2=110_000, conv3=55_000, conv4=10_000, conv5=2_500, conv6=600,
+    # overflowed conv2 = 90k by 2.9k rows (experiments.bench_train), so conv2 and conv3 have more;
+    # one overflowed conv4 = 10k by 1k rows a frame in a 10-step run, so conv4 has 14k.
+    model.capacities = dict(conv2=110_000, conv3=55_000, conv4=14_000, conv5=2_500, conv6=600,
                             bev=3_500, neck=4_500)
     # Procedural splits for this range: people within 25 m, the sensor's returns within the
     # square's corners.
