@@ -32,12 +32,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments import bench_model, bench_sparse, cli  # noqa: E402
+from experiments import bench_model, bench_sparse, cli, inputs  # noqa: E402
 from experiments.configs import synthetic_demo, voxelkp_waymo  # noqa: E402
 from experiments.memory import peak_memory
 from voxelkp_jax import sparse  # noqa: E402
 from voxelkp_jax.atomic import write_text_atomic  # noqa: E402
-from voxelkp_jax.data.batch import BatchConfig, Batcher  # noqa: E402
+from voxelkp_jax.data.batch import Batcher  # noqa: E402
 from voxelkp_jax.data.sources.synthetic import generate_frame  # noqa: E402
 from voxelkp_jax.model.predictions import HeadGrid  # noqa: E402
 from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites  # noqa: E402
@@ -107,16 +107,13 @@ def oracle_check(quick: bool) -> list[dict]:
 def train_step_timing(config, *, batch_size: int, repeats: int, seed: int) -> dict:
     """The jit training driver on `batch_size` procedural frames per local device: the first
     step's seconds (compile included) and the median of `repeats` further steps on that batch."""
-    data = config.data
-    batcher = Batcher(BatchConfig(point_range=tuple(data.point_range),
-                                  voxel_size=tuple(data.voxel_size),
-                                  max_points_per_voxel=data.max_points_per_voxel,
-                                  voxel_capacity=data.max_voxels))
+    batcher = Batcher(inputs.batch_config(config))
     frames = batch_size * jax.local_device_count()
     batch = batcher([generate_frame(seed + i) for i in range(frames)], np.random.default_rng(seed))
     driver = make_train_step("jit", model_config=config.model,
                              optimizer=make_optimizer(config.train),
-                             grid=HeadGrid.from_voxelization(data.point_range, data.voxel_size),
+                             grid=HeadGrid.from_voxelization(config.data.point_range,
+                                                             config.data.voxel_size),
                              loss_config=config.loss, batch_size=batch_size)
     state, placed = driver.init_state(batch, jax.random.key(0)), driver.place_batch(batch)
     runs = []
