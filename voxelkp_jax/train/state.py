@@ -22,8 +22,10 @@ class TrainState:
       params: the model's parameters.
       batch_stats: the batch norms' running statistics.
       opt_state: the optimizer's state (`voxelkp_jax.train.optim.make_optimizer`).
-      rng: uint32 raw key data (`jax.random.wrap_key_data` makes it a key); each step folds its
-        step number in, so a resumed run draws the same keys.
+      rng: uint32 raw key data (`jax.random.wrap_key_data` makes it a key), saved with the
+        checkpoints. The model draws no random numbers today (no dropout), so no step reads it;
+        a stochastic layer should fold the step number into it so a resumed run draws the same
+        keys.
       skipped_steps: int32 scalar, steps whose loss or gradient was not finite and which therefore
         changed nothing but `step` and this count.
     """
