@@ -23,18 +23,15 @@ import grain
 import jax
 import numpy as np
 from absl import flags
-from ml_collections import config_flags
 
-from experiments import cli, inputs
-from experiments.make_synthetic import make_dataset
+from experiments import cli, inputs, run_config
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import training_transform
 
-_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/synthetic_demo.py",
-                                          "run config file")
+_CONFIG = run_config.define_config_flag(run_config.CONFIGS / "synthetic_demo.py")
 _FRAMES = flags.DEFINE_integer("frames", 16, "procedural frames to read")
 _BATCHES = flags.DEFINE_integer("batches", 8, "timed batches per measurement")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
@@ -88,8 +85,9 @@ def measure(make, config, source, batcher, threads: int, batches: int) -> dict:
 
 def benchmark(config, frames: int, batches: int) -> dict:
     with tempfile.TemporaryDirectory() as folder:
-        make_dataset(folder, frames, config.input.train_seed, inputs.synthetic_config(config.input),
-                     workers=config.input.generator_workers)
+        inputs.make_dataset(folder, frames, config.input.train_seed,
+                            inputs.synthetic_config(config.input),
+                            workers=config.input.generator_workers)
         source = Dataset(folder)
         batcher = Batcher(inputs.batch_config(config))
         return {f"{name} ({threads} thread{'s' * (threads > 1)})":

@@ -23,9 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from absl import flags
-from ml_collections import config_flags
 
-from experiments import cli
+from experiments import cli, run_config
 from experiments.matmul_peak import matmul_peak_flops
 from experiments.memory import peak_memory
 from experiments.model_flops import flops_by_component, useful_flops
@@ -36,8 +35,7 @@ from voxelkp_jax.data.sources.synthetic import generate_frame
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.model import STAGE_NAMES, build_model
 
-_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
-                                          "model config file")
+_CONFIG = run_config.define_config_flag(run_config.CONFIGS / "voxelkp_waymo.py")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
 _BATCH = flags.DEFINE_integer("batch", 1, "frames per batch", lower_bound=1)
 _REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1)

@@ -23,9 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from absl import flags
-from ml_collections import config_flags
 
-from experiments import cli
+from experiments import cli, run_config
 from experiments.reporting import timed
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import distance_iou, iou3d, iou_bev_matrix
@@ -36,8 +35,7 @@ from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Pr
 from voxelkp_jax.train.losses import total_loss
 from voxelkp_jax.train.targets import assign_targets
 
-_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/voxelkp_waymo.py",
-                                          "experiment config file")
+_CONFIG = run_config.define_config_flag(run_config.CONFIGS / "voxelkp_waymo.py")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
 _BATCH = flags.DEFINE_integer("batch", 2, "samples per batch", lower_bound=1)
 _OBJECTS = flags.DEFINE_integer("objects", 32, "humans per sample: box-loss pairs and rows above "

@@ -21,10 +21,8 @@ import time
 import jax
 import numpy as np
 from absl import flags
-from ml_collections import config_flags
 
-from experiments import cli, inputs
-from experiments.make_synthetic import make_dataset
+from experiments import cli, inputs, run_config
 from experiments.memory import peak_memory
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.batch import Batcher
@@ -33,8 +31,7 @@ from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.train.optim import make_optimizer
 from voxelkp_jax.train.step import make_train_step
 
-_CONFIG = config_flags.DEFINE_config_file("config", "experiments/configs/synthetic_demo.py",
-                                          "run config file")
+_CONFIG = run_config.define_config_flag(run_config.CONFIGS / "synthetic_demo.py")
 _STEPS = flags.DEFINE_integer("steps", 5, "timed train steps (and input batches)")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
 
@@ -45,9 +42,9 @@ def benchmark(config, steps: int) -> dict:
                              optimizer=make_optimizer(config.train), grid=grid,
                              loss_config=config.loss, batch_size=config.train.batch_size)
     with tempfile.TemporaryDirectory() as folder:
-        make_dataset(folder, driver.frames_per_step * (steps + 1), config.input.train_seed,
-                     inputs.synthetic_config(config.input),
-                     workers=config.input.generator_workers)
+        inputs.make_dataset(folder, driver.frames_per_step * (steps + 1), config.input.train_seed,
+                            inputs.synthetic_config(config.input),
+                            workers=config.input.generator_workers)
         batcher = Batcher(inputs.batch_config(config))
         with inputs.train_iterator(config, Dataset(folder), batcher,
                                    batch_size=driver.frames_per_step, process_index=0,

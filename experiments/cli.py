@@ -6,6 +6,9 @@ block), validates flag values at parse time with the type helpers below, and end
     if __name__ == "__main__":
         cli.run(main)
 
+A command whose settings live in the run config takes it as every command does: argparse
+commands with `ArgumentParser(config=DEFAULT)`, absl ones with `run_config.define_config_flag`.
+
 `run` turns the user errors the project raises (OSError for missing, unreadable or unwritable paths;
 ValueError and its subclasses FrameFileError, PredictionFileError, WaymoFileError for bad values
 and corrupt files) into `<command>: error: <what was wrong>; <what to do>`. A ValueError raised by
@@ -21,6 +24,8 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+from experiments import run_config
 
 DEBUG_FLAG = "--debug"
 EXIT_USER_ERROR = 2
@@ -79,13 +84,8 @@ def run_absl(main: Callable[[list[str]], object]) -> None:
     def parse_flags(argv: list[str]) -> list[str]:
         try:
             return flags.FLAGS(argv)
-        except (flags.Error, AttributeError, KeyError, TypeError, ValueError) as e:
-            # ml_collections reports an unknown --config.KEY as an AttributeError around a
-            # KeyError whose text is the message.
-            while e.args and isinstance(e.args[0], BaseException):
-                e = e.args[0]
-            text = str(e.args[0]) if isinstance(e, KeyError) and e.args else str(e)
-            fail(f"{' '.join(text.split())}; see --helpfull")
+        except run_config.FLAG_ERRORS as e:
+            fail(f"{run_config.flag_error_text(e)}; see --helpfull")
 
     run(lambda argv: app.run(main, [sys.argv[0], *argv], flags_parser=parse_flags))
 
@@ -96,14 +96,35 @@ class FlagValueError(argparse.ArgumentTypeError, ValueError):
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """An argparse parser that reports a bad command line in one line and knows `--debug`."""
+    """An argparse parser that reports a bad command line in one line and knows `--debug`.
 
-    def __init__(self, description: str | None = None, **kwargs):
+    Given `config` (the default config file), the command takes the run config as every command
+    does (`experiments.run_config`): `--config=FILE` and `--config.SECTION.KEY=VALUE`;
+    `parse_args` then returns the locked config as `args.config`."""
+
+    def __init__(self, description: str | None = None, *,
+                 config: str | os.PathLike | None = None, **kwargs):
         kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
         kwargs.setdefault("prog", command_name())
         super().__init__(description=description, **kwargs)
         self.add_argument(DEBUG_FLAG, action="store_true",
                           help="show the traceback of an error instead of one line")
+        self.takes_config = config is not None
+        if self.takes_config:
+            shown = os.path.relpath(config) if Path(config).is_absolute() else config
+            self.add_argument("--config", default=str(config), metavar="FILE",
+                              help=f"{run_config.HELP} (default: {shown})")
+
+    def parse_args(self, args=None, namespace=None):
+        if not self.takes_config:
+            return super().parse_args(args, namespace)
+        overrides, rest = run_config.split_overrides(sys.argv[1:] if args is None else args)
+        namespace = super().parse_args(rest, namespace)
+        try:
+            namespace.config = run_config.load_config(namespace.config, overrides, self.prog)
+        except ValueError as e:
+            self.error(str(e))
+        return namespace
 
     def error(self, message: str):
         self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see --help)\n")

@@ -1,14 +1,16 @@
 """Converts Waymo Open Dataset v2 Parquet segments into a project dataset.
 
     python -m experiments.convert_waymo --root DIR --split validation --out DIR [--segments N]
-        [--no-keypoint-frames-only] [--lasers 1 2 3 4 5] [--returns 1 2] [--ego-motion-correction]
-        [--drop-no-label-zone] [--json PATH]
+        [--json PATH] [--config=experiments/configs/NAME.py]
+        [--config.input.waymo.keypoint_frames_only=False] [--config.input.waymo.lasers="(1,2)"]
+        [--config.input.waymo.returns="(1,2)"] [--config.input.waymo.ego_motion_correction=True]
+        [--config.input.waymo.drop_no_label_zone=True]
 
-Reads `{root}/{split}/{lidar,lidar_calibration,lidar_box,lidar_hkp}/{segment}.parquet`. By default
-only frames with keypoint labels are kept, as the paper trains and evaluates on them.
-`--ego-motion-correction` also reads `lidar_pose` and `vehicle_pose` to correct the TOP lidar's
-points for the vehicle's motion during the sweep. Prints one row per segment with what was kept and
-dropped.
+Reads `{root}/{split}/{lidar,lidar_calibration,lidar_box,lidar_hkp}/{segment}.parquet`, keeping
+what the run config's `input.waymo` says. By default only frames with keypoint labels are kept, as
+the paper trains and evaluates on them. `ego_motion_correction` also reads `lidar_pose` and
+`vehicle_pose` to correct the TOP lidar's points for the vehicle's motion during the sweep. Prints
+one row per segment with what was kept and dropped.
 """
 
 from __future__ import annotations
@@ -19,9 +21,11 @@ import json
 import time
 from collections.abc import Iterator
 
+import ml_collections
 from tqdm import tqdm
 
 from experiments import cli
+from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, write_dataset
 from voxelkp_jax.data.sources.waymo import (
@@ -51,7 +55,8 @@ COLUMNS = (  # (SegmentCounts field, table heading)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser = cli.ArgumentParser(__doc__, formatter_class=argparse.RawTextHelpFormatter,
+                                config=DEFAULT_CONFIG)
     parser.add_argument("--root", required=True,
                         help="folder holding {split}/{component}/{segment}.parquet")
     parser.add_argument("--split", default="validation", help="training, validation or testing")
@@ -59,21 +64,22 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="dataset folder to write")
     parser.add_argument("--segments", type=cli.positive_int, default=None,
                         help="convert only the first N segments (sorted by name)")
-    parser.add_argument("--keypoint-frames-only", action=argparse.BooleanOptionalAction,
-                        default=True, help="keep only frames with keypoint labels (default: yes)")
-    parser.add_argument("--lasers", type=int, nargs="+", choices=ALL_LASERS,
-                        default=list(ALL_LASERS),
-                        help="Waymo laser names: 1 TOP, 2 FRONT, 3 SIDE_LEFT, 4 SIDE_RIGHT, 5 REAR")
-    parser.add_argument("--returns", type=int, nargs="+", choices=RETURNS, default=[1],
-                        help="range image returns")
-    parser.add_argument("--ego-motion-correction", action="store_true",
-                        help="correct the TOP lidar with its per-pixel poses (needs lidar_pose and "
-                             "vehicle_pose)")
-    parser.add_argument("--drop-no-label-zone", action="store_true",
-                        help="drop the points in Waymo's no-label zones (OpenPCDet's default)")
     parser.add_argument("--json", default=None, type=cli.output_file,
                         help="also write the summary table as JSON here")
     return parser.parse_args(argv)
+
+
+def waymo_options(waymo: ml_collections.ConfigDict) -> dict:
+    """`config.input.waymo` as WaymoSegment's keyword arguments (and `keypoint_frames_only`),
+    checked."""
+    for name, allowed in (("lasers", ALL_LASERS), ("returns", RETURNS)):
+        chosen = tuple(waymo[name])
+        if not chosen or set(chosen) - set(allowed):
+            raise ValueError(f"input.waymo.{name} is {chosen}; choose some of {allowed}")
+    return {"lasers": list(waymo.lasers), "returns": list(waymo.returns),
+            "keypoint_frames_only": waymo.keypoint_frames_only,
+            "ego_motion_correction": waymo.ego_motion_correction,
+            "drop_no_label_zone": waymo.drop_no_label_zone}
 
 
 def format_counts(rows: dict[str, SegmentCounts]) -> str:
@@ -86,9 +92,11 @@ def format_counts(rows: dict[str, SegmentCounts]) -> str:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    options = waymo_options(args.config.input.waymo)
+    keypoint_frames_only = options["keypoint_frames_only"]
     names = list_segments(args.root, args.split)[:args.segments]
-    components = COMPONENTS + (EGO_MOTION_COMPONENTS if args.ego_motion_correction
-                               and TOP in args.lasers else ())
+    components = COMPONENTS + (EGO_MOTION_COMPONENTS if options["ego_motion_correction"]
+                               and TOP in options["lasers"] else ())
     absent = [str(p) for name in names
               for p in missing_files(args.root, args.split, name, components)]
     if absent:
@@ -96,31 +104,29 @@ def main(argv=None) -> dict:
                              "them or convert fewer segments (--segments)")
 
     def open_segment(name: str) -> WaymoSegment:
-        return WaymoSegment(args.root, args.split, name, lasers=args.lasers, returns=args.returns,
-                            ego_motion_correction=args.ego_motion_correction,
-                            drop_no_label_zone=args.drop_no_label_zone)
+        return WaymoSegment(args.root, args.split, name, lasers=options["lasers"],
+                            returns=options["returns"],
+                            ego_motion_correction=options["ego_motion_correction"],
+                            drop_no_label_zone=options["drop_no_label_zone"])
 
     # A first pass checks every segment before anything is written and sizes the progress bar;
     # segments are opened one at a time, as a split has more of them than a process may open files.
     total_frames = 0
     for name in names:
         with open_segment(name) as segment:
-            total_frames += segment.num_frames(args.keypoint_frames_only)
+            total_frames += segment.num_frames(keypoint_frames_only)
     rows = {}
 
     def frames() -> Iterator[FrameRecord]:
         with tqdm(total=total_frames, unit="frame", desc=f"converting {args.split}") as bar:
             for name in names:
                 with open_segment(name) as segment:
-                    for frame in segment.frames(args.keypoint_frames_only):
+                    for frame in segment.frames(keypoint_frames_only):
                         yield frame
                         bar.update()
                     rows[name] = segment.counts
 
-    info = {"source": "waymo_v2", "split": args.split, "segments": names, "lasers": args.lasers,
-            "returns": args.returns, "keypoint_frames_only": args.keypoint_frames_only,
-            "ego_motion_correction": args.ego_motion_correction,
-            "drop_no_label_zone": args.drop_no_label_zone}
+    info = {"source": "waymo_v2", "split": args.split, "segments": names, **options}
     start = time.perf_counter()
     write_dataset(args.out, frames(), info=info)
     seconds = time.perf_counter() - start
@@ -131,7 +137,9 @@ def main(argv=None) -> dict:
     print(format_counts({**rows, "total": total}))
     print(f"wrote {total.frames} frames to {args.out} in {seconds:.1f} s "
           f"({total.frames / max(seconds, 1e-9):.2f} frames/s, read + decode + write)")
-    summary = {"args": vars(args), "segments": {k: dataclasses.asdict(v) for k, v in rows.items()},
+    flags = {k: v for k, v in vars(args).items() if k != "config"}
+    summary = {"args": flags, "input.waymo": options,
+               "segments": {k: dataclasses.asdict(v) for k, v in rows.items()},
                "total": dataclasses.asdict(total), "seconds": seconds}
     if args.json:
         write_text_atomic(args.json, json.dumps(summary, indent=1))

@@ -1,5 +1,6 @@
 """The input side of a run, built from its config: the data splits (procedural ones are made on
-first use and cached), the batcher and the training and validation iterators.
+first use and cached, or by `experiments.make_synthetic`), the batcher and the training and
+validation iterators.
 
 The dataclasses of the data package are built here from the one run config: `BatchConfig` from
 `config.data` and `config.input`, `AugmentConfig` from `config.input.augment`, `SyntheticConfig`
@@ -8,16 +9,22 @@ The dataclasses of the data package are built here from the one run config: `Bat
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
+import multiprocessing
 from pathlib import Path
 
 import ml_collections
+import numpy as np
+from tqdm import tqdm
 
-from experiments.make_synthetic import make_dataset
+import voxelkp_jax
 from voxelkp_jax.data.batch import BatchConfig, Batcher
-from voxelkp_jax.data.frame import Dataset
+from voxelkp_jax.data.frame import Dataset, write_dataset
 from voxelkp_jax.data.pipeline import InputIterator
-from voxelkp_jax.data.sources.synthetic import SyntheticConfig
+from voxelkp_jax.data.sources.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
+from voxelkp_jax.data.sources.synthetic.given_poses import check_poses
 from voxelkp_jax.data.transforms import AugmentConfig, filters, training_transform
 
 DATASET_KINDS = ("synthetic", "folder")
@@ -43,48 +50,91 @@ def synthetic_config(input_config: ml_collections.ConfigDict) -> SyntheticConfig
     return SyntheticConfig.from_dict(input_config.synthetic.to_dict())
 
 
-def _split_spec(input_config: ml_collections.ConfigDict, split: str) -> dict:
+def _frame(index: int, seed: int, config: SyntheticConfig, poses: np.ndarray | None):
+    return generate_frame(dataset_frame_seed(seed, index), config, poses)
+
+
+def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1,
+                 poses: np.ndarray | None = None, poses_source: str | None = None) -> Dataset:
+    """Generates and writes `frames` procedural frames in `workers` processes (same result for any
+    count); frame i gets seed `seed * 2**32 + i`, so datasets of different seeds share no frame.
+    With `poses` ([P, 14, 3], read from `poses_source`) every person takes one of them."""
+    info = {"source": "synthetic", "generator": "voxelkp_jax.data.sources.synthetic",
+            "version": voxelkp_jax.__version__, "seed": seed, "frames": frames,
+            "frame_seed": "seed * 2**32 + index", "config": config.to_dict()}
+    if poses is not None:
+        poses = check_poses(poses)
+        info["poses"] = poses_record(poses, poses_source)
+    make = functools.partial(_frame, seed=seed, config=config, poses=poses)
+    bar = dict(total=frames, desc="frames", unit="frame")
+    if workers == 1:
+        return write_dataset(out, tqdm(map(make, range(frames)), **bar), info)
+    with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        return write_dataset(out, tqdm(pool.imap(make, range(frames)), **bar), info)
+
+
+def poses_record(poses: np.ndarray | None, source: str | None) -> dict | None:
+    """What a dataset's index records of the poses its people were drawn in."""
+    if poses is None:
+        return None
+    return {"file": source, "count": len(poses),
+            "sha256": hashlib.sha256(np.ascontiguousarray(poses).tobytes()).hexdigest()}
+
+
+def split_folder(input_config: ml_collections.ConfigDict, split: str) -> Path:
+    """Where a split's dataset lives: `input.data_dir/<split>`."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; use one of {SPLITS}")
+    return Path(input_config.data_dir) / split
+
+
+def _split_spec(input_config: ml_collections.ConfigDict, split: str, poses=None) -> dict:
     """What a procedural split's index.json must record to be this config's split (as JSON
     values: tuples are lists there)."""
     return json.loads(json.dumps({"seed": input_config[f"{split}_seed"],
                                   "frames": input_config[f"{split}_frames"],
-                                  "config": synthetic_config(input_config).to_dict()}))
+                                  "config": synthetic_config(input_config).to_dict(),
+                                  "poses": poses}))
 
 
 def _recorded(dataset: Dataset) -> dict:
     info = dataset.info
-    return {"seed": info.get("seed"), "frames": info.get("frames"), "config": info.get("config")}
+    return {"seed": info.get("seed"), "frames": info.get("frames"), "config": info.get("config"),
+            "poses": info.get("poses")}
 
 
-def open_splits(input_config: ml_collections.ConfigDict, make_missing: bool = True
-                ) -> dict[str, Dataset]:
-    """{"train": Dataset, "val": Dataset} under `input.data_dir`. Procedural splits that are missing
-    are generated (with a progress bar) when `make_missing`; an existing one must have been made
-    from the same seed, frame count and generator config."""
+def open_split(input_config: ml_collections.ConfigDict, split: str, make_missing: bool = True,
+               poses: np.ndarray | None = None, poses_source: str | None = None) -> Dataset:
+    """The split's Dataset. A procedural split that is missing is generated (with a progress
+    bar) when `make_missing`, its people in `poses` if given; an existing one must have been made
+    from the same seed, frame count, generator config and poses."""
     kind = input_config.dataset
     if kind not in DATASET_KINDS:
         raise ValueError(f"input.dataset must be one of {DATASET_KINDS}, got {kind!r}")
     if input_config.train_seed == input_config.val_seed and kind == "synthetic":
         raise ValueError("input.train_seed and input.val_seed must differ, or validation frames "
                          "would repeat training frames")
-    root = Path(input_config.data_dir)
-    splits = {}
-    for split in SPLITS:
-        folder = root / split
-        if kind == "synthetic" and make_missing and not (folder / "index.json").exists():
-            spec = _split_spec(input_config, split)
-            make_dataset(str(folder), spec["frames"], spec["seed"], synthetic_config(input_config),
-                         workers=input_config.generator_workers)
-        splits[split] = Dataset(folder)
-        if kind == "synthetic":
-            wanted = _split_spec(input_config, split)
-            recorded = _recorded(splits[split])
-            if recorded != wanted:
-                differing = sorted(k for k in wanted if recorded[k] != wanted[k])
-                raise ValueError(f"{folder} was made with another {', '.join(differing)} than "
-                                 f"input.{split}_seed / {split}_frames / synthetic ask for; "
-                                 "delete it or point input.data_dir elsewhere")
-    return splits
+    folder = split_folder(input_config, split)
+    if kind == "synthetic" and make_missing and not (folder / "index.json").exists():
+        make_dataset(str(folder), input_config[f"{split}_frames"], input_config[f"{split}_seed"],
+                     synthetic_config(input_config), workers=input_config.generator_workers,
+                     poses=poses, poses_source=poses_source)
+    dataset = Dataset(folder)
+    if kind == "synthetic":
+        recorded = _recorded(dataset)
+        wanted = _split_spec(input_config, split, poses_record(poses, poses_source))
+        if recorded != wanted:
+            differing = sorted(k for k in wanted if recorded[k] != wanted[k])
+            raise ValueError(f"{folder} was made with another {', '.join(differing)} than "
+                             f"input.{split}_seed / {split}_frames / synthetic (and --poses) ask "
+                             "for; delete it or point input.data_dir elsewhere")
+    return dataset
+
+
+def open_splits(input_config: ml_collections.ConfigDict, make_missing: bool = True
+                ) -> dict[str, Dataset]:
+    """{"train": Dataset, "val": Dataset} under `input.data_dir`, as `open_split` opens them."""
+    return {split: open_split(input_config, split, make_missing) for split in SPLITS}
 
 
 def train_iterator(config: ml_collections.ConfigDict, source: Dataset, batcher: Batcher, *,

@@ -1,8 +1,12 @@
 """Renders one frame of a dataset to PNG: bird's-eye view of points, boxes and skeletons (ground
 truth green, predictions orange) and 3D close-ups of selected humans.
 
-    python -m experiments.show_frame --data DIR --index I [--pred FILE_OR_DIR] [--humans 0 2] \
-        --out PNG
+    python -m experiments.show_frame [--data DIR | --config=FILE --split val] --index I \
+        [--pred FILE_OR_DIR] [--humans 0 2] --out PNG
+
+The frame comes from the dataset folder `--data`, or else from a split of the run config
+(`input.data_dir/<split>`; `--config` as for every command: experiments/configs/NAME.py or a run's
+WORKDIR/config.json).
 
 `--pred` is a prediction file (`voxelkp_jax.metrics.predictions` format) or a folder of them; the
 one whose frame id matches the frame is drawn.
@@ -13,6 +17,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from experiments import cli
+from experiments.inputs import SPLITS, split_folder
+from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.metrics.predictions import (
     PredictionFileError,
@@ -37,8 +43,11 @@ def load_prediction(path: str, frame_id: str):
 
 
 def main(argv=None) -> Path:
-    parser = cli.ArgumentParser(__doc__)
-    parser.add_argument("--data", required=True, help="dataset folder (with index.json)")
+    parser = cli.ArgumentParser(__doc__, config=DEFAULT_CONFIG)
+    parser.add_argument("--data", help="dataset folder (with index.json); default: the config's "
+                                       "--split")
+    parser.add_argument("--split", choices=SPLITS, default="val",
+                        help="the config's split to read without --data")
     parser.add_argument("--index", type=cli.non_negative_int, default=0,
                         help="position of the frame in the dataset")
     parser.add_argument("--pred", help="prediction file or folder to overlay")
@@ -51,7 +60,7 @@ def main(argv=None) -> Path:
     parser.add_argument("--dpi", type=cli.positive_int, default=100)
     parser.add_argument("--out", required=True, type=cli.output_file, help="PNG file to write")
     args = parser.parse_args(argv)
-    dataset = Dataset(args.data)
+    dataset = Dataset(args.data or split_folder(args.config.input, args.split))
     if args.index >= len(dataset):
         raise ValueError(f"--index {args.index}: the dataset has {len(dataset)} frames; choose a "
                          "position below that")

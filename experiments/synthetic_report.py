@@ -3,6 +3,11 @@ neighbours per frame, and generation time, next to the Waymo reference figures; 
 poses are: per activity, percentiles of elbow and knee flexion, arm elevation and trunk lean.
 
     python -m experiments.synthetic_report --frames 20 --seed 0 [--pose-samples 200] [--json PATH]
+        [--config=experiments/configs/NAME.py] [--config.input.synthetic.KEY=VALUE]
+
+The generator is the run config's `input.synthetic` (default: experiments/configs/default.py's);
+`--frames`, `--seed` and `--pose-samples` size the report's own sample (frame i has seed
+`seed + i`), not a dataset.
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ import time
 import numpy as np
 
 from experiments import cli
+from experiments.inputs import synthetic_config
+from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.sources.synthetic import SyntheticConfig, generate_synthetic_frame
 from voxelkp_jax.data.sources.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
@@ -89,7 +96,7 @@ def print_poses(poses: dict) -> None:
 
 
 def main(argv=None) -> dict:
-    parser = cli.ArgumentParser(__doc__)
+    parser = cli.ArgumentParser(__doc__, config=DEFAULT_CONFIG)
     parser.add_argument("--frames", type=cli.positive_int, default=20,
                         help="frames to generate (seeds seed..seed+frames-1)")
     parser.add_argument("--seed", type=cli.non_negative_int, default=0)
@@ -98,7 +105,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--json", type=cli.output_file,
                         help="also write the result as JSON to this path")
     args = parser.parse_args(argv)
-    result = measure(args.frames, args.seed, SyntheticConfig(), args.pose_samples)
+    result = measure(args.frames, args.seed, synthetic_config(args.config.input),
+                     args.pose_samples)
     _print(result)
     if args.json:
         write_text_atomic(args.json, json.dumps(result, indent=1))

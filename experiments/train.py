@@ -4,7 +4,8 @@
         [--config.train.num_steps=2000] [--config.train.driver=pmap]
 
 Rerunning the same command on the same DIR resumes from its latest checkpoint (bit for bit on CPU);
-a different config is refused with the keys that differ. DIR receives:
+a different config is refused with the keys that differ. `--config=DIR/config.json` is the run's
+own config, as every command takes it (experiments/run_config.py). DIR receives:
 
     config.json          the resolved config: enough to rebuild the run (voxelkp_jax.train.restore)
     checkpoints/<step>/  orbax checkpoints: the last train.keep_checkpoints and the best by MPJPE
@@ -30,10 +31,9 @@ import jax
 import numpy as np
 from absl import flags, logging
 from jax.experimental import multihost_utils
-from ml_collections import config_flags
 from tqdm import tqdm
 
-from experiments import cli, inputs
+from experiments import cli, inputs, run_config
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.evaluation import format_markdown, json_safe, table_rows
@@ -46,8 +46,7 @@ from voxelkp_jax.train.optim import make_optimizer
 from voxelkp_jax.train.state import create_train_state
 from voxelkp_jax.train.step import make_train_step
 
-_CONFIG = config_flags.DEFINE_config_file("config", None, "run config file (get_config())",
-                                          lock_config=True)
+_CONFIG = run_config.define_config_flag()
 _WORKDIR = flags.DEFINE_string("workdir", None, "the run's folder (created, or resumed)")
 _COORDINATOR = flags.DEFINE_string(
     "coordinator_address", os.environ.get("JAX_COORDINATOR_ADDRESS"),

@@ -50,21 +50,19 @@ def places(tmp_path_factory):
     path.write_bytes(path.read_bytes()[:100])
     (tmp_path / "empty").mkdir()
     (tmp_path / "a_file").write_text("not a folder")
-    make_synthetic.main(["--out", str(tmp_path / "ds"), "--frames", "1", "--config",
-                         str(_tiny_config(tmp_path))])
+    make_synthetic.main(["--split", "val", f"--config.input.data_dir={tmp_path}",
+                         "--config.input.val_frames=1",
+                         "--config.input.synthetic.num_humans=(1, 1)",
+                         "--config.input.synthetic.lidar.num_azimuths=200"])
+    (tmp_path / "val").rename(tmp_path / "ds")
     (tmp_path / "pred").mkdir()
+    (tmp_path / "not_json.json").write_text("{")
     return tmp_path
-
-
-def _tiny_config(tmp_path: Path) -> Path:
-    path = tmp_path / "tiny.json"
-    path.write_text('{"num_humans": [1, 1], "lidar": {"num_azimuths": 200}}')
-    return path
 
 
 @pytest.mark.parametrize("name, argv, expected", [
     ("convert_waymo", ["--root", "corrupt", "--out", "o"], "lidar_box/"),
-    ("make_synthetic", ["--out", "a_file/ds", "--frames", "1"], "a_file is a file"),
+    ("make_synthetic", ["--config.input.data_dir=a_file"], "a_file is a file"),
     ("show_frame", ["--data", "ds", "--out", "f.png", "--dpi", "0"], "argument --dpi"),
     ("score", ["--gt", "ds", "--pred", "pred", "--out", "a_file/scores"], "a_file is a file"),
     ("synthetic_report", ["--frames", "0"], "argument --frames"),
@@ -88,13 +86,22 @@ def test_debug_shows_the_traceback(places):
     (convert_waymo, ["--root", "missing", "--out", "o"], "no such folder"),
     (convert_waymo, ["--root", "waymo", "--out", "o", "--segments", "0"], "positive integer"),
     (convert_waymo, ["--root", "waymo", "--out", "o", "--segments", "-1"], "positive integer"),
-    (convert_waymo, ["--root", "waymo", "--out", "o", "--lasers", "9"], "invalid choice: 9"),
-    (convert_waymo, ["--root", "waymo", "--out", "o", "--returns", "3"], "invalid choice: 3"),
+    (convert_waymo, ["--root", "waymo", "--out", "o", "--config.input.waymo.lasers=(1, 9)"],
+     "input.waymo.lasers is (1, 9); choose some of (1, 2, 3, 4, 5)"),
+    (convert_waymo, ["--root", "waymo", "--out", "o", "--config.input.waymo.returns=(3,)"],
+     "input.waymo.returns is (3,)"),
+    (convert_waymo, ["--root", "waymo", "--out", "o", "--config=nope.py"],
+     "flag --config=nope.py: no such file"),
     (convert_waymo, ["--root", "waymo", "--out", "a_file"], "a_file exists and is not a folder"),
-    (make_synthetic, ["--out", "a_file/ds", "--frames", "1"], "a_file is a file"),
-    (make_synthetic, ["--out", "x", "--frames", "1", "--config", "a_file"], "a_file: not a"),
-    (make_synthetic, ["--out", "x", "--frames", "1", "--config", "nope"], "nope: no such file"),
-    (make_synthetic, ["--out", "x", "--frames", "0"], "positive integer"),
+    (make_synthetic, ["--config.input.data_dir=a_file/ds"], "a_file is a file"),
+    (make_synthetic, ["--config=not_json.json"], "not_json.json is not JSON"),
+    (make_synthetic, ["--config=nope.json"], "nope.json: no such file"),
+    (make_synthetic, ["--config.input.data_dir=x", "--config.input.dataset=folder"],
+     "input.dataset is 'folder'"),
+    (make_synthetic, ["--config.input.data_dir=x", "--config.input.train_frame=1"],
+     "Did you mean \"train_frames\""),
+    (make_synthetic, ["--config.input.data_dir=x", "--config.input.train_frames=x"],
+     "flag --config.input.train_frames=x"),
     (show_frame, ["--data", "ds", "--out", "a_file/f.png"], "a_file is a file"),
     (show_frame, ["--data", "ds", "--out", "f.png", "--closeups", "-1"], "argument --closeups"),
     (show_frame, ["--data", "ds", "--out", "f.png", "--extent", "-5"], "argument --extent"),
@@ -102,9 +109,14 @@ def test_debug_shows_the_traceback(places):
     (show_frame, ["--data", "empty", "--out", "f.png"], "no dataset index"),
     (score, ["--gt", "ds", "--pred", "pred", "--out", "a_file"], "exists and is not a folder"),
     (score, ["--gt", "ds", "--pred", "pred", "--json", "a_file/s.json"], "a_file is a file"),
-    (score, ["--gt", "ds", "--pred", "pred", "--pem-penalty", "-1"], "argument --pem-penalty"),
-    (score, ["--gt", "ds", "--pred", "pred", "--iou-threshold", "0"], "argument --iou-threshold"),
-    (score, ["--gt", "ds", "--pred", "pred", "--pck-thresholds", "0.1", "-1"], "--pck-thresholds"),
+    (score, ["--gt", "ds", "--pred", "pred", "--config.eval.pem_penalty=-1"],
+     "eval.pem_penalty must be >= 0"),
+    (score, ["--gt", "ds", "--pred", "pred", "--config.eval.iou_threshold=0"],
+     "eval.iou_threshold must be above 0"),
+    (score, ["--gt", "ds", "--pred", "pred", "--config.eval.pck_thresholds=(0.1, -1)"],
+     "eval.pck_thresholds must be positive"),
+    (score, ["--gt", "ds", "--pred", "pred", "--config.eval.matcher=nearest"],
+     "unknown matcher 'nearest'"),
     (synthetic_report, ["--json", "a_file/r.json"], "a_file is a file"),
     (bench_sparse, ["--json", "a_file/r.json"], "a_file is a file"),
 ])

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from experiments import score
+from experiments.configs import default
 from metrics_frames import human, poses
 from voxelkp_jax.data.frame import VEHICLE, FrameFileError, FrameRecord, write_dataset
 from voxelkp_jax.metrics import (
@@ -20,6 +21,7 @@ from voxelkp_jax.metrics import (
     prediction_filename,
     write_prediction,
 )
+from voxelkp_jax.train import run_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -82,7 +84,7 @@ def test_scores_a_tiny_dataset(tiny):
 def test_box_iou_matcher_and_visibility_threshold(tiny, capsys):
     tmp_path, _ = tiny
     result = score.main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"),
-                         "--matcher", "box_iou", "--visibility-threshold", "0.95",
+                         "--config.eval.matcher=box_iou", "--visibility-threshold", "0.95",
                          "--json", str(tmp_path / "s.json")])
     # Every visibility score is below 0.95: nothing predicted visible, so no false positive and PEM
     # only counts missed ground-truth keypoints.
@@ -91,6 +93,29 @@ def test_box_iou_matcher_and_visibility_threshold(tiny, capsys):
     assert result["metrics"]["PEM/ALL"] == pytest.approx(0.25)
     assert json.loads((tmp_path / "s.json").read_text())["metrics"]["MPJPE/ALL"] is None
     assert "box_iou" in capsys.readouterr().out
+
+
+def test_settings_and_ground_truth_come_from_a_runs_config(tiny):
+    tmp_path, _ = tiny
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "val").symlink_to(tmp_path / "gt")
+    config = default.get_config()
+    config.input.data_dir = str(tmp_path / "data")
+    config.eval.update(dict(matcher="box_iou", pem_penalty=0.5, pck_thresholds=(0.1, 0.3)))
+    workdir = run_dir.prepare(tmp_path / "run", config)
+    result = score.main(["--config", str(workdir / "config.json"),
+                         "--pred", str(tmp_path / "pred")])
+    assert result["gt"] == str(tmp_path / "data" / "val")
+    assert result["eval"]["matcher"] == result["metrics"]["MATCHER"] == "box_iou"
+    expected = score.main(["--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"),
+                           "--config.eval.matcher=box_iou", "--config.eval.pem_penalty=0.5",
+                           "--config.eval.pck_thresholds=(0.1, 0.3)"])
+    assert result["metrics"] == expected["metrics"] and result["table"] == expected["table"]
+    assert [k for k in result["table"][-1] if k.startswith("PCK")] == ["PCK @ 0.10", "PCK @ 0.30"]
+    # A penalty of 0.5 instead of 0.25 moves PEM: the setting reaches the metrics.
+    assert result["metrics"]["PEM/ALL"] != score.main([
+        "--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"),
+        "--config.eval.matcher=box_iou"])["metrics"]["PEM/ALL"]
 
 
 def test_bad_prediction_folders_name_the_file(tiny):

@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from experiments import make_synthetic
+from experiments import inputs, make_synthetic
+from experiments.configs import default
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, Dataset
 from voxelkp_jax.data.sources.synthetic import (
     LidarConfig,
@@ -166,21 +167,30 @@ def test_dataset_frame_seeds_never_collide():
     assert len(seeds) == 300
 
 
-def test_make_synthetic_writes_a_dataset(tmp_path):
-    config_file = tmp_path / "config.json"
-    config_file.write_text(json.dumps({"num_humans": [1, 3], "lidar": {"num_azimuths": 300}}))
-    make_synthetic.main(["--out", str(tmp_path / "ds"), "--frames", "3", "--seed", "7",
-                         "--config", str(config_file)])
-    ds = Dataset(tmp_path / "ds")
+def test_make_synthetic_writes_the_splits_of_a_config(tmp_path):
+    overrides = [f"--config.input.data_dir={tmp_path / 'data'}", "--config.input.train_frames=3",
+                 "--config.input.train_seed=7", "--config.input.synthetic.num_humans=(1, 3)",
+                 "--config.input.synthetic.lidar.num_azimuths=300"]
+    made = make_synthetic.main(["--split", "train", *overrides])
+    ds = Dataset(tmp_path / "data" / "train")
+    assert list(made) == ["train"] and made["train"].frame_ids == ds.frame_ids
+    assert not (tmp_path / "data" / "val").exists()
     assert len(ds) == 3 and len(set(ds.frame_ids)) == 3
     assert ds.info["seed"] == 7 and ds.info["frames"] == 3
     config = SyntheticConfig.from_dict(ds.info["config"])
     assert config.num_humans == (1, 3) and config.lidar.num_azimuths == 300
     expected = generate_frame(dataset_frame_seed(7, 2), config)
     np.testing.assert_array_equal(ds[2].points, expected.points)
-    with pytest.raises(FileNotFoundError, match="nope"):
-        make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1", "--config",
-                             str(tmp_path / "nope")])
+    # The split the trainer would open is this one; another seed is refused, not overwritten.
+    config = default.get_config()
+    config.input.update(dict(data_dir=str(tmp_path / "data"), train_frames=3, train_seed=7))
+    config.input.synthetic.num_humans = (1, 3)
+    config.input.synthetic.lidar.num_azimuths = 300
+    assert inputs.open_split(config.input, "train", make_missing=False).frame_ids == ds.frame_ids
+    with pytest.raises(ValueError, match="made with another seed"):
+        make_synthetic.main(["--split", "train", *overrides, "--config.input.train_seed=8"])
+    with pytest.raises(FileNotFoundError, match="nope: no such file"):
+        make_synthetic.main(["--split", "train", *overrides, "--poses", str(tmp_path / "nope")])
 
 
 def test_an_empty_street_gives_ground_only():
@@ -193,8 +203,8 @@ def test_an_empty_street_gives_ground_only():
 
 def test_worker_processes_write_the_same_dataset(tmp_path):
     config = SyntheticConfig(num_humans=(1, 2), lidar=LidarConfig(num_azimuths=200))
-    serial = make_synthetic.make_dataset(str(tmp_path / "one"), 3, 4, config, workers=1)
-    parallel = make_synthetic.make_dataset(str(tmp_path / "two"), 3, 4, config, workers=2)
+    serial = inputs.make_dataset(str(tmp_path / "one"), 3, 4, config, workers=1)
+    parallel = inputs.make_dataset(str(tmp_path / "two"), 3, 4, config, workers=2)
     assert serial.frame_ids == parallel.frame_ids and serial.info == parallel.info
     for a, b in zip(serial, parallel, strict=True):
         np.testing.assert_array_equal(a.points, b.points)

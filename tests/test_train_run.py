@@ -90,9 +90,10 @@ def test_a_killed_run_resumes_to_the_same_final_state(tmp_path):
     assert has_table(resumed.stdout)
     assert list((killed_dir / "tensorboard").glob("events.out.tfevents.*"))
 
-    # The same command on a finished run scores it again and logs nothing new; another config is
-    # refused.
-    again = _run(_command(killed_dir, data))
+    # The same command on a finished run, given the run's config.json, scores it again and logs
+    # nothing new; another config is refused.
+    again = _run([sys.executable, "-m", "experiments.train",
+                  f"--config={killed_dir / 'config.json'}", f"--workdir={killed_dir}"])
     assert again.returncode == 0, again.stderr[-3000:]
     assert read_metrics(killed_dir) == records and has_table(again.stdout)
     refused = _run(_command(killed_dir, data, "--config.train.num_steps=7"))

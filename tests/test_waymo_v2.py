@@ -339,8 +339,8 @@ def test_converter_end_to_end(tmp_path, capsys):
 
     write_segment(tmp_path / "waymo", segment="z_later_segment")
     convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation", "--out",
-                        str(tmp_path / "all"), "--no-keypoint-frames-only", "--segments", "1",
-                        "--ego-motion-correction"])
+                        str(tmp_path / "all"), "--config.input.waymo.keypoint_frames_only=False",
+                        "--segments", "1", "--config.input.waymo.ego_motion_correction=True"])
     corrected = Dataset(tmp_path / "all")
     assert corrected.info["segments"] == [SEG] and corrected.info["ego_motion_correction"]
     assert corrected.frame_ids == [f"{SEG}_1000", f"{SEG}_2000", f"{SEG}_3000"]

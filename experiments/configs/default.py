@@ -11,6 +11,7 @@ import ml_collections
 from voxelkp_jax.data.sources.synthetic import SyntheticConfig
 from voxelkp_jax.data.transforms import AugmentConfig
 from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
+from voxelkp_jax.metrics import DEFAULT_PCK_THRESHOLDS, PEM_PENALTY
 
 
 def data_config() -> ml_collections.ConfigDict:
@@ -103,6 +104,19 @@ def input_config() -> ml_collections.ConfigDict:
         augment=dataclasses.asdict(AugmentConfig()),  # the paper's numbers (AugmentConfig)
         prefetch=2,                       # batches prepared ahead by the input thread
         frame_workers=1,                  # threads reading and augmenting a batch's frames
+        waymo=waymo_config(),             # how experiments.convert_waymo reads Waymo segments
+    ))
+
+
+def waymo_config() -> ml_collections.ConfigDict:
+    """What `experiments.convert_waymo` keeps of a Waymo v2 segment (docs/design.md, Data)."""
+    return ml_collections.ConfigDict(dict(
+        lasers=(1, 2, 3, 4, 5),           # laser names: 1 TOP, 2 FRONT, 3 SIDE_LEFT, 4 SIDE_RIGHT,
+                                          # 5 REAR
+        returns=(1,),                     # range image returns (1, 2)
+        keypoint_frames_only=True,        # the paper trains and evaluates on labelled frames
+        ego_motion_correction=False,      # TOP lidar's per-pixel poses (lidar_pose, vehicle_pose)
+        drop_no_label_zone=False,         # True: drop no-label-zone points (OpenPCDet's default)
     ))
 
 
@@ -116,11 +130,15 @@ def run_config() -> dict:
 
 
 def eval_config() -> ml_collections.ConfigDict:
-    """Validation on the held-out split during and after training (docs/design.md, Metrics)."""
+    """Scoring, by the validation during and after training and by `experiments.score`
+    (docs/design.md, Metrics)."""
     return ml_collections.ConfigDict(dict(
         every=1000,                       # steps between validations (0: only at the end)
         frames=0,                         # validation frames used (0: all)
         matcher="mean_error",             # "mean_error" (official PEM matcher) or "box_iou"
+        pem_penalty=PEM_PENALTY,          # PEM's C in metres (also the matcher's distance)
+        iou_threshold=0.5,                # IoU a box_iou match needs
+        pck_thresholds=DEFAULT_PCK_THRESHOLDS,   # metres; PCK columns of the per-part table
     ))
 
 

@@ -26,6 +26,22 @@ from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
 
 
+def keypoint_metrics(eval_config: ml_collections.ConfigDict) -> KeypointMetrics:
+    """Empty metrics scored as `config.eval` says (matcher, PEM penalty, IoU and PCK
+    thresholds), for validation and for `experiments.score`."""
+    if eval_config.pem_penalty < 0:
+        raise ValueError(f"eval.pem_penalty must be >= 0 metres, got {eval_config.pem_penalty}")
+    if not 0 < eval_config.iou_threshold <= 1:
+        raise ValueError(f"eval.iou_threshold must be above 0 and at most 1, got "
+                         f"{eval_config.iou_threshold}")
+    if not all(t > 0 for t in eval_config.pck_thresholds):
+        raise ValueError(f"eval.pck_thresholds must be positive metres, got "
+                         f"{tuple(eval_config.pck_thresholds)}")
+    return KeypointMetrics(eval_config.matcher, pem_penalty=eval_config.pem_penalty,
+                           iou_threshold=eval_config.iou_threshold,
+                           pck_thresholds=tuple(eval_config.pck_thresholds))
+
+
 def _without_unlabelled_points(frame, rng):
     return filters.remove_points_in_unlabelled_boxes(frame)
 
@@ -39,6 +55,7 @@ class Validator:
 
     def __init__(self, config: ml_collections.ConfigDict, grid: HeadGrid, source: Dataset,
                  batcher: Batcher):
+        keypoint_metrics(config.eval)  # bad settings fail now, not after the training
         wanted = config.eval.frames or len(source)
         count = min(wanted, len(source))
         self.batch_size = min(config.train.batch_size, count)
@@ -65,7 +82,7 @@ class Validator:
         state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives)."""
         variables = jax.tree.map(lambda x: x.addressable_data(0),
                                  {"params": state.params, "batch_stats": state.batch_stats})
-        metrics = KeypointMetrics(self.config.eval.matcher)
+        metrics = keypoint_metrics(self.config.eval)
         without_predictions = 0
         with self.batches() as batches:
             bar = tqdm(batches, total=self.frames // self.batch_size, unit="batch",
