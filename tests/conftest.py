@@ -1,13 +1,17 @@
 """Test-wide JAX settings; they must run before any backend starts.
 
 Two CPU devices so multi-device code paths are exercised everywhere; a persistent compilation cache
-in the checkout so reruns skip XLA compilation.
+in the checkout so reruns skip XLA compilation; and XLA's backend optimisation off, since the tests
+spend far more time compiling than running: it halves compile times (the same operations, less
+optimised machine code). An XLA_FLAGS of your own replaces that setting; the subprocesses the
+tests start inherit it.
 """
 
 import os
 from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
 import jax  # noqa: E402
 

@@ -68,26 +68,26 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
     # test). Batch-norm scales stay near 1 and shifts near 0 as Flax initialises them: a random
     # negative shift with a small scale would switch off the ReLU after the SK squeeze, whose batch
     # norm sees only two samples.
+    # The noise is NumPy's: drawing it with jax.random would compile a sampler per parameter shape
+    # (30 compiles, most of this test's time before).
     shapes = jax.eval_shape(model.init, jax.random.key(0), first)
-    paths, treedef = jax.tree_util.tree_flatten_with_path(shapes["params"])
-    keys = jax.random.split(jax.random.key(0), len(paths))
+    rng = np.random.default_rng(0)
 
-    def random_param(path, leaf, key):
-        noise = jax.random.normal(key, leaf.shape, leaf.dtype)
+    def random_param(path, leaf):
+        noise = rng.normal(size=leaf.shape).astype(leaf.dtype)
         if "BatchNorm" in jax.tree_util.keystr(path):
             return ("scale" in jax.tree_util.keystr(path)) + 0.1 * noise
         return 0.3 * noise
 
     variables = {
-        "params": treedef.unflatten([random_param(path, leaf, key)
-                                     for (path, leaf), key in zip(paths, keys, strict=True)]),
+        "params": jax.tree_util.tree_map_with_path(random_param, shapes["params"]),
         "batch_stats": jax.tree_util.tree_map_with_path(
-            lambda path, leaf: jnp.full(leaf.shape, "var" in jax.tree_util.keystr(path),
-                                        leaf.dtype),
+            lambda path, leaf: np.full(leaf.shape, "var" in jax.tree_util.keystr(path),
+                                       leaf.dtype),
             shapes["batch_stats"])}
     rows = model.capacities["neck"]
-    probes = {name: jax.random.normal(jax.random.key(i), (rows, width))
-              for i, (name, width) in enumerate(sorted(HEAD_WIDTHS.items()))}
+    probes = {name: rng.normal(size=(rows, width)).astype(np.float32)
+              for name, width in sorted(HEAD_WIDTHS.items())}
 
     @jax.jit
     @chex.assert_max_traces(n=1)
