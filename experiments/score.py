@@ -24,9 +24,8 @@ from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.evaluation import (
     format_markdown,
-    ground_truth_poses,
     json_safe,
-    predicted_poses,
+    score_frames,
     table_rows,
 )
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
@@ -34,7 +33,6 @@ from voxelkp_jax.metrics import (
     DEFAULT_PCK_THRESHOLDS,
     MATCHERS,
     PEM_PENALTY,
-    FramePrediction,
     KeypointMetrics,
     PredictionFileError,
     read_prediction_dir,
@@ -64,17 +62,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def score(dataset: Dataset, predictions: dict[str, FramePrediction], metrics: KeypointMetrics,
-          visibility_threshold: float | None = None) -> dict:
-    """Feeds every frame of `dataset` to `metrics`; returns its result and the frame counts."""
-    for frame in tqdm(dataset, total=len(dataset), unit="frame", desc="scoring", file=sys.stderr):
-        metrics.update(ground_truth_poses(frame),
-                       predicted_poses(predictions.get(frame.frame_id), visibility_threshold))
-    return {"frames": len(dataset),
-            "frames_without_predictions": sum(fid not in predictions for fid in dataset.frame_ids),
-            "metrics": metrics.result()}
-
-
 def main(argv=None) -> dict:
     args = parse_args(argv)
     dataset = Dataset(args.gt)
@@ -86,7 +73,9 @@ def main(argv=None) -> dict:
                                       f"prediction file; frame {lacking[0]!r} has none")
     metrics = KeypointMetrics(args.matcher, pem_penalty=args.pem_penalty,
                               iou_threshold=args.iou_threshold, pck_thresholds=args.pck_thresholds)
-    result = score(dataset, predictions, metrics, args.visibility_threshold)
+    frames = tqdm(dataset, total=len(dataset), unit="frame", desc="scoring", file=sys.stderr)
+    result = score_frames(frames, lambda frame: predictions.get(frame.frame_id), metrics,
+                          args.visibility_threshold)
     result.update({"gt": str(args.gt), "pred": str(args.pred)})
     rows = table_rows(result["metrics"], args.pck_thresholds)
     result["table"] = rows

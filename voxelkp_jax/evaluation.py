@@ -1,5 +1,7 @@
 """The bridge from frame records and predicted humans to the metrics, shared by
-`experiments.score` and the trainer's validation, so both report the same numbers the same way.
+`experiments.score`, `experiments.eval` and the trainer's validation, so all report the same numbers
+the same way: `score_frames` is the one loop from frames and their predictions to a
+`KeypointMetrics` result.
 
 `voxelkp_jax.metrics` stays free of the data and model packages: this module is where frame
 records (data) meet `Poses` (metrics). Only human boxes are ground truth; boxes without a visible
@@ -9,6 +11,7 @@ keypoint only absorb predictions (docs/design.md, Metrics).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -16,7 +19,7 @@ import numpy as np
 from voxelkp_jax.data.frame import HUMAN, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
 from voxelkp_jax.markdown import markdown_table
-from voxelkp_jax.metrics import FramePrediction, Poses
+from voxelkp_jax.metrics import FramePrediction, KeypointMetrics, Poses
 
 if TYPE_CHECKING:  # the bridge reads Detections without importing JAX
     from voxelkp_jax.model.decode import Detections
@@ -36,6 +39,26 @@ def predicted_poses(prediction: FramePrediction | None,
     if visibility_threshold is not None:
         prediction = prediction.with_visibility_threshold(visibility_threshold)
     return Poses.create(prediction.boxes, prediction.keypoints, prediction.visibility)
+
+
+def score_frames(frames: Iterable[FrameRecord],
+                 predict: Callable[[FrameRecord], FramePrediction | None],
+                 metrics: KeypointMetrics, visibility_threshold: float | None = None) -> dict:
+    """Feeds each frame's ground truth and `predict(frame)` to `metrics`: {"frames",
+    "frames_without_predictions", "metrics": metrics.result()}.
+
+    A frame whose prediction is None or holds no human counts as a frame without predictions.
+    `visibility_threshold` recomputes the predicted visibility codes (`predicted_poses`).
+    """
+    frames_seen = without_predictions = 0
+    for frame in frames:
+        prediction = predict(frame)
+        frames_seen += 1
+        without_predictions += prediction is None or len(prediction) == 0
+        metrics.update(ground_truth_poses(frame),
+                       predicted_poses(prediction, visibility_threshold))
+    return {"frames": frames_seen, "frames_without_predictions": without_predictions,
+            "metrics": metrics.result()}
 
 
 def table_rows(metrics: dict, pck_thresholds=()) -> list[dict]:

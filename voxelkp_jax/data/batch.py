@@ -130,10 +130,7 @@ class Batcher:
     def _voxelize_batch(self, points, point_mask):
         self.traces += 1  # runs only while tracing
         c = self.config
-        voxels, stats = sparse.voxelize_batch(
-            points, point_mask, point_range=c.point_range, voxel_size=c.voxel_size,
-            max_points_per_voxel=c.max_points_per_voxel, capacity=c.max_voxels,
-            seed=c.voxelize_seed)
+        voxels, stats = voxelize_points(points, point_mask, c)
         b = points.shape[0]
         return (voxels.features.reshape(b, c.max_voxels, -1),
                 voxels.coords[:, 1:].reshape(b, c.max_voxels, 3),
@@ -160,13 +157,9 @@ class Batcher:
         points_out = np.zeros(b, np.int32)
         points_over = np.zeros(b, np.int32)
         for i, frame in enumerate(frames):
-            _, inside = sparse.voxel_index(frame.points[:, :3], c.point_range, c.voxel_size)
-            in_range = np.flatnonzero(inside)
-            kept = in_range[_subset_within(rng, len(in_range), c.point_capacity)]
+            kept, points_out[i], points_over[i] = select_points(frame.points, rng, c)
             points[i, :len(kept)] = frame.points[kept]
             point_mask[i, :len(kept)] = True
-            points_out[i] = frame.num_points - len(in_range)
-            points_over[i] = len(in_range) - len(kept)
         cpu_points, cpu_mask = jax.device_put((points, point_mask), self._device)
         voxelized = self._voxelize(cpu_points, cpu_mask)
         features, coords, mask, stats = jax.tree.map(np.asarray, voxelized)
@@ -176,6 +169,41 @@ class Batcher:
                      points_over_capacity=points_over,
                      frame_index=frame_index.astype(np.int32), spatial_shape=self.spatial_shape,
                      **labels)
+
+
+def voxelize_points(points, point_mask, config: BatchConfig
+                    ) -> tuple[sparse.SparseVoxels, sparse.VoxelizeStats]:
+    """B frames of padded points -> their voxels, frame b in rows [b * max_voxels, (b + 1) *
+    max_voxels), by `config`'s voxelization; jit-able. The one voxelization of the project: the
+    `Batcher` runs it on the host CPU, `voxelkp_jax.predictor` inside its jitted function.
+
+    Args:
+      points: [B, N, 5] float32 (x, y, z, intensity, elongation); point_mask: [B, N] bool.
+    Returns:
+      (`sparse.SparseVoxels` [B * max_voxels, 5] with batch_size B, `sparse.VoxelizeStats` of [B]
+       counts).
+    """
+    return sparse.voxelize_batch(points, point_mask, point_range=config.point_range,
+                                 voxel_size=config.voxel_size,
+                                 max_points_per_voxel=config.max_points_per_voxel,
+                                 capacity=config.max_voxels, seed=config.voxelize_seed)
+
+
+def select_points(points: np.ndarray, rng: np.random.Generator, config: BatchConfig
+                  ) -> tuple[np.ndarray, int, int]:
+    """Which of a frame's points enter its `point_capacity` rows (host side, NumPy).
+
+    Args:
+      points: [n, >= 3] float, finite; the first three columns are x, y, z.
+      rng: draws the subset when more than `point_capacity` points lie in range.
+    Returns:
+      ([k] sorted indices of kept points, k <= point_capacity; points outside `point_range`;
+       in-range points left out over the capacity).
+    """
+    _, inside = sparse.voxel_index(points[:, :3], config.point_range, config.voxel_size)
+    in_range = np.flatnonzero(inside)
+    kept = in_range[_subset_within(rng, len(in_range), config.point_capacity)]
+    return kept, len(points) - len(in_range), len(in_range) - len(kept)
 
 
 def _subset_within(rng: np.random.Generator, n: int, capacity: int) -> np.ndarray:

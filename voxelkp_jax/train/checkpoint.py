@@ -148,6 +148,13 @@ def restore(workdir: str | os.PathLike, step: int | None = None
     Returns:
       The run's config (from config.json) and {"params": ..., "batch_stats": ...}.
     """
+    config, variables, _ = restore_step(workdir, step)
+    return config, variables
+
+
+def restore_step(workdir: str | os.PathLike, step: int | None = None
+                 ) -> tuple[ml_collections.ConfigDict, dict[str, Any], int]:
+    """`restore`, and the step it restored (the latest when `step` is None)."""
     config = run_dir.load_config(workdir)
     checkpoints = Checkpoints(workdir, asynchronous=False)
     try:
@@ -161,4 +168,4 @@ def restore(workdir: str | os.PathLike, step: int | None = None
     if missing:
         raise CheckpointError(f"checkpoint {step} of {workdir} lacks {missing}; it was not written "
                               "by voxelkp_jax's trainer")
-    return config, {k: state[k] for k in VARIABLE_COLLECTIONS}
+    return config, {k: state[k] for k in VARIABLE_COLLECTIONS}, step

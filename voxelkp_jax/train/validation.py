@@ -14,16 +14,16 @@ import jax
 import ml_collections
 from tqdm import tqdm
 
-from voxelkp_jax.data.batch import Batch, Batcher
+from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import detections_to_prediction, ground_truth_poses, predicted_poses
+from voxelkp_jax.evaluation import detections_to_prediction, score_frames
 from voxelkp_jax.keypoints import PART_GROUPS
-from voxelkp_jax.metrics import KeypointMetrics
-from voxelkp_jax.model.decode import decode
+from voxelkp_jax.metrics import FramePrediction, KeypointMetrics
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
+from voxelkp_jax.predictor import detect
 
 
 def _without_unlabelled_points(frame, rng):
@@ -46,13 +46,8 @@ class Validator:
         self.frames_left_out = count - self.frames
         self.config, self.source, self.batcher = config, source, batcher
         model = build_model(config.model, batch_size=self.batch_size)
-        decode_config = config.decode
-
-        @jax.jit
-        def detect(variables, batch: Batch):
-            return decode(model.apply(variables, batch.sparse_voxels()), grid, decode_config)
-
-        self._detect = detect
+        self._detect = jax.jit(lambda variables, batch: detect(
+            model, grid, config.decode, variables, batch.sparse_voxels())[0])
 
     def batches(self) -> InputIterator:
         return InputIterator(self.source, self.batcher, batch_size=self.batch_size, seed=0,
@@ -60,26 +55,30 @@ class Validator:
                              shuffle=False, num_epochs=1, prefetch=self.config.input.prefetch,
                              frame_workers=self.config.input.frame_workers)
 
-    def __call__(self, state: Any) -> dict:
-        """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
-        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives)."""
-        variables = jax.tree.map(lambda x: x.addressable_data(0),
-                                 {"params": state.params, "batch_stats": state.batch_stats})
-        metrics = KeypointMetrics(self.config.eval.matcher)
-        without_predictions = 0
+    def predictions(self, variables) -> dict[str, FramePrediction]:
+        """{frame id: the model's prediction} for the scored frames, given {"params",
+        "batch_stats"}."""
+        predictions = {}
         with self.batches() as batches:
             bar = tqdm(batches, total=self.frames // self.batch_size, unit="batch",
                        desc="validating", file=sys.stderr, leave=False)
             for batch in bar:
                 detections = jax.device_get(self._detect(variables, batch))
                 for sample, index in enumerate(batch.frame_index):
-                    frame = self.source[int(index)]
-                    prediction = detections_to_prediction(detections, sample, frame.frame_id)
-                    without_predictions += len(prediction) == 0
-                    metrics.update(ground_truth_poses(frame), predicted_poses(prediction))
-        return {"frames": self.frames, "frames_left_out": self.frames_left_out,
-                "frames_without_predictions": int(without_predictions),
-                "metrics": metrics.result()}
+                    frame_id = self.source.frame_ids[int(index)]
+                    predictions[frame_id] = detections_to_prediction(detections, sample, frame_id)
+        return predictions
+
+    def __call__(self, state: Any) -> dict:
+        """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
+        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives)."""
+        variables = jax.tree.map(lambda x: x.addressable_data(0),
+                                 {"params": state.params, "batch_stats": state.batch_stats})
+        predictions = self.predictions(variables)
+        result = score_frames((self.source[i] for i in range(self.frames)),
+                              lambda frame: predictions[frame.frame_id],
+                              KeypointMetrics(self.config.eval.matcher))
+        return {"frames_left_out": self.frames_left_out, **result}
 
 
 def logged_values(metrics: dict) -> dict[str, float]:
