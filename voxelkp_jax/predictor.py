@@ -163,3 +163,20 @@ def dropped_counts(cloud: PreparedCloud, output: dict[str, np.ndarray]) -> dict[
     counts.update({key: int(value) for key, value in output.items()
                    if key.startswith("overflow/")})
     return counts
+
+
+def capacity_warnings(counts: dict[str, int], frames: int = 1) -> list[str]:
+    """One line for each capacity that lost something in `dropped_counts` (summed over `frames`):
+    voxels over `data.max_voxels`, rows over a `model.capacities` entry. Points out of range or
+    over the point capacity are normal for a full scan and are only counted."""
+    lines = []
+    where = "a frame" if frames == 1 else f"{frames} frames"
+    if counts.get("voxels_dropped"):
+        lines.append(f"{counts['voxels_dropped']} voxels over data.max_voxels were dropped in "
+                     f"{where}; raise data.max_voxels")
+    for key, count in sorted(counts.items()):
+        if key.startswith("overflow/") and count:
+            name = key.split("/")[1]
+            lines.append(f"{count} rows over model.capacities.{name} were dropped in {where}; "
+                         "raise it")
+    return lines

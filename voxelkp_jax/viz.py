@@ -106,11 +106,12 @@ def _bev_skeletons(ax, skeletons: Skeletons, colour) -> None:
             ax.plot(kp[[a, b], 0], kp[[a, b], 1], color=colour, lw=0.6)
 
 
-def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray,
-                 truth_vis: np.ndarray, pred_kp: np.ndarray | None = None,
+def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray | None,
+                 truth_vis: np.ndarray | None, pred_kp: np.ndarray | None = None,
                  pred_vis: np.ndarray | None = None,
-                 title: str = "") -> None:
-    """3D view on `ax` (a 3D axes) of one human: nearby points, true and predicted skeletons.
+                 title: str = "", box_colour: str = TRUTH_COLOUR) -> None:
+    """3D view on `ax` (a 3D axes) of one human: nearby points, true and predicted skeletons (None:
+    not drawn) and `box` in `box_colour`.
 
     Visible keypoints are filled dots, occluded ones hollow; missing ones are not drawn.
     """
@@ -122,7 +123,7 @@ def draw_closeup(ax, points: np.ndarray, box: np.ndarray, truth_kp: np.ndarray,
     size = float(np.clip(1500.0 / max(int(near.sum()), 1), 1.5, 10.0))
     ax.scatter(points[near, 0], points[near, 1], points[near, 2], s=size, c="0.4", alpha=0.5,
                depthshade=False, linewidths=0)
-    _box_wireframe(ax, box, TRUTH_COLOUR)
+    _box_wireframe(ax, box, box_colour)
     for kp, vis, colour in ((truth_kp, truth_vis, TRUTH_COLOUR),
                             (pred_kp, pred_vis, PREDICTION_COLOUR)):
         if kp is None:
@@ -163,30 +164,45 @@ def frame_figure(frame: FrameRecord, prediction=None, humans=None, max_closeups:
       frame: the frame (its labelled humans are the ground truth).
       prediction: optional predictions, anything `Skeletons.of` accepts (boxes [K, 7], keypoints
         [K, 14, 3], visibility [K, 14]); each close-up shows the prediction nearest its box
-        (within 1 m).
+        (within 1 m). In a frame without labelled humans (a bare point cloud) the close-ups show
+        the first `max_closeups` predicted humans instead, in their order (best score first).
       humans: indices into the frame's labelled humans to close up (default: most points).
       extent, sensor_xy: BEV half width and centre.
     """
     truth = Skeletons.of_frame(frame)
     pred = None if prediction is None else Skeletons.of(prediction)
-    if humans is None:
-        counts = [_points_near(frame.points, box) for box in truth.boxes]
-        humans = list(np.argsort(counts)[::-1][:max_closeups])
-    humans = [int(h) for h in humans]
-    if any(not 0 <= h < len(truth) for h in humans):
-        raise ValueError(f"humans {humans} must index the frame's {len(truth)} labelled humans")
-    rows = max(len(humans), 1)
+    if humans is None and not len(truth) and pred is not None:
+        closeups = _prediction_closeups(frame.points, pred, max_closeups, sensor_xy)
+    else:
+        closeups = _truth_closeups(frame.points, truth, pred, humans, max_closeups, sensor_xy)
+    rows = max(len(closeups), 1)
     fig = Figure(figsize=(12, 8), dpi=100)
     grid = fig.add_gridspec(rows, 3)
     bev = fig.add_subplot(grid[:, :2])
     draw_bev(bev, frame.points, frame.boxes, frame.box_class, truth, pred, extent, sensor_xy)
-    legend = f"{frame.frame_id}: {frame.num_points} points, {len(truth)} labelled humans, " + \
-        ", ".join(f"{int(np.sum(frame.box_class == c))} {CLASS_NAMES[c]}"
-                  for c in np.unique(frame.box_class))
+    legend = ", ".join([f"{frame.frame_id}: {frame.num_points} points",
+                        f"{len(truth)} labelled humans",
+                        *(f"{int(np.sum(frame.box_class == c))} {CLASS_NAMES[c]}"
+                          for c in np.unique(frame.box_class))])
     bev.set_title(legend + ("" if pred is None else f"; {len(pred)} predicted (orange)"),
                   fontsize=9)
-    for row, h in enumerate(humans):
-        ax = fig.add_subplot(grid[row, 2], projection="3d")
+    for row, closeup in enumerate(closeups):
+        draw_closeup(fig.add_subplot(grid[row, 2], projection="3d"), frame.points, **closeup)
+    fig.tight_layout()
+    return fig
+
+
+def _truth_closeups(points, truth: Skeletons, pred: Skeletons | None, humans, max_closeups: int,
+                    sensor_xy) -> list[dict]:
+    """`draw_closeup` arguments for labelled humans, each with its nearest prediction."""
+    if humans is None:
+        counts = [_points_near(points, box) for box in truth.boxes]
+        humans = list(np.argsort(counts)[::-1][:max_closeups])
+    humans = [int(h) for h in humans]
+    if any(not 0 <= h < len(truth) for h in humans):
+        raise ValueError(f"humans {humans} must index the frame's {len(truth)} labelled humans")
+    closeups = []
+    for h in humans:
         box = truth.boxes[h]
         pk = pv = None
         if pred is not None and len(pred):
@@ -194,10 +210,23 @@ def frame_figure(frame: FrameRecord, prediction=None, humans=None, max_closeups:
             if gap.min() < 1.0:
                 pk, pv = pred.keypoints[gap.argmin()], pred.visibility[gap.argmin()]
         dist = np.hypot(*(box[:2] - np.asarray(sensor_xy)))
-        draw_closeup(ax, frame.points, box, truth.keypoints[h], truth.visibility[h], pk, pv,
-                     title=f"human {h}: {dist:.1f} m, {_points_near(frame.points, box)} points")
-    fig.tight_layout()
-    return fig
+        closeups.append(dict(box=box, truth_kp=truth.keypoints[h], truth_vis=truth.visibility[h],
+                             pred_kp=pk, pred_vis=pv,
+                             title=f"human {h}: {dist:.1f} m, {_points_near(points, box)} points"))
+    return closeups
+
+
+def _prediction_closeups(points, pred: Skeletons, max_closeups: int, sensor_xy) -> list[dict]:
+    """`draw_closeup` arguments for the first predicted humans, boxes in the prediction colour."""
+    closeups = []
+    for k in range(min(max_closeups, len(pred))):
+        box = pred.boxes[k]
+        dist = np.hypot(*(box[:2] - np.asarray(sensor_xy)))
+        closeups.append(dict(box=box, truth_kp=None, truth_vis=None, pred_kp=pred.keypoints[k],
+                             pred_vis=pred.visibility[k], box_colour=PREDICTION_COLOUR,
+                             title=f"predicted {k}: {dist:.1f} m, "
+                                   f"{_points_near(points, box)} points"))
+    return closeups
 
 
 def _points_near(points: np.ndarray, box: np.ndarray) -> int:

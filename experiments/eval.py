@@ -1,0 +1,95 @@
+"""Scores a trained checkpoint on a dataset with the official keypoint metrics.
+
+    python -m experiments.eval --workdir=DIR [--step N] [--data DATASET] \
+        [--matcher mean_error|box_iou]
+
+Restores DIR's checkpoint (the latest, or `--step`), runs the model (`voxelkp_jax.predictor`)
+over every frame of `--data` (any dataset folder: procedural, or converted by
+`experiments.convert_waymo`; default: the run's validation split) and writes, as the trainer does:
+
+    DIR/eval/scores.json      the per-part table (MPJPE, PEM, OKS AP, PCK) under "model"
+    DIR/eval/scores.md        the same as Markdown, also printed
+    DIR/eval/predictions/     one prediction file per frame (`experiments.score --pred` reads it)
+
+The model sees each frame as in training and validation, with the points inside unlabelled boxes
+removed. Points out of range or over the capacity and capacity overflow are counted under
+"model" -> "dropped" and reported on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from experiments import cli, inputs, trained
+from experiments.train import write_scores
+from voxelkp_jax.data.frame import Dataset, FrameRecord
+from voxelkp_jax.data.transforms import filters
+from voxelkp_jax.evaluation import score_frames
+from voxelkp_jax.metrics import MATCHERS, KeypointMetrics, prediction_filename, write_prediction
+from voxelkp_jax.predictor import capacity_warnings, dropped_counts
+
+EVAL_DIR = "eval"
+PREDICTIONS_DIR = "predictions"
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = cli.ArgumentParser(__doc__)
+    parser.add_argument("--workdir", required=True, help="the training run's folder")
+    parser.add_argument("--step", type=cli.non_negative_int, default=None,
+                        help="checkpoint to score (default: the latest)")
+    parser.add_argument("--data", default=None,
+                        help="dataset folder to score on (default: the run's validation split)")
+    parser.add_argument("--matcher", choices=MATCHERS, default=None,
+                        help="mean_error: official PEM matcher; box_iou: 3D IoU Hungarian "
+                             "(default: the run's eval.matcher)")
+    return parser.parse_args(argv)
+
+
+def evaluate(run: trained.TrainedRun, dataset: Dataset, matcher: str, prediction_dir: Path
+             ) -> dict:
+    """Predicts every frame (writing its prediction file) and scores it: `score_frames`'s
+    result with "dropped", the drop counts summed over the frames."""
+    predictor, dropped = run.predictor, collections.Counter()
+    prediction_dir.mkdir(parents=True, exist_ok=True)
+    for stale in prediction_dir.glob("*.json"):  # another step's or dataset's would be scored
+        stale.unlink()
+
+    def predict(frame: FrameRecord):
+        cloud = predictor.prepare(filters.remove_points_in_unlabelled_boxes(frame).points)
+        output = predictor(run.variables, cloud.points, cloud.mask)
+        dropped.update(dropped_counts(cloud, output))
+        prediction = predictor.to_prediction(output, frame.frame_id)
+        write_prediction(prediction_dir / prediction_filename(frame.frame_id), prediction)
+        return prediction
+
+    frames = tqdm(dataset, total=len(dataset), unit="frame", desc="evaluating", file=sys.stderr)
+    result = score_frames(frames, predict, KeypointMetrics(matcher))
+    return {**result, "dropped": dict(dropped)}
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    run = trained.load(args.workdir, args.step)
+    if args.data is None:
+        dataset = inputs.open_splits(run.config.input)["val"]
+    else:
+        dataset = Dataset(args.data)
+    if len(dataset) == 0:
+        raise ValueError(f"{dataset.root} holds no frames; give a dataset with frames")
+    folder = Path(args.workdir) / EVAL_DIR
+    result = evaluate(run, dataset, args.matcher or run.config.eval.matcher,
+                      folder / PREDICTIONS_DIR)
+    result.update({"data": str(dataset.root), "workdir": str(args.workdir)})
+    for line in capacity_warnings(result["dropped"], result["frames"]):
+        print(f"warning: {line}", file=sys.stderr)
+    write_scores(folder, result, run.step)
+    return result
+
+
+if __name__ == "__main__":
+    cli.run(main)
