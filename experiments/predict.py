@@ -85,10 +85,10 @@ def main(argv=None) -> list[dict]:
             raise CloudFileError(f"{cloud.source}: its frame id {cloud.frame.frame_id!r} gives "
                                  f"the same output name as {written[name]}; rename one")
         written[name] = cloud.source
+        row = predict_cloud(run, cloud, out, not args.no_png)
         if cloud.filled_columns:
             print(f"note: {cloud.source}: no {', '.join(cloud.filled_columns)} column; filled "
                   "with 0", file=sys.stderr)
-        row = predict_cloud(run, cloud, out, not args.no_png)
         for line in capacity_warnings(row):
             print(f"warning: {cloud.source}: {line}", file=sys.stderr)
         rows.append(row)

@@ -1,0 +1,69 @@
+"""Serialises a trained model, voxelization to decoded humans, into one file that runs without
+this project: the way to deploy it.
+
+    python -m experiments.export --workdir=DIR --out FILE [--step N] [--platforms cpu cuda]
+
+FILE holds `jax.export`'s serialisation of the predictor (`voxelkp_jax.predictor`) with the
+checkpoint's variables inside, compiled for the run's fixed capacities. To run it, only JAX (and
+`flatbuffers`) is needed:
+
+    import jax, numpy as np
+    predict = jax.export.deserialize(bytearray(open(FILE, "rb").read()))
+    out = predict.call(points, mask)   # points [P, 5] float32, mask [P] bool, P = point_capacity
+    humans = out["mask"]               # out["boxes"][humans], out["keypoints"][humans], ...
+
+Points are x, y, z (vehicle frame, metres), intensity, elongation; pad to P rows with mask False.
+Masked NaN or infinite points are dropped and counted (out["voxelize/points_nonfinite"]); the
+output keys are listed in `voxelkp_jax.predictor`'s docstring. FILE.json beside it records the
+run, step, point capacity, platforms and output keys.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+
+from experiments import cli, trained
+from voxelkp_jax.atomic import atomic_path, write_text_atomic
+from voxelkp_jax.predictor import DETECTION_KEYS
+
+PLATFORMS = ("cpu", "cuda", "rocm", "tpu")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = cli.ArgumentParser(__doc__)
+    parser.add_argument("--workdir", required=True, help="the training run's folder")
+    parser.add_argument("--out", required=True, type=cli.output_file, help="file to write")
+    parser.add_argument("--step", type=cli.non_negative_int, default=None,
+                        help="checkpoint to export (default: the latest)")
+    parser.add_argument("--platforms", nargs="+", choices=PLATFORMS, default=None,
+                        help="platforms the file runs on (default: this machine's, "
+                             f"{jax.default_backend()})")
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    run = trained.load(args.workdir, args.step)
+    platforms = tuple(args.platforms) if args.platforms else None
+    data = run.predictor.export(run.variables, platforms)
+    with atomic_path(args.out) as tmp:
+        Path(tmp).write_bytes(data)
+    exported = jax.export.deserialize(bytearray(data))
+    record = {"workdir": str(Path(args.workdir).resolve()), "step": run.step,
+              "point_capacity": run.predictor.point_capacity,
+              "platforms": list(exported.platforms), "bytes": len(data),
+              "detection_keys": list(DETECTION_KEYS),
+              "output_keys": list(exported.out_tree.unflatten(
+                  range(exported.out_tree.num_leaves)))}
+    write_text_atomic(f"{args.out}.json", json.dumps(record, indent=1))
+    print(f"wrote {args.out} ({len(data)} bytes): step {run.step}, point capacity "
+          f"{run.predictor.point_capacity}, platforms {', '.join(exported.platforms)}")
+    return record
+
+
+if __name__ == "__main__":
+    cli.run(main)
