@@ -55,11 +55,13 @@ def input_paths(path: Path) -> list[Path]:
 
 
 def read_clouds(path: str | Path, bin_columns: int = 4) -> Iterator[Cloud]:
-    """Every cloud of `path` (a file, a folder of files, or a dataset folder), read when
-    reached."""
+    """Every cloud of `path` (a file, a folder of files, or a dataset folder; at least one),
+    read when reached."""
     path = Path(path)
     if path.is_dir() and (path / INDEX_FILE).is_file():
         dataset = Dataset(path)
+        if not len(dataset):
+            raise CloudFileError(f"{path}: the dataset holds no frames")
         for i in range(len(dataset)):
             yield Cloud(str(dataset.path_of(dataset.frame_ids[i])), dataset[i], 0, ())
         return

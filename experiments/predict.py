@@ -21,6 +21,7 @@ whose points all lie outside the run's point range.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -76,10 +77,12 @@ def predict_cloud(run: trained.TrainedRun, cloud: Cloud, out: Path, png: bool) -
 
 def main(argv=None) -> list[dict]:
     args = parse_args(argv)
+    clouds = read_clouds(args.input, args.bin_columns)
+    first = next(clouds)  # a bad first input fails before the checkpoint is restored
     run = trained.load(args.workdir, args.step)
     out = Path(args.out) if args.out else Path(args.workdir) / "predict"
     rows, written = [], {}
-    for cloud in read_clouds(args.input, args.bin_columns):
+    for cloud in itertools.chain([first], clouds):
         name = prediction_filename(cloud.frame.frame_id)
         if name in written:
             raise CloudFileError(f"{cloud.source}: its frame id {cloud.frame.frame_id!r} gives "

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import cli, eval as eval_command, predict, score
+from experiments import cli, eval as eval_command, export, predict, score
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.evaluation import json_safe
 from voxelkp_jax.metrics import read_prediction, read_prediction_dir
@@ -131,12 +131,40 @@ def test_bad_inputs_fail_in_one_line(trained_run, val_frame, tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_commands_refuse_a_folder_without_a_run(tmp_path):
-    for name in ("eval", "predict", "export"):
-        argv = {"eval": [], "predict": ["--input", "x.npy"], "export": ["--out", "m.bin"]}[name]
-        done = subprocess.run([sys.executable, "-m", f"experiments.{name}", "--workdir",
-                               str(tmp_path), *argv], cwd=ROOT, capture_output=True, text=True,
-                              timeout=120)
-        assert done.returncode == 2, done.stderr
-        assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr
-        assert f"{name}: error: " in done.stderr and "is not a run folder" in done.stderr
+def test_commands_refuse_a_folder_without_a_run(tmp_path, capsys):
+    done = subprocess.run([sys.executable, "-m", "experiments.eval", "--workdir", str(tmp_path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert "eval: error: " in done.stderr and "is not a run folder" in done.stderr
+    np.save(tmp_path / "x.npy", np.zeros((3, 3), np.float32))
+    for command, argv in ((predict, ["--input", str(tmp_path / "x.npy")]),
+                          (export, ["--out", str(tmp_path / "m.bin")])):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.run(command.main, ["--workdir", str(tmp_path), *argv])
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 2 and err.count("\n") == 1, err
+        assert "is not a run folder" in err and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.npy"]
+
+
+def test_eval_runs_on_a_converted_waymo_segment(trained_run, tmp_path):
+    from experiments import convert_waymo
+    from waymo_v2_segment import write_segment
+
+    write_segment(tmp_path / "waymo")
+    converted = tmp_path / "converted"
+    convert_waymo.main(["--root", str(tmp_path / "waymo"), "--split", "validation", "--out",
+                        str(converted)])
+    workdir = tmp_path / "run"
+    shutil.copytree(trained_run, workdir)
+    result = eval_command.main(["--workdir", str(workdir), "--data", str(converted),
+                                "--matcher", "box_iou"])
+    frames = Dataset(converted)
+    assert result["frames"] == len(frames) == 2 and result["metrics"]["MATCHER"] == "box_iou"
+    dropped = result["dropped"]
+    # Every point given to the model is kept or counted under exactly one reason.
+    reasons = ("points_nonfinite", "points_out_of_range", "points_over_capacity",
+               "points_over_voxel_limit", "points_in_dropped_voxels")
+    assert dropped["points_given"] == dropped["points_kept"] + sum(dropped[k] for k in reasons)
+    assert dropped["points_out_of_range"] > 0 and dropped["points_kept"] > 0
+    assert sorted(read_prediction_dir(workdir / "eval" / "predictions")) == frames.frame_ids

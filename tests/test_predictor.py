@@ -53,7 +53,7 @@ def test_predicts_frames_with_one_trace(trained_run, tmp_path):
         cloud = run.predictor.prepare(frame.points)
         output = run.predictor(run.variables, cloud.points, cloud.mask)
         counts = dropped_counts(cloud, output)
-        assert counts["points_kept"] + output["voxelize/points_over_voxel_limit"] \
+        assert counts["points_kept"] + counts["points_over_voxel_limit"] \
             + counts["points_in_dropped_voxels"] == cloud.mask.sum()
         prediction = run.predictor.to_prediction(output, frame.frame_id)
         assert 0 < len(prediction) == output["mask"].sum()
@@ -90,9 +90,11 @@ def test_exported_file_runs_without_the_project(trained_run, tmp_path):
     mask[cloud.mask.sum()] = True
     np.savez(tmp_path / "inputs.npz", points=points, mask=mask)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env.update(JAX_PLATFORMS="cpu", JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5",
+               JAX_COMPILATION_CACHE_DIR=os.environ.get("VOXELKP_JAX_CACHE",
+                                                        str(ROOT / ".jax_cache")))
     done = subprocess.run([sys.executable, "-c", EXPORTED_RUNNER, str(tmp_path)], cwd=tmp_path,
-                          env={**env, "JAX_PLATFORMS": "cpu"}, capture_output=True, text=True,
-                          timeout=600)
+                          env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.strip() == "[]"  # neither the project nor Flax was imported
     expected = run.predictor(run.variables, points, mask)

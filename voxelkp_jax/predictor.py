@@ -151,12 +151,14 @@ class Predictor:
 
 def dropped_counts(cloud: PreparedCloud, output: dict[str, np.ndarray]) -> dict[str, int]:
     """What did not reach the network, and what the network lost, for one frame: the host drops
-    of `prepare` plus the voxelizer's ("voxels_dropped": voxels over `max_voxels`) and the
-    network's capacity overflow ("overflow/<name>")."""
+    of `prepare`, the voxelizer's (points over `max_points_per_voxel`, points and voxels over
+    `max_voxels`) and the network's capacity overflow ("overflow/<name>"). "points_given" is
+    "points_kept" plus every "points_..." drop."""
     counts = {"points_given": cloud.points_given, "points_nonfinite": cloud.points_nonfinite,
               "points_out_of_range": cloud.points_out_of_range,
               "points_over_capacity": cloud.points_over_capacity,
               "points_kept": int(output["voxelize/points_kept"]),
+              "points_over_voxel_limit": int(output["voxelize/points_over_voxel_limit"]),
               "points_in_dropped_voxels": int(output["voxelize/points_in_dropped_voxels"]),
               "voxels_kept": int(output["voxelize/voxels_kept"]),
               "voxels_dropped": int(output["voxelize/voxels_dropped"])}
