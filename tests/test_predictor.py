@@ -1,5 +1,6 @@
 """The jitted predictor: host-side point preparation against NumPy brute force, one trace for any
-number of frames, and its `jax.export` file run in a process without the project."""
+number of frames, its `jax.export` file run in a process without the project, and the trainer's
+validation predicting the same humans from the input pipeline's voxels."""
 
 import json
 import os
@@ -8,14 +9,19 @@ import sys
 import textwrap
 from pathlib import Path
 
+import ml_collections
 import numpy as np
+import pytest
 
-from experiments import trained
-from voxelkp_jax.data.batch import BatchConfig
+from experiments import inputs, trained
+from voxelkp_jax.data.batch import BatchConfig, Batcher
 from voxelkp_jax.data.frame import Dataset
+from voxelkp_jax.data.transforms import filters
 from voxelkp_jax.metrics import read_prediction, write_prediction
+from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.predictor import DETECTION_KEYS, Predictor, dropped_counts
 from voxelkp_jax.train.run_dir import load_config
+from voxelkp_jax.train.validation import Validator
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -106,3 +112,24 @@ def test_exported_file_runs_without_the_project(trained_run, tmp_path):
             np.testing.assert_allclose(exported[key], expected[key], rtol=1e-5, atol=1e-5,
                                        err_msg=key)
     assert set(DETECTION_KEYS) <= set(record["output_keys"])
+
+
+@pytest.mark.slow  # one more compile: the validator's network on the input pipeline's voxels
+def test_validation_predicts_what_the_predictor_does(trained_run):
+    run = trained.load(trained_run)
+    config = ml_collections.ConfigDict(run.config.to_dict())
+    config.train.batch_size, config.eval.frames = 1, 0
+    val = Dataset(Path(config.input.data_dir) / "val")
+    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
+    validator = Validator(config, grid, val, Batcher(inputs.batch_config(config)))
+    validated = validator.predictions(run.variables)
+    assert sorted(validated) == sorted(val.frame_ids)
+    for frame in val:
+        cloud = run.predictor.prepare(filters.remove_points_in_unlabelled_boxes(frame).points)
+        predicted = run.predictor.to_prediction(
+            run.predictor(run.variables, cloud.points, cloud.mask), frame.frame_id)
+        assert len(predicted) == len(validated[frame.frame_id]) > 0
+        for key in ("boxes", "scores", "keypoints", "visibility_score"):
+            np.testing.assert_allclose(getattr(predicted, key),
+                                       getattr(validated[frame.frame_id], key), rtol=1e-4,
+                                       atol=1e-4, err_msg=key)
