@@ -8,15 +8,20 @@ keypoint only absorb predictions (docs/design.md, Metrics).
 
 from __future__ import annotations
 
+import json
 import math
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import HUMAN, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
 from voxelkp_jax.markdown import markdown_table
-from voxelkp_jax.metrics import FramePrediction, Poses
+from voxelkp_jax.metrics import FramePrediction, KeypointMetrics, Poses
 
 if TYPE_CHECKING:  # the bridge reads Detections without importing JAX
     from voxelkp_jax.model.decode import Detections
@@ -38,6 +43,21 @@ def predicted_poses(prediction: FramePrediction | None,
     return Poses.create(prediction.boxes, prediction.keypoints, prediction.visibility)
 
 
+def score_frames(frames: Iterable[FrameRecord],
+                 predict: Callable[[FrameRecord], FramePrediction | None],
+                 metrics: KeypointMetrics) -> dict:
+    """Feeds each frame's ground truth and `predict(frame)` to `metrics`: {"frames",
+    "frames_without_predictions", "metrics": metrics.result()}."""
+    frames_seen = without_predictions = 0
+    for frame in frames:
+        prediction = predict(frame)
+        frames_seen += 1
+        without_predictions += prediction is None or len(prediction) == 0
+        metrics.update(ground_truth_poses(frame), predicted_poses(prediction))
+    return {"frames": frames_seen, "frames_without_predictions": without_predictions,
+            "metrics": metrics.result()}
+
+
 def table_rows(metrics: dict, pck_thresholds=()) -> list[dict]:
     """One row per part group (in PART_GROUPS' order, ALL last): MPJPE, PEM, OKS AP and PCK at
     each of `pck_thresholds`, from a `KeypointMetrics.result()`."""
@@ -50,22 +70,81 @@ def table_rows(metrics: dict, pck_thresholds=()) -> list[dict]:
     return rows
 
 
+def detection_recall(metrics: dict) -> float:
+    """matched / (matched + false negatives) of a `KeypointMetrics.result()`: the share of the
+    ground-truth humans that count (those with a visible keypoint) that were found; NaN without
+    any."""
+    matched, missed = metrics["COUNT/MATCHED"], metrics["COUNT/FALSE_NEGATIVES"]
+    return matched / (matched + missed) if matched + missed else float("nan")
+
+
+def _number(value: float) -> str:
+    return "n/a" if math.isnan(value) else f"{value:.4f}"
+
+
 def format_markdown(metrics: dict, rows: list[dict], frames: int,
                     frames_without_predictions: int) -> str:
-    """A summary line (matcher, frames, match counts) and the per-part table; NaN shows as n/a."""
+    """A summary line (matcher, frames, match counts, recall) and the per-part table; NaN shows
+    as n/a."""
     headings = list(rows[0])
     lines = [
         f"Matcher: `{metrics['MATCHER']}`; {frames} frames "
         f"({frames_without_predictions} without predictions); "
         f"{metrics['COUNT/MATCHED']} matched, {metrics['COUNT/FALSE_NEGATIVES']} false negatives, "
-        f"{metrics['COUNT/FALSE_POSITIVES']} false positives. MPJPE, PEM and PCK thresholds in "
-        "metres.",
+        f"{metrics['COUNT/FALSE_POSITIVES']} false positives (detection recall "
+        f"{_number(detection_recall(metrics))}). MPJPE, PEM and PCK thresholds in metres.",
         "",
-        markdown_table(headings, ([row["part"], *("n/a" if math.isnan(v) else f"{v:.4f}"
-                                                  for v in list(row.values())[1:])]
+        markdown_table(headings, ([row["part"], *map(_number, list(row.values())[1:])]
                                   for row in rows), align="l" + "r" * (len(headings) - 1)),
     ]
     return "\n".join(lines) + "\n"
+
+
+def scores_markdown(results: dict[str, dict], step: int | None = None) -> str:
+    """The scores of several predictors on the same frames: one summary row each (MPJPE, PEM,
+    OKS AP over all keypoints, detection recall), MPJPE of "model" over "baseline" when both are
+    given, then each predictor's per-part table. `results` maps a name to a dict with "metrics"
+    (a `KeypointMetrics.result()`), "frames" and "frames_without_predictions"."""
+    summary = markdown_table(
+        ["predictor", "MPJPE/ALL", "PEM/ALL", "OKS/ALL AP", "recall", "matched", "missed",
+         "false pos."],
+        ([name, *map(_number, (m["MPJPE/ALL"], m["PEM/ALL"], m["OKS/ALL AP"],
+                               detection_recall(m))),
+          m["COUNT/MATCHED"], m["COUNT/FALSE_NEGATIVES"], m["COUNT/FALSE_POSITIVES"]]
+         for name, m in ((name, r["metrics"]) for name, r in results.items())),
+        align="lrrrrrrr")
+    lines = [f"Step {step}.", ""] if step is not None else []
+    lines += [summary, ""]
+    if {"model", "baseline"} <= results.keys():
+        ratio = results["model"]["metrics"]["MPJPE/ALL"] / results["baseline"]["metrics"][
+            "MPJPE/ALL"]
+        lines += [f"MPJPE/ALL model / baseline: {_number(ratio)}.", ""]
+    for name, result in results.items():
+        lines += [f"{name}:", "", format_markdown(result["metrics"], table_rows(result["metrics"]),
+                                                  result["frames"],
+                                                  result["frames_without_predictions"])]
+    return "\n".join(lines)
+
+
+def write_scores(folder: str | os.PathLike, results: dict[str, dict],
+                 step: int | None = None) -> str:
+    """Writes `folder/scores.json` and `folder/scores.md` for `results` (name -> a dict with
+    "metrics", a `KeypointMetrics.result()`, "frames", "frames_without_predictions" and anything
+    else to record) and returns the Markdown.
+
+    scores.json is `{name: {"step": step, **result, "recall": detection recall, "table":
+    table_rows(metrics)}}` (NaN as null); the trainer and `experiments.eval` write
+    `{"model": ..., "baseline": ...}`. scores.md is `scores_markdown(results, step)`.
+    """
+    folder = Path(folder)
+    record = {name: {"step": step, **result, "recall": detection_recall(result["metrics"]),
+                     "table": table_rows(result["metrics"])}
+              for name, result in results.items()}
+    markdown = scores_markdown(results, step)
+    write_text_atomic(folder / "scores.json",
+                      json.dumps(json_safe(record), indent=1, allow_nan=False))
+    write_text_atomic(folder / "scores.md", markdown)
+    return markdown
 
 
 def json_safe(value):
