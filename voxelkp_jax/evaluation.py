@@ -1,5 +1,7 @@
 """The bridge from frame records and predicted humans to the metrics, shared by
-`experiments.score` and the trainer's validation, so both report the same numbers the same way.
+`experiments.score`, `experiments.eval` and the trainer's validation, so all report the same numbers
+the same way: `score_frames` is the one loop from frames and their predictions to a
+`KeypointMetrics` result.
 
 `voxelkp_jax.metrics` stays free of the data and model packages: this module is where frame
 records (data) meet `Poses` (metrics). Only human boxes are ground truth; boxes without a visible
@@ -45,15 +47,20 @@ def predicted_poses(prediction: FramePrediction | None,
 
 def score_frames(frames: Iterable[FrameRecord],
                  predict: Callable[[FrameRecord], FramePrediction | None],
-                 metrics: KeypointMetrics) -> dict:
+                 metrics: KeypointMetrics, visibility_threshold: float | None = None) -> dict:
     """Feeds each frame's ground truth and `predict(frame)` to `metrics`: {"frames",
-    "frames_without_predictions", "metrics": metrics.result()}."""
+    "frames_without_predictions", "metrics": metrics.result()}.
+
+    A frame whose prediction is None or holds no human counts as a frame without predictions.
+    `visibility_threshold` recomputes the predicted visibility codes (`predicted_poses`).
+    """
     frames_seen = without_predictions = 0
     for frame in frames:
         prediction = predict(frame)
         frames_seen += 1
         without_predictions += prediction is None or len(prediction) == 0
-        metrics.update(ground_truth_poses(frame), predicted_poses(prediction))
+        metrics.update(ground_truth_poses(frame),
+                       predicted_poses(prediction, visibility_threshold))
     return {"frames": frames_seen, "frames_without_predictions": without_predictions,
             "metrics": metrics.result()}
 
