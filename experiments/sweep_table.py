@@ -122,7 +122,8 @@ def format_markdown(sweep: Sweep, keys: list[str], rows: list[dict],
     unfinished = [row for row in rows if row["status"] != FINISHED]
     lines += [f"- {row['run']}: {row['status']}" for row in unfinished] + [""] * bool(unfinished)
     paper = [[row["run"], *(_switch_cell(row["switches"][k]) for k in keys),
-              *_metric_cells(sweep.paper[row["run"]], "")] for row in rows if row["run"] in sweep.paper]
+              *_metric_cells(sweep.paper[row["run"]], "")]
+             for row in rows if row["run"] in sweep.paper]
     if paper:
         lines += ["The paper's numbers for these runs (Waymo v1.4.2 val; blank: not reported):", "",
                   _table(sweep, keys, paper, provenance=False), ""]
