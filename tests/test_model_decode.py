@@ -1,5 +1,7 @@
 """Decoding head rows into boxes and keypoints, and `decode` into Detections."""
 
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -137,6 +139,16 @@ def test_decode_finds_the_hand_made_humans():
         np.testing.assert_allclose(detections.visibility[sample, slot], np.linspace(0, 2, 14),
                                    atol=1e-6)
     assert not np.asarray(detections.boxes)[~np.asarray(detections.mask)].any()
+
+
+def test_naive3d_rows_decode_as_the_bev_rows_of_their_columns():
+    bev = _predictions(ROWS)
+    levels = np.arange(len(bev.mask)) % 3       # any z level reads the same box
+    naive3d = dataclasses.replace(bev, coords=jnp.insert(bev.coords, 1, levels, axis=1),
+                                  spatial_shape=(3, 64, 64))
+    expected, actual = _decode(bev), _decode(naive3d)
+    for name in ("boxes", "scores", "keypoints", "visibility", "mask"):
+        np.testing.assert_array_equal(getattr(actual, name), getattr(expected, name), name)
 
 
 def test_decode_thresholds_and_nms_are_config():

@@ -107,15 +107,19 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
     to `hm ** (1 - a) * iou ** a` (a = `iou_rectify`, iou = clip((iou head + 1) / 2, 0, 1)); rotated
     BEV NMS at `nms_iou` over the `nms_pre` best, keeping `nms_post`; the `max_humans` best rows.
 
+    Naive 3D predictions ((b, z, y, x) rows) decode the same way: each row is a candidate at its
+    (y, x) column (loc_z is absolute, so no z index is needed), and NMS merges the rows of one
+    human on several levels.
+
     Args:
-      predictions: the model's head outputs on the BEV grid ((b, y, x) coords).
+      predictions: the model's head outputs, coords (b, y, x) on the BEV grid or (b, z, y, x).
       grid: where the head cells lie.
       config: the `decode` config section (experiments/configs/default.py).
     """
     _check_decode_config(config)
-    if predictions.coords.shape[-1] != 3:
-        raise ValueError(f"decode reads BEV predictions with (b, y, x) coords, got coords of shape "
-                         f"{predictions.coords.shape} (naive3d's 3D head grid is not decoded)")
+    if predictions.coords.shape[-1] not in (3, 4):
+        raise ValueError(f"decode reads (b, y, x) or (b, z, y, x) coords, got coords of shape "
+                         f"{predictions.coords.shape}")
     num_rows = predictions.mask.shape[0]
     heatmap = jax.nn.sigmoid(predictions.heads["hm"][:, 0])
     point_range = jnp.asarray(config.point_range, heatmap.dtype)
