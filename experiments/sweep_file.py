@@ -60,8 +60,7 @@ class Run:
 
     def train_args(self, base: str, workdir: Path) -> list[str]:
         """`experiments.train`'s arguments for this run in `workdir`."""
-        return [f"--config={base}", f"--workdir={workdir}",
-                *(f"--config.{key}={_flag_text(value)}" for key, value in self.overrides.items())]
+        return [*config_args(base, self.overrides), f"--workdir={workdir}"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,6 +104,12 @@ def _flag_text(value) -> str:
     return repr(value)
 
 
+def config_args(base: str, overrides: dict[str, object]) -> list[str]:
+    """The trainer's config flags: `--config=BASE --config.KEY=VALUE ...`."""
+    return [f"--config={base}",
+            *(f"--config.{key}={_flag_text(value)}" for key, value in overrides.items())]
+
+
 def flatten(values: Mapping, prefix: str = "") -> dict[str, object]:
     """Nested settings as {dotted key: value}."""
     flat = {}
@@ -123,6 +128,8 @@ def _plain(value):
 
 def _load_module(path: Path):
     spec = importlib.util.spec_from_file_location(f"sweep_{path.stem}", path)
+    if spec is None:
+        raise SweepFileError(f"sweep file {path} must be a Python file (.py)")
     module = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(module)
@@ -158,8 +165,7 @@ def _check_layout(path: Path, sweep) -> None:
 
 def _parse_trainer_config(base: str, overrides: dict[str, object]) -> ml_collections.ConfigDict:
     """The config `experiments.train` builds from these flags, by its own parser."""
-    argv = [TRAIN_MODULE, f"--config={base}",
-            *(f"--config.{key}={_flag_text(value)}" for key, value in overrides.items())]
+    argv = [TRAIN_MODULE, *config_args(base, overrides)]
     flag_values = flags.FlagValues()
     holder = config_flags.DEFINE_config_file("config", None, flag_values=flag_values,
                                              sys_argv=argv, lock_config=True)

@@ -16,6 +16,7 @@ import datetime
 import json
 import os
 import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -67,7 +68,8 @@ def latest_checkpoint(workdir: Path) -> int | None:
 
 
 def read_record(workdir: Path) -> dict:
-    """The run's sweep_run.json ({"command": [...], "launches": [...]}); empty if absent."""
+    """The run's sweep_run.json ({"command", "seed", "launches": [...]}); no launches if
+    absent."""
     path = workdir / RECORD_FILE
     if not path.is_file():
         return {"command": None, "launches": []}
@@ -120,7 +122,7 @@ def train(run: Run, base: str, workdir: Path, code_version: str) -> tuple[int, s
     launch = {"started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
               "code_version": code_version, "resumed_from": latest_checkpoint(workdir),
               "exit_code": None, "seconds": None}
-    record.update(command=command[1:], seed=run.seed)
+    record.update(command=shlex.join(["python", *command[1:]]), seed=run.seed)
     record["launches"].append(launch)
     _write_record(workdir, record)
     python_path = os.pathsep.join(filter(None, [str(CHECKOUT), os.environ.get("PYTHONPATH")]))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from pathlib import Path
 
 from experiments.sweep_file import Run, Sweep, flatten
@@ -95,6 +96,11 @@ def _metric_cells(metrics: dict | None, missing: str) -> list[str]:
     return [number(metrics.get(name)) if metrics else "" for _, name in METRICS]
 
 
+def _short_commits(version: str | None) -> str | None:
+    """Commits as their first 12 hex digits (the JSON keeps them whole)."""
+    return version and re.sub(r"\b([0-9a-f]{12})[0-9a-f]{28}\b", r"\1", version)
+
+
 def _table(sweep: Sweep, keys: list[str], rows: list[list], provenance: bool) -> str:
     headings = ["run", *(sweep.columns.get(k, k) for k in keys), *(h for h, _ in METRICS)]
     align = "l" * (1 + len(keys)) + "r" * len(METRICS)
@@ -109,7 +115,7 @@ def format_markdown(sweep: Sweep, keys: list[str], rows: list[dict],
     """Caption, the results table, one line per run that did not finish, the paper's table."""
     table = [[row["run"], *(_switch_cell(row["switches"][k]) for k in keys),
               *_metric_cells(row["metrics"], "n/a"), row["step"], row["config_hash"], row["seed"],
-              row["code_version"]] for row in rows]
+              _short_commits(row["code_version"])] for row in rows]
     for baseline in baselines:
         source = f" ({baseline['source']})" if len(baselines) > 1 else ""
         table.append([f"mean-pose baseline{source}", *[""] * len(keys),

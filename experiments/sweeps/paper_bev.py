@@ -22,7 +22,8 @@ def bev_sweep(capacities) -> dict:
     return dict(
         base=BASE,
         caption="Ablation study for the spatially aware BEV module (cp.: channel compensation).",
-        columns=SWITCHES,
+        columns={**SWITCHES, "model.capacities.bev": "bev rows",
+                 "model.capacities.neck": "neck rows"},
         runs={
             "naive3d": naive3d(capacities),
             "voxelnext_bev": {"model.bev": "voxelnext"},
