@@ -1,9 +1,11 @@
 """`python -m experiments.sweep` end to end on the tiny config: two runs of two steps and their
 table, a rerun that trains nothing, an unfinished run resumed, a failing run reported, and the
-checks that fail before anything trains."""
+checks that fail before anything trains. No fixture shares a trained sweep between tests: under
+pytest-xdist each worker would train it again."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -52,21 +54,7 @@ def _launches(workdir: Path) -> list[dict]:
     return json.loads((workdir / "sweep_run.json").read_text())["launches"]
 
 
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-    """A sweep of two tiny runs that differ in one switch (the matcher: one compile serves
-    both), run to the end: (sweep file, its folder, the command's result)."""
-    tmp = tmp_path_factory.mktemp("sweep")
-    sweep_file = _write_sweep(tmp / "tiny.py", {"mean_error": {},
-                                                "box_iou": {"eval.matcher": "box_iou"}},
-                              tmp / "data")
-    result = _sweep(sweep_file, tmp / "runs")
-    assert result.returncode == 0, result.stderr[-3000:]
-    return sweep_file, tmp / "runs", result
-
-
-def test_the_table_has_a_row_per_run_with_the_switches_that_differ(finished):
-    _, workdir, result = finished
+def _check_table(workdir: Path, stdout: str) -> dict:
     table = json.loads((workdir / "tiny.json").read_text())
     assert table["switches"] == ["eval.matcher"]
     rows = table["rows"]
@@ -88,13 +76,21 @@ def test_the_table_has_a_row_per_run_with_the_switches_that_differ(finished):
     assert rows[0]["config_hash"] != rows[1]["config_hash"]
     markdown = (workdir / "tiny.md").read_text()
     assert "| matcher " in markdown and "| MPJPE head " in markdown and "| PEM all " in markdown
-    assert markdown in result.stdout
+    assert markdown in stdout
+    return table
 
 
-def test_a_rerun_skips_finished_runs_without_starting_a_trainer(finished):
-    sweep_file, workdir, _ = finished
+def test_a_sweep_tabulates_its_runs_and_a_rerun_starts_no_trainer(tmp_path):
+    # Two runs that differ in one switch, the matcher: one compile serves both.
+    sweep_file = _write_sweep(tmp_path / "tiny.py", {"mean_error": {},
+                                                     "box_iou": {"eval.matcher": "box_iou"}},
+                              tmp_path / "data")
+    workdir = tmp_path / "runs"
+    first = _sweep(sweep_file, workdir)
+    assert first.returncode == 0, first.stderr[-3000:]
+    table = _check_table(workdir, first.stdout)
+
     logs = {run: (workdir / run / "stderr.log").read_bytes() for run in ("mean_error", "box_iou")}
-    table = json.loads((workdir / "tiny.json").read_text())
     again = _sweep(sweep_file, workdir, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]
     assert again.stdout.count("finished, skipped") == 2
@@ -105,22 +101,21 @@ def test_a_rerun_skips_finished_runs_without_starting_a_trainer(finished):
 
 
 @pytest.mark.slow
-def test_an_unfinished_run_resumes_from_its_last_checkpoint(finished):
+def test_an_unfinished_run_resumes_from_its_last_checkpoint(tmp_path):
+    sweep_file = _write_sweep(tmp_path / "one.py", {"only": {}}, tmp_path / "data")
+    workdir, run = tmp_path / "runs", tmp_path / "runs" / "only"
+    first = _sweep(sweep_file, workdir)
+    assert first.returncode == 0, first.stderr[-3000:]
     # What a kill after the first checkpoint leaves: no final checkpoint, no scores.
-    sweep_file, workdir, _ = finished
-    run = workdir / "box_iou"
     (run / "eval" / "scores.json").unlink()
-    for path in sorted((run / "checkpoints" / str(NUM_STEPS)).rglob("*"), reverse=True):
-        path.rmdir() if path.is_dir() else path.unlink()
-    (run / "checkpoints" / str(NUM_STEPS)).rmdir()
+    shutil.rmtree(run / "checkpoints" / str(NUM_STEPS))
     resumed = _sweep(sweep_file, workdir)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "box_iou: resuming from checkpoint 1" in resumed.stdout
-    assert "mean_error: finished, skipped" in resumed.stdout
+    assert "only: resuming from checkpoint 1" in resumed.stdout
     assert [launch["resumed_from"] for launch in _launches(run)] == [None, 1]
     assert [r["step"] for r in read_metrics(run) if r["split"] == "train"] == [1, 2]
-    rows = json.loads((workdir / "tiny.json").read_text())["rows"]
-    assert [row["status"] for row in rows] == ["finished", "finished"]
+    rows = json.loads((workdir / "one.json").read_text())["rows"]
+    assert [(row["status"], row["step"]) for row in rows] == [("finished", NUM_STEPS)]
 
 
 def test_a_failing_run_is_reported_and_the_sweep_goes_on(tmp_path):
