@@ -7,6 +7,8 @@ plus what the sweep adds:
                      checkpoint it resumed from and its exit status
     stdout.log       the trainer's output, appended launch after launch
     stderr.log       its progress bars, warnings and errors, likewise
+
+and DIR/.jax_cache/ holds the trainers' compiled programs (unless JAX_COMPILATION_CACHE_DIR is set).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from experiments.code_version import CHECKOUT
@@ -37,6 +40,7 @@ from voxelkp_jax.train.run_dir import (
 SCORES_FILE = Path("eval") / "scores.json"
 RECORD_FILE = "sweep_run.json"
 NEW, UNFINISHED, FINISHED = "new", "unfinished", "finished"
+COMPILATION_CACHE_VARIABLE, COMPILATION_CACHE_DIR = "JAX_COMPILATION_CACHE_DIR", ".jax_cache"
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
@@ -112,6 +116,16 @@ def error_line(text: str) -> str:
     return (plain or segments or [""])[-1]
 
 
+def trainer_env(sweep_dir: Path, environ: Mapping[str, str]) -> dict[str, str]:
+    """The trainer's environment: this checkout first on the import path, and a persistent
+    compilation cache in the sweep's folder unless one is set, so a resumed run does not compile
+    its model again."""
+    python_path = os.pathsep.join(filter(None, [str(CHECKOUT), environ.get("PYTHONPATH")]))
+    env = {**environ, "PYTHONPATH": python_path}
+    env.setdefault(COMPILATION_CACHE_VARIABLE, str(sweep_dir.resolve() / COMPILATION_CACHE_DIR))
+    return env
+
+
 def train(run: Run, base: str, workdir: Path, code_version: str) -> tuple[int, str]:
     """Runs (or resumes) the trainer for `run` in `workdir` and waits for it; returns its exit
     status and the line of what it wrote on stderr this time that says why it stopped
@@ -125,12 +139,11 @@ def train(run: Run, base: str, workdir: Path, code_version: str) -> tuple[int, s
     record.update(command=shlex.join(["python", *command[1:]]), seed=run.seed)
     record["launches"].append(launch)
     _write_record(workdir, record)
-    python_path = os.pathsep.join(filter(None, [str(CHECKOUT), os.environ.get("PYTHONPATH")]))
     start = time.perf_counter()
     with (workdir / "stdout.log").open("ab") as out, (workdir / "stderr.log").open("ab") as err:
         offset = err.tell()
         status = subprocess.run(command, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
-                                env={**os.environ, "PYTHONPATH": python_path},
+                                env=trainer_env(workdir.parent, os.environ),
                                 preexec_fn=_die_with_parent).returncode
     launch.update(exit_code=status, seconds=round(time.perf_counter() - start, 1))
     _write_record(workdir, record)

@@ -14,8 +14,15 @@ import pytest
 
 from experiments.code_version import code_version
 from experiments.sweep_file import SweepFileError, load_sweep
-from experiments.sweep_runs import SweepRunError, error_line, run_state
-from experiments.sweep_table import config_hash
+from experiments.sweep_runs import SweepRunError, error_line, run_state, trainer_env
+from experiments.sweep_table import (
+    METRICS,
+    baseline_rows,
+    config_hash,
+    format_markdown,
+    result_row,
+    switch_keys,
+)
 from voxelkp_jax.train.metric_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -183,3 +190,63 @@ def test_the_shipped_sweeps_resolve(name):
     sweep = load_sweep(ROOT / "experiments" / "sweeps" / f"{name}.py")
     assert "voxelkp" in {run.name for run in sweep.runs}
     assert set(sweep.paper) <= {run.name for run in sweep.runs}
+
+
+def test_trainers_share_a_compilation_cache_in_the_sweep_folder(tmp_path):
+    env = trainer_env(tmp_path, {"PYTHONPATH": "elsewhere"})
+    assert env["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / ".jax_cache")
+    assert env["PYTHONPATH"] == os.pathsep.join([str(ROOT), "elsewhere"])
+    assert trainer_env(tmp_path, {"JAX_COMPILATION_CACHE_DIR": "/mine"})[
+        "JAX_COMPILATION_CACHE_DIR"] == "/mine"
+
+
+def _metrics(mpjpe_all: float) -> dict:
+    """Metrics as eval/scores.json holds them (NaN, nothing to average, as null)."""
+    metrics = {name: 0.1 for _, name in METRICS}
+    metrics.update({"MPJPE/ALL": mpjpe_all, "MPJPE/HEAD": None})
+    return metrics
+
+
+def test_the_markdown_shows_failures_the_baseline_and_the_paper(tmp_path):
+    path = tmp_path / "s.py"
+    path.write_text(
+        "from experiments.sweep_file import paper_row\n"
+        "def get_sweep():\n"
+        f"    return dict(base={CONFIG!r}, caption='Two.', runs={{'on': {{}}, "
+        "'off': {'model.hybrid': True}}, columns={'model.hybrid': 'hybrid'},\n"
+        "                paper={'on': paper_row(mpjpe=(1, 2, 3, 4, 5, 6, 7, 8), pem=0.5)})\n")
+    sweep = load_sweep(path)
+    keys = switch_keys(sweep)
+    assert keys == ["model.hybrid"]
+    baseline = {"metrics": _metrics(0.3)}
+    outcomes = {
+        "on": {"status": "finished", "config": {"a": 1}, "code_versions": ["c" * 40 + "-dirty"],
+               "exit_code": None, "error": None,
+               "scores": {"model": {"step": 2, "metrics": _metrics(0.25)}, "baseline": baseline}},
+        "off": {"status": "failed (exit 2): train: error: no", "scores": None, "config": None,
+                "code_versions": [], "exit_code": 2, "error": "train: error: no"},
+    }
+    rows = [result_row(run, keys, outcomes[run.name]) for run in sweep.runs]
+    baselines = baseline_rows(outcomes)
+    assert baselines == [{"source": "on", "metrics": _metrics(0.3)}]
+    lines = format_markdown(sweep, keys, rows, baselines).splitlines()
+    split = lines.index(next(line for line in lines if line.startswith("The paper")))
+    lines, paper = lines[:split], lines[split:]
+    header = next(line for line in lines if line.startswith("| run "))
+    assert [c.strip() for c in header.strip("|").split("|")] == [
+        "run", "hybrid", "MPJPE head", "MPJPE shoulders", "MPJPE elbows", "MPJPE wrists",
+        "MPJPE hips", "MPJPE knees", "MPJPE ankles", "MPJPE all", "PEM all", "OKS AP all",
+        "step", "config", "seed", "code"]
+    def table(lines):
+        return {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")]
+                for line in lines if line.startswith("| ")}
+
+    cells = table(lines)
+    assert cells["on"] == ["on", "✗", "n/a", *["0.1000"] * 6, "0.2500", "0.1000", "0.1000", "2",
+                           config_hash({"a": 1}), "0", "c" * 12 + "-dirty"]
+    assert cells["off"][:3] == ["off", "✓", ""] and cells["off"][-2:] == ["0", ""]
+    assert cells["mean-pose baseline"][9] == "0.3000"
+    assert "- off: failed (exit 2): train: error: no" in lines
+    paper_cells = table(paper)
+    assert paper_cells["on"] == ["on", "✗", *(f"{v}.0000" for v in range(1, 9)), "0.5000", ""]
+    assert "off" not in paper_cells
