@@ -1,15 +1,20 @@
 """Scores a trained checkpoint on a dataset with the official keypoint metrics.
 
     python -m experiments.eval --workdir=DIR [--step N] [--data DATASET] \
-        [--matcher mean_error|box_iou]
+        [--matcher mean_error|box_iou] [--no-baseline]
 
 Restores DIR's checkpoint (the latest, or `--step`), runs the model (`voxelkp_jax.predictor`)
 over every frame of `--data` (any dataset folder: procedural, or converted by
-`experiments.convert_waymo`; default: the run's validation split) and writes, as the trainer does:
+`experiments.convert_waymo`; default: the run's validation split), scores it and, on the same
+frames, the mean-pose baseline (`voxelkp_jax.baseline`, the pose fitted on the run's training
+split), and writes, as the trainer does:
 
-    DIR/eval/scores.json      the per-part table (MPJPE, PEM, OKS AP, PCK) under "model"
+    DIR/eval/scores.json      the per-part tables (MPJPE, PEM, OKS AP) under "model" and
+                              "baseline" (`evaluation.write_scores`)
     DIR/eval/scores.md        the same as Markdown, also printed
     DIR/eval/predictions/     one prediction file per frame (`experiments.score --pred` reads it)
+
+`--no-baseline` leaves the baseline out (for a run whose training split is not at hand).
 
 The model sees each frame as in training and validation, with the points inside unlabelled boxes
 removed. Points out of range or over the capacity and capacity overflow are counted under
@@ -20,16 +25,17 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import sys
 from pathlib import Path
 
 from tqdm import tqdm
 
 from experiments import cli, inputs, trained
-from experiments.train import write_scores
+from voxelkp_jax.baseline import fit_mean_pose, mean_pose_prediction
 from voxelkp_jax.data.frame import Dataset, FrameRecord
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import score_frames
+from voxelkp_jax.evaluation import score_frames, write_scores
 from voxelkp_jax.metrics import MATCHERS, KeypointMetrics, prediction_filename, write_prediction
 from voxelkp_jax.predictor import capacity_warnings, dropped_counts
 
@@ -47,6 +53,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--matcher", choices=MATCHERS, default=None,
                         help="mean_error: official PEM matcher; box_iou: 3D IoU Hungarian "
                              "(default: the run's eval.matcher)")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help="do not score the mean-pose baseline")
     return parser.parse_args(argv)
 
 
@@ -72,7 +80,16 @@ def evaluate(run: trained.TrainedRun, dataset: Dataset, matcher: str, prediction
     return {**result, "dropped": dict(dropped)}
 
 
+def baseline_result(run: trained.TrainedRun, dataset: Dataset, matcher: str) -> dict:
+    """The mean-pose baseline, fitted on the run's training split, scored on `dataset`."""
+    mean_pose = fit_mean_pose(inputs.open_splits(run.config.input)["train"])
+    frames = tqdm(dataset, total=len(dataset), unit="frame", desc="baseline", file=sys.stderr)
+    return score_frames(frames, functools.partial(mean_pose_prediction, mean_pose=mean_pose),
+                        KeypointMetrics(matcher))
+
+
 def main(argv=None) -> dict:
+    """Returns {"model": result, "baseline": result} (no "baseline" with --no-baseline)."""
     args = parse_args(argv)
     run = trained.load(args.workdir, args.step)
     if args.data is None:
@@ -82,13 +99,15 @@ def main(argv=None) -> dict:
     if len(dataset) == 0:
         raise ValueError(f"{dataset.root} holds no frames; give a dataset with frames")
     folder = Path(args.workdir) / EVAL_DIR
-    result = evaluate(run, dataset, args.matcher or run.config.eval.matcher,
-                      folder / PREDICTIONS_DIR)
-    result.update({"data": str(dataset.root), "workdir": str(args.workdir)})
-    for line in capacity_warnings(result["dropped"], result["frames"]):
+    matcher = args.matcher or run.config.eval.matcher
+    results = {"model": evaluate(run, dataset, matcher, folder / PREDICTIONS_DIR)}
+    results["model"].update({"data": str(dataset.root), "workdir": str(args.workdir)})
+    for line in capacity_warnings(results["model"]["dropped"], results["model"]["frames"]):
         print(f"warning: {line}", file=sys.stderr)
-    write_scores(folder, result, run.step)
-    return result
+    if not args.no_baseline:
+        results["baseline"] = baseline_result(run, dataset, matcher)
+    print(write_scores(folder, results, run.step), end="")
+    return results
 
 
 if __name__ == "__main__":

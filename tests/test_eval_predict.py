@@ -32,13 +32,20 @@ def test_eval_writes_what_score_reads(trained_run, tmp_path):
     stale = workdir / "eval" / "predictions" / "old.json"
     stale.parent.mkdir(parents=True)
     stale.write_text("{}")
-    result = eval_command.main(["--workdir", str(workdir)])
+    results = eval_command.main(["--workdir", str(workdir)])
+    result = results["model"]
     val = Path(load_config(workdir).input.data_dir) / "val"
     assert result["frames"] == len(Dataset(val)) == 2
     assert result["dropped"]["points_given"] > result["dropped"]["points_kept"] > 0
 
-    written = json.loads((workdir / "eval" / "scores.json").read_text())["model"]
+    scores = json.loads((workdir / "eval" / "scores.json").read_text())
+    written = scores["model"]
     assert written["step"] == 2 and written["table"][-1]["part"] == "ALL"
+    # The baseline, on the same frames, matches humans the untrained model misses.
+    baseline = scores["baseline"]
+    assert baseline["frames"] == 2 and baseline["step"] == 2
+    assert baseline["metrics"]["COUNT/MATCHED"] == results["baseline"]["metrics"]["COUNT/MATCHED"]
+    assert 0 < baseline["metrics"]["COUNT/MATCHED"] <= written["metrics"]["COUNT/FALSE_NEGATIVES"]
     assert re.search(r"^\| ALL +\|", (workdir / "eval" / "scores.md").read_text(), re.M)
     predictions = read_prediction_dir(workdir / "eval" / "predictions")
     assert sorted(predictions) == sorted(Dataset(val).frame_ids)  # the stale file is gone
@@ -157,8 +164,11 @@ def test_eval_runs_on_a_converted_waymo_segment(trained_run, tmp_path):
                         str(converted)])
     workdir = tmp_path / "run"
     shutil.copytree(trained_run, workdir)
-    result = eval_command.main(["--workdir", str(workdir), "--data", str(converted),
-                                "--matcher", "box_iou"])
+    results = eval_command.main(["--workdir", str(workdir), "--data", str(converted),
+                                 "--matcher", "box_iou", "--no-baseline"])
+    assert list(results) == ["model"]
+    assert list(json.loads((workdir / "eval" / "scores.json").read_text())) == ["model"]
+    result = results["model"]
     frames = Dataset(converted)
     assert result["frames"] == len(frames) == 2 and result["metrics"]["MATCHER"] == "box_iou"
     dropped = result["dropped"]
