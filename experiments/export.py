@@ -49,10 +49,10 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     run = trained.load(args.workdir, args.step)
     platforms = tuple(args.platforms) if args.platforms else None
-    data = run.predictor.export(run.variables, platforms)
+    exported = run.predictor.export(run.variables, platforms)
+    data = bytes(exported.serialize())
     with atomic_path(args.out) as tmp:
         Path(tmp).write_bytes(data)
-    exported = jax.export.deserialize(bytearray(data))
     record = {"workdir": str(Path(args.workdir).resolve()), "step": run.step,
               "point_capacity": run.predictor.point_capacity,
               "platforms": list(exported.platforms), "bytes": len(data),

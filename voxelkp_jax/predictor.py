@@ -139,14 +139,15 @@ class Predictor:
         detections = Detections(**{key: np.asarray(output[key])[None] for key in DETECTION_KEYS})
         return detections_to_prediction(detections, 0, frame_id)
 
-    def export(self, variables, platforms: tuple[str, ...] | None = None) -> bytes:
-        """`apply` with `variables` inside, serialised by `jax.export` for `platforms` (default:
-        this backend): `jax.export.deserialize(data).call(points, mask)` gives the output dict."""
-        exported = jax.export.export(jax.jit(functools.partial(self.apply, variables)),
-                                     platforms=platforms)(
+    def export(self, variables, platforms: tuple[str, ...] | None = None
+               ) -> jax.export.Exported:
+        """`apply` with `variables` inside, exported by `jax.export` for `platforms` (default:
+        this backend). `data = exported.serialize()` is all a deployment needs:
+        `jax.export.deserialize(data).call(points, mask)` gives the output dict."""
+        return jax.export.export(jax.jit(functools.partial(self.apply, variables)),
+                                 platforms=platforms)(
             jax.ShapeDtypeStruct((self.point_capacity, POINT_CHANNELS), jnp.float32),
             jax.ShapeDtypeStruct((self.point_capacity,), jnp.bool_))
-        return bytes(exported.serialize())
 
 
 def dropped_counts(cloud: PreparedCloud, output: dict[str, np.ndarray]) -> dict[str, int]:
