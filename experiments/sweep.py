@@ -23,20 +23,16 @@ printed. Each run's folder keeps its trainer's logs and launch record (experimen
 from __future__ import annotations
 
 import json
+import shlex
 import signal
 import sys
 from pathlib import Path
 
 from experiments import cli, sweep_runs
 from experiments.code_version import code_version
-from experiments.sweep_file import Run, load_sweep
-from experiments.sweep_table import (
-    FINISHED,
-    baseline_rows,
-    result_row,
-    switch_keys,
-    write_tables,
-)
+from experiments.sweep_file import TRAIN_MODULE, Run, load_sweep
+from experiments.sweep_runs import FINISHED
+from experiments.sweep_table import baseline_rows, result_row, switch_keys, write_tables
 from voxelkp_jax.train.run_dir import CONFIG_FILE, read_config_values
 
 EXIT_RUNS_FAILED = 1
@@ -91,14 +87,15 @@ def main(argv: list[str]) -> None:
     for number, run in enumerate(sweep.runs, 1):
         workdir, state = root / run.name, states[run.name]
         resume = sweep_runs.latest_checkpoint(workdir) if state == sweep_runs.UNFINISHED else None
-        action = {sweep_runs.FINISHED: "finished, skipped", sweep_runs.NEW: "training",
+        action = {FINISHED: "finished, skipped", sweep_runs.NEW: "training",
                   sweep_runs.UNFINISHED: f"resuming from checkpoint {resume}"
                   if resume else "restarting (no checkpoint yet)"}[state]
         print(f"[{number}/{len(sweep.runs)}] {run.name}: {action}", flush=True)
         if args.dry_run:
-            print("  python -m experiments.train " + " ".join(run.train_args(sweep.base, workdir)))
+            print("  " + shlex.join(["python", "-m", TRAIN_MODULE,
+                                     *run.train_args(sweep.base, workdir)]))
             continue
-        if state == sweep_runs.FINISHED:
+        if state == FINISHED:
             outcomes[run.name] = _outcome(workdir, FINISHED)
         else:
             outcomes[run.name] = _train(run, sweep.base, workdir, version)

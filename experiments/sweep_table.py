@@ -16,6 +16,7 @@ import re
 from pathlib import Path
 
 from experiments.sweep_file import Run, Sweep, flatten
+from experiments.sweep_runs import FINISHED
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.evaluation import json_safe
 from voxelkp_jax.keypoints import PART_GROUPS
@@ -27,7 +28,6 @@ METRICS = ([(f"MPJPE {part.lower()}", f"MPJPE/{part}") for part in PART_GROUPS]
            + [("PEM all", "PEM/ALL"), ("OKS AP all", "OKS/ALL AP")])
 PROVENANCE = ("step", "config", "seed", "code")
 BASELINE = "baseline"  # the mean-pose baseline's key in eval/scores.json
-FINISHED = "finished"
 
 
 def config_hash(values: dict) -> str:
