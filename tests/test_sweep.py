@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from experiments.code_version import code_version
+import voxelkp_jax
+from experiments.code_version import code_version, package_version
 from experiments.sweep_file import SweepFileError, load_sweep
 from experiments.sweep_runs import SweepRunError, error_line, run_state, trainer_env
 from experiments.sweep_table import (
@@ -250,3 +251,23 @@ def test_the_markdown_shows_failures_the_baseline_and_the_paper(tmp_path):
     paper_cells = table(paper)
     assert paper_cells["on"] == ["on", "✗", *(f"{v}.0000" for v in range(1, 9)), "0.5000", ""]
     assert "off" not in paper_cells
+
+
+def test_the_code_version_is_the_commit_and_says_when_tracked_files_differ(tmp_path):
+    assert code_version(tmp_path) == package_version() == f"voxelkp-jax {voxelkp_jax.__version__}"
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "tracked.py").write_text("x = 1\n")
+    git("add", "tracked.py")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "one")
+    commit = subprocess.run(["git", "-C", str(tmp_path), "rev-parse", "HEAD"], check=True,
+                            capture_output=True, text=True).stdout.strip()
+    (tmp_path / "untracked.txt").write_text("ignored")
+    assert code_version(tmp_path) == commit
+    (tmp_path / "tracked.py").write_text("x = 2\n")
+    assert code_version(tmp_path) == f"{commit}-dirty"
+    (tmp_path / "sub").mkdir()
+    assert code_version(tmp_path / "sub") == package_version()  # inside, not the top
