@@ -64,7 +64,10 @@ def _outcome(workdir: Path, status: str, exit_code: int | None = None,
 
 
 def _train(run: Run, base: str, workdir: Path, version: str) -> dict:
-    exit_code, error = sweep_runs.train(run, base, workdir, version)
+    try:
+        exit_code, error = sweep_runs.train(run, base, workdir, version)
+    except sweep_runs.SweepRunError as e:
+        return _outcome(workdir, f"failed: {e}")
     if exit_code != 0:
         how = (f"killed by {signal.Signals(-exit_code).name}" if exit_code < 0
                else f"exit {exit_code}")
@@ -80,12 +83,15 @@ def main(argv: list[str]) -> None:
     args = _parser().parse_args(argv)
     sweep = load_sweep(args.sweep)
     root = Path(args.workdir)
-    states = {run.name: sweep_runs.run_state(root / run.name, run) for run in sweep.runs}
+    for run in sweep.runs:  # a folder holding another config stops the sweep before it trains
+        sweep_runs.run_state(root / run.name, run)
     version = code_version()
     print(f"sweep {sweep.name}: {len(sweep.runs)} runs in {root} (code {version})", flush=True)
     outcomes = {}
     for number, run in enumerate(sweep.runs, 1):
-        workdir, state = root / run.name, states[run.name]
+        # Read at the run's turn: a sweep sharing DIR may have finished it meanwhile.
+        workdir = root / run.name
+        state = sweep_runs.run_state(workdir, run)
         resume = sweep_runs.latest_checkpoint(workdir) if state == sweep_runs.UNFINISHED else None
         action = {FINISHED: "finished, skipped", sweep_runs.NEW: "training",
                   sweep_runs.UNFINISHED: f"resuming from checkpoint {resume}"

@@ -7,14 +7,17 @@ plus what the sweep adds:
                      checkpoint it resumed from and its exit status
     stdout.log       the trainer's output, appended launch after launch
     stderr.log       its progress bars, warnings and errors, likewise
+    .sweep.lock      held while a sweep trains the run
 
 and DIR/.jax_cache/ holds the trainers' compiled programs (unless JAX_COMPILATION_CACHE_DIR is set).
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import datetime
+import fcntl
 import json
 import os
 import re
@@ -23,7 +26,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from experiments.code_version import CHECKOUT
@@ -39,6 +42,7 @@ from voxelkp_jax.train.run_dir import (
 
 SCORES_FILE = Path("eval") / "scores.json"
 RECORD_FILE = "sweep_run.json"
+LOCK_FILE = ".sweep.lock"
 NEW, UNFINISHED, FINISHED = "new", "unfinished", "finished"
 COMPILATION_CACHE_VARIABLE, COMPILATION_CACHE_DIR = "JAX_COMPILATION_CACHE_DIR", ".jax_cache"
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -126,11 +130,29 @@ def trainer_env(sweep_dir: Path, environ: Mapping[str, str]) -> dict[str, str]:
     return env
 
 
+@contextlib.contextmanager
+def _only_trainer(run: Run, workdir: Path) -> Iterator[None]:
+    """Holds DIR/NAME/.sweep.lock, so two sweeps sharing DIR never train one run at once (the
+    operating system drops the lock when the sweep dies)."""
+    with (workdir / LOCK_FILE).open("w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SweepRunError(f"run {run.name}: another sweep is training it in {workdir}; "
+                                "rerun this sweep when that one is done") from None
+        yield
+
+
 def train(run: Run, base: str, workdir: Path, code_version: str) -> tuple[int, str]:
     """Runs (or resumes) the trainer for `run` in `workdir` and waits for it; returns its exit
     status and the line of what it wrote on stderr this time that says why it stopped
-    (`error_line`)."""
+    (`error_line`). Raises SweepRunError if another sweep is training the run."""
     workdir.mkdir(parents=True, exist_ok=True)
+    with _only_trainer(run, workdir):
+        return _launch(run, base, workdir, code_version)
+
+
+def _launch(run: Run, base: str, workdir: Path, code_version: str) -> tuple[int, str]:
     command = [sys.executable, "-m", TRAIN_MODULE, *run.train_args(base, workdir)]
     record = read_record(workdir)
     launch = {"started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),

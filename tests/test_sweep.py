@@ -3,6 +3,7 @@ table, a rerun that trains nothing, an unfinished run resumed, a failing run rep
 checks that fail before anything trains. No fixture shares a trained sweep between tests: under
 pytest-xdist each worker would train it again."""
 
+import fcntl
 import json
 import os
 import shutil
@@ -15,7 +16,7 @@ import pytest
 import voxelkp_jax
 from experiments.code_version import code_version, package_version
 from experiments.sweep_file import SweepFileError, load_sweep
-from experiments.sweep_runs import SweepRunError, error_line, run_state, trainer_env
+from experiments.sweep_runs import SweepRunError, error_line, run_state, train, trainer_env
 from experiments.sweep_table import (
     METRICS,
     baseline_rows,
@@ -271,3 +272,14 @@ def test_the_code_version_is_the_commit_and_says_when_tracked_files_differ(tmp_p
     assert code_version(tmp_path) == f"{commit}-dirty"
     (tmp_path / "sub").mkdir()
     assert code_version(tmp_path / "sub") == package_version()  # inside, not the top
+
+
+def test_a_run_another_sweep_is_training_is_left_to_it(tmp_path):
+    sweep = load_sweep(_write_sweep(tmp_path / "s.py", {"a": {}}, tmp_path / "data"))
+    workdir = tmp_path / "a"
+    workdir.mkdir()
+    with (workdir / ".sweep.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        with pytest.raises(SweepRunError, match="run a: another sweep is training it"):
+            train(sweep.runs[0], sweep.base, workdir, "v")
+    assert not (workdir / "sweep_run.json").exists()
