@@ -1,6 +1,6 @@
 """Reproducible ablation sweeps: one trainer run per row of a paper table, then the table.
 
-    python -m experiments.sweep --sweep=experiments/sweeps/cpu_components.py \
+    python -m experiments.sweep --sweep=experiments/sweeps/cpu_components.py \\
         --workdir=runs/cpu_ablations [--dry-run]
 
 Every run of the sweep file (experiments/sweep_file.py) is resolved and checked against its base

@@ -164,7 +164,8 @@ def _check_layout(path: Path, sweep) -> None:
 
 
 def _parse_trainer_config(base: str, overrides: dict[str, object]) -> ml_collections.ConfigDict:
-    """The config `experiments.train` builds from these flags, by its own parser."""
+    """The config `experiments.train` builds from these flags: its --config flag, defined and
+    parsed the same way."""
     argv = [TRAIN_MODULE, *config_args(base, overrides)]
     flag_values = flags.FlagValues()
     holder = config_flags.DEFINE_config_file("config", None, flag_values=flag_values,
