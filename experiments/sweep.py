@@ -1,6 +1,6 @@
 """Reproducible ablation sweeps: one trainer run per row of a paper table, then the table.
 
-    python -m experiments.sweep --sweep=experiments/sweeps/cpu_components.py \
+    python -m experiments.sweep --sweep=experiments/sweeps/cpu_components.py \\
         --workdir=runs/cpu_ablations [--dry-run]
 
 Every run of the sweep file (experiments/sweep_file.py) is resolved and checked against its base
@@ -23,20 +23,16 @@ printed. Each run's folder keeps its trainer's logs and launch record (experimen
 from __future__ import annotations
 
 import json
+import shlex
 import signal
 import sys
 from pathlib import Path
 
 from experiments import cli, sweep_runs
 from experiments.code_version import code_version
-from experiments.sweep_file import Run, load_sweep
-from experiments.sweep_table import (
-    FINISHED,
-    baseline_rows,
-    result_row,
-    switch_keys,
-    write_tables,
-)
+from experiments.sweep_file import TRAIN_MODULE, Run, load_sweep
+from experiments.sweep_runs import FINISHED
+from experiments.sweep_table import baseline_rows, result_row, switch_keys, write_tables
 from voxelkp_jax.train.run_dir import CONFIG_FILE, read_config_values
 
 EXIT_RUNS_FAILED = 1
@@ -68,7 +64,10 @@ def _outcome(workdir: Path, status: str, exit_code: int | None = None,
 
 
 def _train(run: Run, base: str, workdir: Path, version: str) -> dict:
-    exit_code, error = sweep_runs.train(run, base, workdir, version)
+    try:
+        exit_code, error = sweep_runs.train(run, base, workdir, version)
+    except sweep_runs.SweepRunError as e:
+        return _outcome(workdir, f"failed: {e}")
     if exit_code != 0:
         how = (f"killed by {signal.Signals(-exit_code).name}" if exit_code < 0
                else f"exit {exit_code}")
@@ -84,21 +83,25 @@ def main(argv: list[str]) -> None:
     args = _parser().parse_args(argv)
     sweep = load_sweep(args.sweep)
     root = Path(args.workdir)
-    states = {run.name: sweep_runs.run_state(root / run.name, run) for run in sweep.runs}
+    for run in sweep.runs:  # a folder holding another config stops the sweep before it trains
+        sweep_runs.run_state(root / run.name, run)
     version = code_version()
     print(f"sweep {sweep.name}: {len(sweep.runs)} runs in {root} (code {version})", flush=True)
     outcomes = {}
     for number, run in enumerate(sweep.runs, 1):
-        workdir, state = root / run.name, states[run.name]
+        # Read at the run's turn: a sweep sharing DIR may have finished it meanwhile.
+        workdir = root / run.name
+        state = sweep_runs.run_state(workdir, run)
         resume = sweep_runs.latest_checkpoint(workdir) if state == sweep_runs.UNFINISHED else None
-        action = {sweep_runs.FINISHED: "finished, skipped", sweep_runs.NEW: "training",
+        action = {FINISHED: "finished, skipped", sweep_runs.NEW: "training",
                   sweep_runs.UNFINISHED: f"resuming from checkpoint {resume}"
                   if resume else "restarting (no checkpoint yet)"}[state]
         print(f"[{number}/{len(sweep.runs)}] {run.name}: {action}", flush=True)
         if args.dry_run:
-            print("  python -m experiments.train " + " ".join(run.train_args(sweep.base, workdir)))
+            print("  " + shlex.join(["python", "-m", TRAIN_MODULE,
+                                     *run.train_args(sweep.base, workdir)]))
             continue
-        if state == sweep_runs.FINISHED:
+        if state == FINISHED:
             outcomes[run.name] = _outcome(workdir, FINISHED)
         else:
             outcomes[run.name] = _train(run, sweep.base, workdir, version)
