@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import ml_collections
 import numpy as np
 
 from voxelkp_jax.atomic import write_text_atomic
@@ -43,6 +44,22 @@ def predicted_poses(prediction: FramePrediction | None,
     if visibility_threshold is not None:
         prediction = prediction.with_visibility_threshold(visibility_threshold)
     return Poses.create(prediction.boxes, prediction.keypoints, prediction.visibility)
+
+
+def keypoint_metrics(eval_config: ml_collections.ConfigDict) -> KeypointMetrics:
+    """Empty metrics scored as `config.eval` says (matcher, PEM penalty, IoU and PCK
+    thresholds), for validation and for `experiments.score`."""
+    if eval_config.pem_penalty < 0:
+        raise ValueError(f"eval.pem_penalty must be >= 0 metres, got {eval_config.pem_penalty}")
+    if not 0 < eval_config.iou_threshold <= 1:
+        raise ValueError(f"eval.iou_threshold must be above 0 and at most 1, got "
+                         f"{eval_config.iou_threshold}")
+    if not all(t > 0 for t in eval_config.pck_thresholds):
+        raise ValueError(f"eval.pck_thresholds must be positive metres, got "
+                         f"{tuple(eval_config.pck_thresholds)}")
+    return KeypointMetrics(eval_config.matcher, pem_penalty=eval_config.pem_penalty,
+                           iou_threshold=eval_config.iou_threshold,
+                           pck_thresholds=tuple(eval_config.pck_thresholds))
 
 
 def score_frames(frames: Iterable[FrameRecord],

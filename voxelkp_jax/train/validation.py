@@ -18,9 +18,9 @@ from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import detections_to_prediction, score_frames
+from voxelkp_jax.evaluation import detections_to_prediction, keypoint_metrics, score_frames
 from voxelkp_jax.keypoints import PART_GROUPS
-from voxelkp_jax.metrics import FramePrediction, KeypointMetrics
+from voxelkp_jax.metrics import FramePrediction
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.predictor import detect
@@ -39,6 +39,7 @@ class Validator:
 
     def __init__(self, config: ml_collections.ConfigDict, grid: HeadGrid, source: Dataset,
                  batcher: Batcher):
+        keypoint_metrics(config.eval)  # bad settings fail now, not after the training
         wanted = config.eval.frames or len(source)
         count = min(wanted, len(source))
         self.batch_size = min(config.train.batch_size, count)
@@ -77,7 +78,7 @@ class Validator:
         predictions = self.predictions(variables)
         result = score_frames((self.source[i] for i in range(self.frames)),
                               lambda frame: predictions[frame.frame_id],
-                              KeypointMetrics(self.config.eval.matcher))
+                              keypoint_metrics(self.config.eval))
         return {"frames_left_out": self.frames_left_out, **result}
 
 
