@@ -26,9 +26,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import ml_collections
-from absl import flags
-from ml_collections import config_flags
 
+from experiments import run_config
 from voxelkp_jax.keypoints import PART_GROUPS
 from voxelkp_jax.train.run_dir import config_values
 
@@ -60,7 +59,7 @@ class Run:
 
     def train_args(self, base: str, workdir: Path) -> list[str]:
         """`experiments.train`'s arguments for this run in `workdir`."""
-        return [*config_args(base, self.overrides), f"--workdir={workdir}"]
+        return [f"--config={base}", *override_args(self.overrides), f"--workdir={workdir}"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,10 +103,9 @@ def _flag_text(value) -> str:
     return repr(value)
 
 
-def config_args(base: str, overrides: dict[str, object]) -> list[str]:
-    """The trainer's config flags: `--config=BASE --config.KEY=VALUE ...`."""
-    return [f"--config={base}",
-            *(f"--config.{key}={_flag_text(value)}" for key, value in overrides.items())]
+def override_args(overrides: dict[str, object]) -> list[str]:
+    """The trainer's `--config.KEY=VALUE` arguments for `overrides`."""
+    return [f"--config.{key}={_flag_text(value)}" for key, value in overrides.items()]
 
 
 def flatten(values: Mapping, prefix: str = "") -> dict[str, object]:
@@ -164,14 +162,9 @@ def _check_layout(path: Path, sweep) -> None:
 
 
 def _parse_trainer_config(base: str, overrides: dict[str, object]) -> ml_collections.ConfigDict:
-    """The config `experiments.train` builds from these flags: its --config flag, defined and
-    parsed the same way."""
-    argv = [TRAIN_MODULE, *config_args(base, overrides)]
-    flag_values = flags.FlagValues()
-    holder = config_flags.DEFINE_config_file("config", None, flag_values=flag_values,
-                                             sys_argv=argv, lock_config=True)
-    flag_values(argv)
-    return holder.value
+    """The config `experiments.train` builds from these flags, by the same flag definition
+    (experiments/run_config.py); ValueError if the flags do not parse."""
+    return run_config.load_config(base, override_args(overrides), prog=TRAIN_MODULE)
 
 
 def _check_keys(where: str, overrides: dict[str, object], known: set[str], base: str) -> None:
@@ -185,8 +178,8 @@ def _check_keys(where: str, overrides: dict[str, object], known: set[str], base:
 def _resolve(where: str, base: str, overrides: dict[str, object]) -> ml_collections.ConfigDict:
     try:
         config = _parse_trainer_config(base, overrides)
-    except flags.Error as e:
-        raise SweepFileError(f"{where}: {' '.join(str(e).split())}") from e
+    except ValueError as e:
+        raise SweepFileError(f"{where}: {e}") from e
     for key, value in overrides.items():
         parsed = config
         for part in key.split("."):
