@@ -88,6 +88,13 @@ def test_predict_reads_every_format_and_counts_drops(trained_run, val_frame, tmp
         assert Path(row["png"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((out / predict.SUMMARY_FILE).read_text()) == rows
 
+    points.tofile(tmp_path / "five.bin")
+    [five] = predict.main(["--workdir", str(trained_run), "--input", str(tmp_path / "five.bin"),
+                           "--out", str(tmp_path / "five"), "--bin-columns", "5", "--no-png"])
+    assert five["points_kept"] == by_input["frame.npz"]["points_kept"] and "png" not in five
+    assert five["humans"] == by_input["frame.npz"]["humans"]
+    assert sorted(p.name for p in (tmp_path / "five").iterdir()) == ["five.json", "summary.json"]
+
 
 def val_frame_root(trained_run) -> Path:
     return Path(load_config(trained_run).input.data_dir) / "val"
