@@ -80,9 +80,8 @@ def evaluate(run: trained.TrainedRun, dataset: Dataset, matcher: str, prediction
     return {**result, "dropped": dict(dropped)}
 
 
-def baseline_result(run: trained.TrainedRun, dataset: Dataset, matcher: str) -> dict:
-    """The mean-pose baseline, fitted on the run's training split, scored on `dataset`."""
-    mean_pose = fit_mean_pose(inputs.open_splits(run.config.input)["train"])
+def baseline_result(mean_pose, dataset: Dataset, matcher: str) -> dict:
+    """The mean-pose baseline (`mean_pose` [14, 3] in box units) scored on `dataset`."""
     frames = tqdm(dataset, total=len(dataset), unit="frame", desc="baseline", file=sys.stderr)
     return score_frames(frames, functools.partial(mean_pose_prediction, mean_pose=mean_pose),
                         KeypointMetrics(matcher))
@@ -98,14 +97,17 @@ def main(argv=None) -> dict:
         dataset = Dataset(args.data)
     if len(dataset) == 0:
         raise ValueError(f"{dataset.root} holds no frames; give a dataset with frames")
+    # Fitted first: a training split that is not at hand fails before the model runs.
+    mean_pose = None if args.no_baseline else fit_mean_pose(
+        inputs.open_splits(run.config.input)["train"])
     folder = Path(args.workdir) / EVAL_DIR
     matcher = args.matcher or run.config.eval.matcher
     results = {"model": evaluate(run, dataset, matcher, folder / PREDICTIONS_DIR)}
     results["model"].update({"data": str(dataset.root), "workdir": str(args.workdir)})
     for line in capacity_warnings(results["model"]["dropped"], results["model"]["frames"]):
         print(f"warning: {line}", file=sys.stderr)
-    if not args.no_baseline:
-        results["baseline"] = baseline_result(run, dataset, matcher)
+    if mean_pose is not None:
+        results["baseline"] = baseline_result(mean_pose, dataset, matcher)
     print(write_scores(folder, results, run.step), end="")
     return results
 
