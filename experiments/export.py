@@ -1,7 +1,8 @@
 """Serialises a trained model, voxelization to decoded humans, into one file that runs without
 this project: the way to deploy it.
 
-    python -m experiments.export --workdir=DIR --out FILE [--step N] [--platforms cpu cuda]
+    python -m experiments.export --workdir=DIR --out FILE [--step N] [--platforms cpu cuda] \
+        [--config.input.point_capacity=P] [--config.decode.max_humans=K] ...
 
 FILE holds `jax.export`'s serialisation of the predictor (`voxelkp_jax.predictor`) with the
 checkpoint's variables inside, compiled for the run's fixed capacities. To run it, only JAX (and
@@ -15,7 +16,8 @@ checkpoint's variables inside, compiled for the run's fixed capacities. To run i
 Points are x, y, z (vehicle frame, metres), intensity, elongation; pad to P rows with mask False.
 Masked NaN or infinite points are dropped and counted (out["voxelize/points_nonfinite"]); the
 output keys are listed in `voxelkp_jax.predictor`'s docstring. FILE.json beside it records the
-run, step, point capacity, platforms and output keys.
+run, step, point capacity, platforms and output keys. `--config.KEY=VALUE` changes the run's
+settings that leave the trained network as it is (`experiments.trained`): decoding, capacities.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from voxelkp_jax.predictor import DETECTION_KEYS
 PLATFORMS = ("cpu", "cuda", "rocm", "tpu")
 
 
-def parse_args(argv=None) -> argparse.Namespace:
+def parse_args(argv) -> argparse.Namespace:
     parser = cli.ArgumentParser(__doc__)
     parser.add_argument("--workdir", required=True, help="the training run's folder")
     parser.add_argument("--out", required=True, type=cli.output_file, help="file to write")
@@ -46,8 +48,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def main(argv=None) -> dict:
+    overrides, argv = trained.split_argv(argv)
     args = parse_args(argv)
-    run = trained.load(args.workdir, args.step)
+    run = trained.load(args.workdir, args.step, overrides)
     platforms = tuple(args.platforms) if args.platforms else None
     exported = run.predictor.export(run.variables, platforms)
     data = bytes(exported.serialize())

@@ -1,7 +1,7 @@
 """Runs a trained model on point clouds: one prediction file and one picture per input.
 
     python -m experiments.predict --workdir=DIR --input PATH [--out OUT] [--step N] \
-        [--bin-columns 4|5] [--no-png]
+        [--bin-columns 4|5] [--no-png] [--config.decode.score_threshold=0.3] ...
 
 PATH is a point cloud or a folder of them (`experiments.clouds`): `.npy` / `.npz` arrays [n, 3..5]
 (x, y, z, intensity, elongation; missing feature columns are filled with zeros, and a note says
@@ -15,7 +15,8 @@ folder. Points are in the vehicle frame, metres. OUT (default DIR/predict) recei
 and `summary.json`, per input the points given and dropped (NaN or infinite rows, out of range,
 over the point capacity), voxels and capacity overflow, also printed as a table. A bad input stops
 the command with one line naming the file (outputs of the inputs before it stay); so does a cloud
-whose points all lie outside the run's point range.
+whose points all lie outside the run's point range. `--config.KEY=VALUE` changes the run's
+settings that leave the trained network as it is (`experiments.trained`): decoding, capacities.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from voxelkp_jax.viz import Skeletons, frame_figure, save_png
 SUMMARY_FILE = "summary.json"
 
 
-def parse_args(argv=None) -> argparse.Namespace:
+def parse_args(argv) -> argparse.Namespace:
     parser = cli.ArgumentParser(__doc__)
     parser.add_argument("--workdir", required=True, help="the training run's folder")
     parser.add_argument("--input", required=True, help="point-cloud file or folder")
@@ -76,10 +77,11 @@ def predict_cloud(run: trained.TrainedRun, cloud: Cloud, out: Path, png: bool) -
 
 
 def main(argv=None) -> list[dict]:
+    overrides, argv = trained.split_argv(argv)
     args = parse_args(argv)
     clouds = read_clouds(args.input, args.bin_columns)
     first = next(clouds)  # a bad first input fails before the checkpoint is restored
-    run = trained.load(args.workdir, args.step)
+    run = trained.load(args.workdir, args.step, overrides)
     out = Path(args.out) if args.out else Path(args.workdir) / "predict"
     rows, written = [], {}
     for cloud in itertools.chain([first], clouds):

@@ -1,19 +1,30 @@
 """A trained run ready to predict, shared by `experiments.eval`, `experiments.predict` and
 `experiments.export`: its config, variables and step (`voxelkp_jax.train.restore_step`) and the
-`Predictor` built from the config's capacities."""
+`Predictor` built from the config's capacities.
+
+The config is the run's `config.json`, and like every command these take `--config.SECTION.KEY=
+VALUE` overrides (`experiments.run_config`), but only of settings that leave the trained network
+as it is (`CHANGEABLE`): scoring (`eval`), decoding (`decode`), the data (`input`) and the
+capacities (`model.capacities`, `data.max_voxels`).
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import ml_collections
 
-from experiments import inputs
+from experiments import inputs, run_config
 from voxelkp_jax.predictor import Predictor
 from voxelkp_jax.train import restore_step
+from voxelkp_jax.train.run_dir import CONFIG_FILE
+
+CHANGEABLE = ("eval.", "decode.", "input.", "model.capacities.", "data.max_voxels")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,8 +38,23 @@ class TrainedRun:
     predictor: Predictor
 
 
-def load(workdir: str | os.PathLike, step: int | None = None) -> TrainedRun:
-    """The run in `workdir` at checkpoint `step` (None: the latest)."""
-    config, variables, step = restore_step(workdir, step)
+def split_argv(argv: Sequence[str] | None) -> tuple[list[str], list[str]]:
+    """(the `--config.KEY=VALUE` overrides, the other arguments) of a command line (default:
+    this process's)."""
+    return run_config.split_overrides(sys.argv[1:] if argv is None else argv)
+
+
+def load(workdir: str | os.PathLike, step: int | None = None,
+         overrides: Sequence[str] = ()) -> TrainedRun:
+    """The run in `workdir` at checkpoint `step` (None: the latest), its config with
+    `overrides` (`--config.KEY=VALUE`, `CHANGEABLE` settings only) applied."""
+    for override in overrides:
+        key = run_config.OVERRIDE.sub("", override).split("=", 1)[0]
+        if not key.startswith(CHANGEABLE):
+            raise ValueError(f"{override.split('=', 1)[0]} would change the trained network; "
+                             f"after training only {', '.join(k.rstrip('.') for k in CHANGEABLE)}"
+                             " settings may change")
+    _, variables, step = restore_step(workdir, step)
+    config = run_config.load_config(Path(workdir) / CONFIG_FILE, overrides)
     predictor = Predictor(inputs.batch_config(config), config.model, config.decode)
     return TrainedRun(Path(workdir), step, config, variables, predictor)

@@ -161,6 +161,16 @@ def test_commands_refuse_a_folder_without_a_run(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.npy"]
 
 
+def test_settings_of_the_trained_network_stay(trained_run, tmp_path, capsys):
+    np.save(tmp_path / "x.npy", np.zeros((3, 3), np.float32))
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(predict.main, ["--workdir", str(trained_run), "--input", str(tmp_path / "x.npy"),
+                               "--config.model.stage_channels=(4,4,4,4)"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1, err
+    assert "--config.model.stage_channels would change the trained network" in err
+
+
 def test_eval_runs_on_a_converted_waymo_segment(trained_run, tmp_path):
     from experiments import convert_waymo
     from waymo_v2_segment import write_segment
@@ -172,7 +182,7 @@ def test_eval_runs_on_a_converted_waymo_segment(trained_run, tmp_path):
     workdir = tmp_path / "run"
     shutil.copytree(trained_run, workdir)
     results = eval_command.main(["--workdir", str(workdir), "--data", str(converted),
-                                 "--matcher", "box_iou", "--no-baseline"])
+                                 "--config.eval.matcher=box_iou", "--no-baseline"])
     assert list(results) == ["model"]
     assert list(json.loads((workdir / "eval" / "scores.json").read_text())) == ["model"]
     result = results["model"]
