@@ -52,7 +52,8 @@ def test_eval_writes_what_score_reads(trained_run, tmp_path):
     # The untrained heads match nobody: every predicted human is a false positive.
     assert result["metrics"]["COUNT/FALSE_POSITIVES"] == sum(map(len, predictions.values())) > 0
 
-    rescored = score.main(["--gt", str(val), "--pred", str(workdir / "eval" / "predictions")])
+    rescored = score.main(["--gt", str(val), "--pred", str(workdir / "eval" / "predictions"),
+                           f"--config={workdir / 'config.json'}"])
     assert json_safe(rescored["metrics"]) == json_safe(result["metrics"])  # NaN as None
 
 
