@@ -96,6 +96,11 @@ def test_predict_reads_every_format_and_counts_drops(trained_run, val_frame, tmp
     assert five["humans"] == by_input["frame.npz"]["humans"]
     assert sorted(p.name for p in (tmp_path / "five").iterdir()) == ["five.json", "summary.json"]
 
+    val = val_frame_root(trained_run)
+    dataset_rows = predict.main(["--workdir", str(trained_run), "--input", str(val), "--out",
+                                 str(tmp_path / "dataset"), "--no-png"])
+    assert [row["frame_id"] for row in dataset_rows] == Dataset(val).frame_ids
+
 
 def val_frame_root(trained_run) -> Path:
     return Path(load_config(trained_run).input.data_dir) / "val"
