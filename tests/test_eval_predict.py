@@ -52,7 +52,8 @@ def test_eval_writes_what_score_reads(trained_run, tmp_path):
     # The untrained heads match nobody: every predicted human is a false positive.
     assert result["metrics"]["COUNT/FALSE_POSITIVES"] == sum(map(len, predictions.values())) > 0
 
-    rescored = score.main(["--gt", str(val), "--pred", str(workdir / "eval" / "predictions")])
+    rescored = score.main(["--gt", str(val), "--pred", str(workdir / "eval" / "predictions"),
+                           f"--config={workdir / 'config.json'}"])
     assert json_safe(rescored["metrics"]) == json_safe(result["metrics"])  # NaN as None
 
 
@@ -94,6 +95,11 @@ def test_predict_reads_every_format_and_counts_drops(trained_run, val_frame, tmp
     assert five["points_kept"] == by_input["frame.npz"]["points_kept"] and "png" not in five
     assert five["humans"] == by_input["frame.npz"]["humans"]
     assert sorted(p.name for p in (tmp_path / "five").iterdir()) == ["five.json", "summary.json"]
+
+    val = val_frame_root(trained_run)
+    dataset_rows = predict.main(["--workdir", str(trained_run), "--input", str(val), "--out",
+                                 str(tmp_path / "dataset"), "--no-png"])
+    assert [row["frame_id"] for row in dataset_rows] == Dataset(val).frame_ids
 
 
 def val_frame_root(trained_run) -> Path:
@@ -161,6 +167,16 @@ def test_commands_refuse_a_folder_without_a_run(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.npy"]
 
 
+def test_settings_of_the_trained_network_stay(trained_run, tmp_path, capsys):
+    np.save(tmp_path / "x.npy", np.zeros((3, 3), np.float32))
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(predict.main, ["--workdir", str(trained_run), "--input", str(tmp_path / "x.npy"),
+                               "--config.model.stage_channels=(4,4,4,4)"])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1, err
+    assert "--config.model.stage_channels would change the trained network" in err
+
+
 def test_eval_runs_on_a_converted_waymo_segment(trained_run, tmp_path):
     from experiments import convert_waymo
     from waymo_v2_segment import write_segment
@@ -172,7 +188,7 @@ def test_eval_runs_on_a_converted_waymo_segment(trained_run, tmp_path):
     workdir = tmp_path / "run"
     shutil.copytree(trained_run, workdir)
     results = eval_command.main(["--workdir", str(workdir), "--data", str(converted),
-                                 "--matcher", "box_iou", "--no-baseline"])
+                                 "--config.eval.matcher=box_iou", "--no-baseline"])
     assert list(results) == ["model"]
     assert list(json.loads((workdir / "eval" / "scores.json").read_text())) == ["model"]
     result = results["model"]
