@@ -10,7 +10,9 @@ a different config is refused with the keys that differ. DIR receives:
     checkpoints/<step>/  orbax checkpoints: the last train.keep_checkpoints and the best by MPJPE
     metrics.jsonl        every train.log_every steps and every validation, one JSON object a line
     tensorboard/         the same as TensorBoard events (`tensorboard --logdir DIR`)
-    eval/scores.json     the final per-part table (MPJPE, PEM, OKS AP) under "model"; scores.md
+    eval/scores.json     the final scores of the model ("model") and of the mean-pose baseline
+                         ("baseline", voxelkp_jax.baseline) on the same frames; scores.md
+    eval/predictions/    the model's final predictions, one prediction file per validation frame
 
 Several processes (one per host) train together when given --coordinator_address,
 --num_processes and --process_id (or JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, JAX_PROCESS_ID);
@@ -20,11 +22,9 @@ each reads its own share of the training frames (docs/design.md, Training).
 from __future__ import annotations
 
 import functools
-import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -34,9 +34,9 @@ from ml_collections import config_flags
 from tqdm import tqdm
 
 from experiments import cli, inputs
-from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.baseline import fit_mean_pose
 from voxelkp_jax.data.batch import Batcher
-from voxelkp_jax.evaluation import format_markdown, json_safe, table_rows
+from voxelkp_jax.evaluation import write_scores
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.train import run_dir, validation
 from voxelkp_jax.train.checkpoint import Checkpoints
@@ -135,7 +135,11 @@ def train(config, workdir: str) -> dict:
     num_steps, log_every = config.train.num_steps, config.train.log_every
 
     def validate(step, state, logged=True):
-        result = validator(driver.host_state(state)) if main_process else None
+        if compiling is not None:
+            compiling.join()
+        final = step == num_steps
+        prediction_dir = root / "eval" / "predictions" if final else None
+        result = validator(driver.host_state(state), prediction_dir) if main_process else None
         mpjpe = float(multihost_utils.broadcast_one_to_all(
             np.float32(result["metrics"]["MPJPE/ALL"] if main_process else 0.0)))
         if main_process and logged:
@@ -143,6 +147,10 @@ def train(config, workdir: str) -> dict:
         # Without a matched keypoint there is no MPJPE, and no ranking for keeping the best.
         return result, mpjpe if np.isfinite(mpjpe) else None
 
+    # XLA compiles one program on one core: the validation program compiles on the other while
+    # the first step compiles the training program.
+    compiling = (validator.compile_in_background(driver.host_state(state))
+                 if main_process and start < num_steps else None)
     bar = tqdm(total=num_steps, initial=start, unit="step", desc="training", file=sys.stderr,
                disable=not main_process, dynamic_ncols=True)
     window_start, window_steps, result = time.perf_counter(), 0, None
@@ -174,20 +182,10 @@ def train(config, workdir: str) -> dict:
         result, _ = validate(num_steps, state, logged=False)
     if main_process:
         log.close()
-        write_scores(root / "eval", result, num_steps)
+        baseline = validator.baseline(fit_mean_pose(splits["train"]))
+        print(write_scores(root / "eval", {"model": result, "baseline": baseline}, num_steps),
+              end="")
     return result
-
-
-def write_scores(folder: Path, result: dict, step: int) -> None:
-    """eval/scores.json ({"model": ...}) and eval/scores.md, and the table on stdout."""
-    rows = table_rows(result["metrics"])
-    markdown = (f"Step {step}.\n\n" + format_markdown(
-        result["metrics"], rows, result["frames"], result["frames_without_predictions"]))
-    record = {"model": {"step": step, **result, "table": rows}}
-    write_text_atomic(folder / "scores.json",
-                      json.dumps(json_safe(record), indent=1, allow_nan=False))
-    write_text_atomic(folder / "scores.md", markdown)
-    print(markdown, end="")
 
 
 def main(argv):

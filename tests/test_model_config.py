@@ -66,7 +66,7 @@ def test_configs_build_what_they_name():
     assert baseline.bev == "voxelnext" and not baseline.hybrid
     assert all(set(blocks) == {"res"} for blocks in baseline.stage_blocks)
     demo = synthetic_demo.get_config()
-    assert demo.data.point_range == (-25.6, -25.6, -2.0, 25.6, 25.6, 4.0)
+    assert demo.data.point_range == (-12.8, -12.8, 0.05, 12.8, 12.8, 3.25)
     assert build_model(demo.model, batch_size=1).stage_channels == (32, 64, 64, 64)
 
 

@@ -178,8 +178,8 @@ def test_detections_to_prediction_writes_a_valid_prediction_file(tmp_path):
 
 def test_decode_config_checks_the_range_the_data_config_sets():
     config = synthetic_demo.get_config()
-    assert config.decode.point_range == config.data.point_range == (-25.6, -25.6, -2.0, 25.6,
-                                                                     25.6, 4.0)
+    assert config.decode.point_range == config.data.point_range == (-12.8, -12.8, 0.05, 12.8,
+                                                                     12.8, 3.25)
     config.data.point_range = (-10.0, -10.0, -1.0, 10.0, 10.0, 3.0)
     assert config.decode.point_range == config.data.point_range
     assert default.get_config().decode.point_range == default.get_config().data.point_range

@@ -7,20 +7,31 @@ the model sees the frame as training does, with the points of unlabelled boxes r
 
 from __future__ import annotations
 
+import functools
+import os
 import sys
+import threading
+from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import ml_collections
 from tqdm import tqdm
 
+from voxelkp_jax.baseline import mean_pose_prediction
 from voxelkp_jax.data.batch import Batch, Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import detections_to_prediction, ground_truth_poses, predicted_poses
+from voxelkp_jax.evaluation import (
+    detections_to_prediction,
+    ground_truth_poses,
+    predicted_poses,
+    score_frames,
+)
 from voxelkp_jax.keypoints import PART_GROUPS
-from voxelkp_jax.metrics import KeypointMetrics
+from voxelkp_jax.metrics import KeypointMetrics, prediction_filename, write_prediction
 from voxelkp_jax.model.decode import decode
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
@@ -28,6 +39,11 @@ from voxelkp_jax.model.voxelkp import build_model
 
 def _without_unlabelled_points(frame, rng):
     return filters.remove_points_in_unlabelled_boxes(frame)
+
+
+def _variables(state: Any) -> dict:
+    return jax.tree.map(lambda x: x.addressable_data(0),
+                        {"params": state.params, "batch_stats": state.batch_stats})
 
 
 class Validator:
@@ -60,11 +76,23 @@ class Validator:
                              shuffle=False, num_epochs=1, prefetch=self.config.input.prefetch,
                              frame_workers=self.config.input.frame_workers)
 
-    def __call__(self, state: Any) -> dict:
+    def compile_in_background(self, state: Any) -> threading.Thread:
+        """Starts compiling the detection program in a thread (what the first `__call__` would
+        do), so that it compiles while training compiles its step; join the thread before
+        calling. The thread reads a copy of `state`'s variables, so a step may donate `state`."""
+        variables = jax.tree.map(jnp.copy, _variables(state))
+        batch = self.batches().make_batch(0, 0)
+        thread = threading.Thread(
+            target=lambda: jax.block_until_ready(self._detect(variables, batch)), daemon=True)
+        thread.start()
+        return thread
+
+    def __call__(self, state: Any, prediction_dir: str | os.PathLike | None = None) -> dict:
         """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
-        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives)."""
-        variables = jax.tree.map(lambda x: x.addressable_data(0),
-                                 {"params": state.params, "batch_stats": state.batch_stats})
+        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives).
+        With `prediction_dir`, each frame's predictions are also written there as a prediction
+        file (`voxelkp_jax.metrics.predictions`)."""
+        variables = _variables(state)
         metrics = KeypointMetrics(self.config.eval.matcher)
         without_predictions = 0
         with self.batches() as batches:
@@ -76,10 +104,21 @@ class Validator:
                     frame = self.source[int(index)]
                     prediction = detections_to_prediction(detections, sample, frame.frame_id)
                     without_predictions += len(prediction) == 0
+                    if prediction_dir is not None:
+                        write_prediction(Path(prediction_dir) / prediction_filename(
+                            frame.frame_id), prediction)
                     metrics.update(ground_truth_poses(frame), predicted_poses(prediction))
         return {"frames": self.frames, "frames_left_out": self.frames_left_out,
                 "frames_without_predictions": int(without_predictions),
                 "metrics": metrics.result()}
+
+    def baseline(self, mean_pose) -> dict:
+        """The mean-pose baseline (`voxelkp_jax.baseline`, `mean_pose` [14, 3] in box units) on
+        the same frames, scored the same way as `__call__`."""
+        result = score_frames((self.source[i] for i in range(self.frames)),
+                              functools.partial(mean_pose_prediction, mean_pose=mean_pose),
+                              KeypointMetrics(self.config.eval.matcher))
+        return {"frames_left_out": self.frames_left_out, **result}
 
 
 def logged_values(metrics: dict) -> dict[str, float]:
