@@ -1,5 +1,7 @@
 """The bridge from frame records and predicted humans to the metrics, shared by
-`experiments.score` and the trainer's validation, so both report the same numbers the same way.
+`experiments.score`, `experiments.eval` and the trainer's validation, so all report the same numbers
+the same way: `score_frames` is the one loop from frames and their predictions to a
+`KeypointMetrics` result.
 
 `voxelkp_jax.metrics` stays free of the data and model packages: this module is where frame
 records (data) meet `Poses` (metrics). Only human boxes are ground truth; boxes without a visible
@@ -15,6 +17,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import ml_collections
 import numpy as np
 
 from voxelkp_jax.atomic import write_text_atomic
@@ -43,17 +46,38 @@ def predicted_poses(prediction: FramePrediction | None,
     return Poses.create(prediction.boxes, prediction.keypoints, prediction.visibility)
 
 
+def keypoint_metrics(eval_config: ml_collections.ConfigDict) -> KeypointMetrics:
+    """Empty metrics scored as `config.eval` says (matcher, PEM penalty, IoU and PCK
+    thresholds), for validation and for `experiments.score`."""
+    if eval_config.pem_penalty < 0:
+        raise ValueError(f"eval.pem_penalty must be >= 0 metres, got {eval_config.pem_penalty}")
+    if not 0 < eval_config.iou_threshold <= 1:
+        raise ValueError(f"eval.iou_threshold must be above 0 and at most 1, got "
+                         f"{eval_config.iou_threshold}")
+    if not all(t > 0 for t in eval_config.pck_thresholds):
+        raise ValueError(f"eval.pck_thresholds must be positive metres, got "
+                         f"{tuple(eval_config.pck_thresholds)}")
+    return KeypointMetrics(eval_config.matcher, pem_penalty=eval_config.pem_penalty,
+                           iou_threshold=eval_config.iou_threshold,
+                           pck_thresholds=tuple(eval_config.pck_thresholds))
+
+
 def score_frames(frames: Iterable[FrameRecord],
                  predict: Callable[[FrameRecord], FramePrediction | None],
-                 metrics: KeypointMetrics) -> dict:
+                 metrics: KeypointMetrics, visibility_threshold: float | None = None) -> dict:
     """Feeds each frame's ground truth and `predict(frame)` to `metrics`: {"frames",
-    "frames_without_predictions", "metrics": metrics.result()}."""
+    "frames_without_predictions", "metrics": metrics.result()}.
+
+    A frame whose prediction is None or holds no human counts as a frame without predictions.
+    `visibility_threshold` recomputes the predicted visibility codes (`predicted_poses`).
+    """
     frames_seen = without_predictions = 0
     for frame in frames:
         prediction = predict(frame)
         frames_seen += 1
         without_predictions += prediction is None or len(prediction) == 0
-        metrics.update(ground_truth_poses(frame), predicted_poses(prediction))
+        metrics.update(ground_truth_poses(frame),
+                       predicted_poses(prediction, visibility_threshold))
     return {"frames": frames_seen, "frames_without_predictions": without_predictions,
             "metrics": metrics.result()}
 

@@ -20,21 +20,16 @@ import ml_collections
 from tqdm import tqdm
 
 from voxelkp_jax.baseline import mean_pose_prediction
-from voxelkp_jax.data.batch import Batch, Batcher
+from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import (
-    detections_to_prediction,
-    ground_truth_poses,
-    predicted_poses,
-    score_frames,
-)
+from voxelkp_jax.evaluation import detections_to_prediction, keypoint_metrics, score_frames
 from voxelkp_jax.keypoints import PART_GROUPS
-from voxelkp_jax.metrics import KeypointMetrics, prediction_filename, write_prediction
-from voxelkp_jax.model.decode import decode
+from voxelkp_jax.metrics import FramePrediction, prediction_filename, write_prediction
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
+from voxelkp_jax.predictor import detect
 
 
 def _without_unlabelled_points(frame, rng):
@@ -55,6 +50,7 @@ class Validator:
 
     def __init__(self, config: ml_collections.ConfigDict, grid: HeadGrid, source: Dataset,
                  batcher: Batcher):
+        keypoint_metrics(config.eval)  # bad settings fail now, not after the training
         wanted = config.eval.frames or len(source)
         count = min(wanted, len(source))
         self.batch_size = min(config.train.batch_size, count)
@@ -62,13 +58,8 @@ class Validator:
         self.frames_left_out = count - self.frames
         self.config, self.source, self.batcher = config, source, batcher
         model = build_model(config.model, batch_size=self.batch_size)
-        decode_config = config.decode
-
-        @jax.jit
-        def detect(variables, batch: Batch):
-            return decode(model.apply(variables, batch.sparse_voxels()), grid, decode_config)
-
-        self._detect = detect
+        self._detect = jax.jit(lambda variables, batch: detect(
+            model, grid, config.decode, variables, batch.sparse_voxels())[0])
 
     def batches(self) -> InputIterator:
         return InputIterator(self.source, self.batcher, batch_size=self.batch_size, seed=0,
@@ -87,37 +78,39 @@ class Validator:
         thread.start()
         return thread
 
-    def __call__(self, state: Any, prediction_dir: str | os.PathLike | None = None) -> dict:
-        """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
-        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives).
-        With `prediction_dir`, each frame's predictions are also written there as a prediction
-        file (`voxelkp_jax.metrics.predictions`)."""
-        variables = _variables(state)
-        metrics = KeypointMetrics(self.config.eval.matcher)
-        without_predictions = 0
+    def predictions(self, variables) -> dict[str, FramePrediction]:
+        """{frame id: the model's prediction} for the scored frames, given {"params",
+        "batch_stats"}."""
+        predictions = {}
         with self.batches() as batches:
             bar = tqdm(batches, total=self.frames // self.batch_size, unit="batch",
                        desc="validating", file=sys.stderr, leave=False)
             for batch in bar:
                 detections = jax.device_get(self._detect(variables, batch))
                 for sample, index in enumerate(batch.frame_index):
-                    frame = self.source[int(index)]
-                    prediction = detections_to_prediction(detections, sample, frame.frame_id)
-                    without_predictions += len(prediction) == 0
-                    if prediction_dir is not None:
-                        write_prediction(Path(prediction_dir) / prediction_filename(
-                            frame.frame_id), prediction)
-                    metrics.update(ground_truth_poses(frame), predicted_poses(prediction))
-        return {"frames": self.frames, "frames_left_out": self.frames_left_out,
-                "frames_without_predictions": int(without_predictions),
-                "metrics": metrics.result()}
+                    frame_id = self.source.frame_ids[int(index)]
+                    predictions[frame_id] = detections_to_prediction(detections, sample, frame_id)
+        return predictions
+
+    def __call__(self, state: Any, prediction_dir: str | os.PathLike | None = None) -> dict:
+        """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
+        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives).
+        With `prediction_dir`, each frame's predictions are also written there as a prediction
+        file (`voxelkp_jax.metrics.predictions`)."""
+        predictions = self.predictions(_variables(state))
+        for frame_id, prediction in predictions.items() if prediction_dir is not None else ():
+            write_prediction(Path(prediction_dir) / prediction_filename(frame_id), prediction)
+        result = score_frames((self.source[i] for i in range(self.frames)),
+                              lambda frame: predictions[frame.frame_id],
+                              keypoint_metrics(self.config.eval))
+        return {"frames_left_out": self.frames_left_out, **result}
 
     def baseline(self, mean_pose) -> dict:
         """The mean-pose baseline (`voxelkp_jax.baseline`, `mean_pose` [14, 3] in box units) on
         the same frames, scored the same way as `__call__`."""
         result = score_frames((self.source[i] for i in range(self.frames)),
                               functools.partial(mean_pose_prediction, mean_pose=mean_pose),
-                              KeypointMetrics(self.config.eval.matcher))
+                              keypoint_metrics(self.config.eval))
         return {"frames_left_out": self.frames_left_out, **result}
 
 
