@@ -7,20 +7,26 @@ the model sees the frame as training does, with the points of unlabelled boxes r
 
 from __future__ import annotations
 
+import functools
+import os
 import sys
+import threading
+from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import ml_collections
 from tqdm import tqdm
 
+from voxelkp_jax.baseline import mean_pose_prediction
 from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import filters
 from voxelkp_jax.evaluation import detections_to_prediction, keypoint_metrics, score_frames
 from voxelkp_jax.keypoints import PART_GROUPS
-from voxelkp_jax.metrics import FramePrediction
+from voxelkp_jax.metrics import FramePrediction, prediction_filename, write_prediction
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.predictor import detect
@@ -28,6 +34,11 @@ from voxelkp_jax.predictor import detect
 
 def _without_unlabelled_points(frame, rng):
     return filters.remove_points_in_unlabelled_boxes(frame)
+
+
+def _variables(state: Any) -> dict:
+    return jax.tree.map(lambda x: x.addressable_data(0),
+                        {"params": state.params, "batch_stats": state.batch_stats})
 
 
 class Validator:
@@ -56,6 +67,17 @@ class Validator:
                              shuffle=False, num_epochs=1, prefetch=self.config.input.prefetch,
                              frame_workers=self.config.input.frame_workers)
 
+    def compile_in_background(self, state: Any) -> threading.Thread:
+        """Starts compiling the detection program in a thread (what the first `__call__` would
+        do), so that it compiles while training compiles its step; join the thread before
+        calling. The thread reads a copy of `state`'s variables, so a step may donate `state`."""
+        variables = jax.tree.map(jnp.copy, _variables(state))
+        batch = self.batches().make_batch(0, 0)
+        thread = threading.Thread(
+            target=lambda: jax.block_until_ready(self._detect(variables, batch)), daemon=True)
+        thread.start()
+        return thread
+
     def predictions(self, variables) -> dict[str, FramePrediction]:
         """{frame id: the model's prediction} for the scored frames, given {"params",
         "batch_stats"}."""
@@ -70,14 +92,24 @@ class Validator:
                     predictions[frame_id] = detections_to_prediction(detections, sample, frame_id)
         return predictions
 
-    def __call__(self, state: Any) -> dict:
+    def __call__(self, state: Any, prediction_dir: str | os.PathLike | None = None) -> dict:
         """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
-        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives)."""
-        variables = jax.tree.map(lambda x: x.addressable_data(0),
-                                 {"params": state.params, "batch_stats": state.batch_stats})
-        predictions = self.predictions(variables)
+        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives).
+        With `prediction_dir`, each frame's predictions are also written there as a prediction
+        file (`voxelkp_jax.metrics.predictions`)."""
+        predictions = self.predictions(_variables(state))
+        for frame_id, prediction in predictions.items() if prediction_dir is not None else ():
+            write_prediction(Path(prediction_dir) / prediction_filename(frame_id), prediction)
         result = score_frames((self.source[i] for i in range(self.frames)),
                               lambda frame: predictions[frame.frame_id],
+                              keypoint_metrics(self.config.eval))
+        return {"frames_left_out": self.frames_left_out, **result}
+
+    def baseline(self, mean_pose) -> dict:
+        """The mean-pose baseline (`voxelkp_jax.baseline`, `mean_pose` [14, 3] in box units) on
+        the same frames, scored the same way as `__call__`."""
+        result = score_frames((self.source[i] for i in range(self.frames)),
+                              functools.partial(mean_pose_prediction, mean_pose=mean_pose),
                               keypoint_metrics(self.config.eval))
         return {"frames_left_out": self.frames_left_out, **result}
 
