@@ -30,19 +30,16 @@ from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.evaluation import (
     format_markdown,
-    ground_truth_poses,
     json_safe,
-    predicted_poses,
+    keypoint_metrics,
+    score_frames,
     table_rows,
 )
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics import (
-    FramePrediction,
-    KeypointMetrics,
     PredictionFileError,
     read_prediction_dir,
 )
-from voxelkp_jax.train.validation import keypoint_metrics
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -61,17 +58,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def score(dataset: Dataset, predictions: dict[str, FramePrediction], metrics: KeypointMetrics,
-          visibility_threshold: float | None = None) -> dict:
-    """Feeds every frame of `dataset` to `metrics`; returns its result and the frame counts."""
-    for frame in tqdm(dataset, total=len(dataset), unit="frame", desc="scoring", file=sys.stderr):
-        metrics.update(ground_truth_poses(frame),
-                       predicted_poses(predictions.get(frame.frame_id), visibility_threshold))
-    return {"frames": len(dataset),
-            "frames_without_predictions": sum(fid not in predictions for fid in dataset.frame_ids),
-            "metrics": metrics.result()}
-
-
 def main(argv=None) -> dict:
     args = parse_args(argv)
     eval_config = args.config.eval
@@ -84,7 +70,9 @@ def main(argv=None) -> dict:
         if lacking:
             raise PredictionFileError(f"--visibility-threshold needs visibility_score in every "
                                       f"prediction file; frame {lacking[0]!r} has none")
-    result = score(dataset, predictions, metrics, args.visibility_threshold)
+    frames = tqdm(dataset, total=len(dataset), unit="frame", desc="scoring", file=sys.stderr)
+    result = score_frames(frames, lambda frame: predictions.get(frame.frame_id), metrics,
+                          args.visibility_threshold)
     result.update({"gt": gt, "pred": str(args.pred), "eval": eval_config.to_dict()})
     rows = table_rows(result["metrics"], eval_config.pck_thresholds)
     result["table"] = rows

@@ -1,5 +1,7 @@
 """Decoding head rows into boxes and keypoints, and `decode` into Detections."""
 
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -139,6 +141,16 @@ def test_decode_finds_the_hand_made_humans():
     assert not np.asarray(detections.boxes)[~np.asarray(detections.mask)].any()
 
 
+def test_naive3d_rows_decode_as_the_bev_rows_of_their_columns():
+    bev = _predictions(ROWS)
+    levels = np.arange(len(bev.mask)) % 3       # any z level reads the same box
+    naive3d = dataclasses.replace(bev, coords=jnp.insert(bev.coords, 1, levels, axis=1),
+                                  spatial_shape=(3, 64, 64))
+    expected, actual = _decode(bev), _decode(naive3d)
+    for name in ("boxes", "scores", "keypoints", "visibility", "mask"):
+        np.testing.assert_array_equal(getattr(actual, name), getattr(expected, name), name)
+
+
 def test_decode_thresholds_and_nms_are_config():
     predictions = _predictions(ROWS)
     loose = _decode(predictions, score_threshold=0.05, nms_iou=1.0)
@@ -178,8 +190,8 @@ def test_detections_to_prediction_writes_a_valid_prediction_file(tmp_path):
 
 def test_decode_config_checks_the_range_the_data_config_sets():
     config = synthetic_demo.get_config()
-    assert config.decode.point_range == config.data.point_range == (-25.6, -25.6, -2.0, 25.6,
-                                                                     25.6, 4.0)
+    assert config.decode.point_range == config.data.point_range == (-12.8, -12.8, 0.05, 12.8,
+                                                                     12.8, 3.25)
     config.data.point_range = (-10.0, -10.0, -1.0, 10.0, 10.0, 3.0)
     assert config.decode.point_range == config.data.point_range
     assert default.get_config().decode.point_range == default.get_config().data.point_range

@@ -7,43 +7,38 @@ the model sees the frame as training does, with the points of unlabelled boxes r
 
 from __future__ import annotations
 
+import functools
+import os
 import sys
+import threading
+from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import ml_collections
 from tqdm import tqdm
 
-from voxelkp_jax.data.batch import Batch, Batcher
+from voxelkp_jax.baseline import mean_pose_prediction
+from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import detections_to_prediction, ground_truth_poses, predicted_poses
+from voxelkp_jax.evaluation import detections_to_prediction, keypoint_metrics, score_frames
 from voxelkp_jax.keypoints import PART_GROUPS
-from voxelkp_jax.metrics import KeypointMetrics
-from voxelkp_jax.model.decode import decode
+from voxelkp_jax.metrics import FramePrediction, prediction_filename, write_prediction
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
-
-
-def keypoint_metrics(eval_config: ml_collections.ConfigDict) -> KeypointMetrics:
-    """Empty metrics scored as `config.eval` says (matcher, PEM penalty, IoU and PCK
-    thresholds), for validation and for `experiments.score`."""
-    if eval_config.pem_penalty < 0:
-        raise ValueError(f"eval.pem_penalty must be >= 0 metres, got {eval_config.pem_penalty}")
-    if not 0 < eval_config.iou_threshold <= 1:
-        raise ValueError(f"eval.iou_threshold must be above 0 and at most 1, got "
-                         f"{eval_config.iou_threshold}")
-    if not all(t > 0 for t in eval_config.pck_thresholds):
-        raise ValueError(f"eval.pck_thresholds must be positive metres, got "
-                         f"{tuple(eval_config.pck_thresholds)}")
-    return KeypointMetrics(eval_config.matcher, pem_penalty=eval_config.pem_penalty,
-                           iou_threshold=eval_config.iou_threshold,
-                           pck_thresholds=tuple(eval_config.pck_thresholds))
+from voxelkp_jax.predictor import detect
 
 
 def _without_unlabelled_points(frame, rng):
     return filters.remove_points_in_unlabelled_boxes(frame)
+
+
+def _variables(state: Any) -> dict:
+    return jax.tree.map(lambda x: x.addressable_data(0),
+                        {"params": state.params, "batch_stats": state.batch_stats})
 
 
 class Validator:
@@ -63,13 +58,8 @@ class Validator:
         self.frames_left_out = count - self.frames
         self.config, self.source, self.batcher = config, source, batcher
         model = build_model(config.model, batch_size=self.batch_size)
-        decode_config = config.decode
-
-        @jax.jit
-        def detect(variables, batch: Batch):
-            return decode(model.apply(variables, batch.sparse_voxels()), grid, decode_config)
-
-        self._detect = detect
+        self._detect = jax.jit(lambda variables, batch: detect(
+            model, grid, config.decode, variables, batch.sparse_voxels())[0])
 
     def batches(self) -> InputIterator:
         return InputIterator(self.source, self.batcher, batch_size=self.batch_size, seed=0,
@@ -77,26 +67,51 @@ class Validator:
                              shuffle=False, num_epochs=1, prefetch=self.config.input.prefetch,
                              frame_workers=self.config.input.frame_workers)
 
-    def __call__(self, state: Any) -> dict:
-        """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
-        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives)."""
-        variables = jax.tree.map(lambda x: x.addressable_data(0),
-                                 {"params": state.params, "batch_stats": state.batch_stats})
-        metrics = keypoint_metrics(self.config.eval)
-        without_predictions = 0
+    def compile_in_background(self, state: Any) -> threading.Thread:
+        """Starts compiling the detection program in a thread (what the first `__call__` would
+        do), so that it compiles while training compiles its step; join the thread before
+        calling. The thread reads a copy of `state`'s variables, so a step may donate `state`."""
+        variables = jax.tree.map(jnp.copy, _variables(state))
+        batch = self.batches().make_batch(0, 0)
+        thread = threading.Thread(
+            target=lambda: jax.block_until_ready(self._detect(variables, batch)), daemon=True)
+        thread.start()
+        return thread
+
+    def predictions(self, variables) -> dict[str, FramePrediction]:
+        """{frame id: the model's prediction} for the scored frames, given {"params",
+        "batch_stats"}."""
+        predictions = {}
         with self.batches() as batches:
             bar = tqdm(batches, total=self.frames // self.batch_size, unit="batch",
                        desc="validating", file=sys.stderr, leave=False)
             for batch in bar:
                 detections = jax.device_get(self._detect(variables, batch))
                 for sample, index in enumerate(batch.frame_index):
-                    frame = self.source[int(index)]
-                    prediction = detections_to_prediction(detections, sample, frame.frame_id)
-                    without_predictions += len(prediction) == 0
-                    metrics.update(ground_truth_poses(frame), predicted_poses(prediction))
-        return {"frames": self.frames, "frames_left_out": self.frames_left_out,
-                "frames_without_predictions": int(without_predictions),
-                "metrics": metrics.result()}
+                    frame_id = self.source.frame_ids[int(index)]
+                    predictions[frame_id] = detections_to_prediction(detections, sample, frame_id)
+        return predictions
+
+    def __call__(self, state: Any, prediction_dir: str | os.PathLike | None = None) -> dict:
+        """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
+        state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives).
+        With `prediction_dir`, each frame's predictions are also written there as a prediction
+        file (`voxelkp_jax.metrics.predictions`)."""
+        predictions = self.predictions(_variables(state))
+        for frame_id, prediction in predictions.items() if prediction_dir is not None else ():
+            write_prediction(Path(prediction_dir) / prediction_filename(frame_id), prediction)
+        result = score_frames((self.source[i] for i in range(self.frames)),
+                              lambda frame: predictions[frame.frame_id],
+                              keypoint_metrics(self.config.eval))
+        return {"frames_left_out": self.frames_left_out, **result}
+
+    def baseline(self, mean_pose) -> dict:
+        """The mean-pose baseline (`voxelkp_jax.baseline`, `mean_pose` [14, 3] in box units) on
+        the same frames, scored the same way as `__call__`."""
+        result = score_frames((self.source[i] for i in range(self.frames)),
+                              functools.partial(mean_pose_prediction, mean_pose=mean_pose),
+                              keypoint_metrics(self.config.eval))
+        return {"frames_left_out": self.frames_left_out, **result}
 
 
 def logged_values(metrics: dict) -> dict[str, float]:
