@@ -47,7 +47,8 @@ def test_a_module_and_its_overrides(tmp_path):
                                            "--config.model.stage_channels=(8, 8, 8, 8)",
                                            "--noconfig.model.ssk"])
     assert config.train.num_steps == 5 and config.model.stage_channels == (8, 8, 8, 8)
-    assert config.model.ssk is False and config.data.max_voxels == 64_000
+    assert config.model.ssk is False
+    assert config.data.max_voxels == synthetic_demo.get_config().data.max_voxels
     module = tmp_path / "arg.py"
     module.write_text("from experiments.configs import default\n\ndef get_config(steps):\n"
                       "    config = default.get_config()\n"
