@@ -4,7 +4,6 @@ import jax
 import numpy as np
 
 from experiments.configs.default import get_config
-from experiments.score import predicted_poses
 from objective_cases import (
     GRID,
     SHAPE,
@@ -13,7 +12,7 @@ from objective_cases import (
     random_predictions,
     without_shared_positives,
 )
-from voxelkp_jax.evaluation import detections_to_prediction
+from voxelkp_jax.evaluation import detections_to_prediction, predicted_poses
 from voxelkp_jax.metrics import KeypointMetrics, Poses
 from voxelkp_jax.model.decode import decode
 from voxelkp_jax.train.targets import assign_targets

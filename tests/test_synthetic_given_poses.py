@@ -146,17 +146,19 @@ def test_bad_pose_arrays_are_refused_with_the_reason():
 def test_make_synthetic_draws_people_in_poses_from_a_file(tmp_path):
     poses = _motion_capture(3)
     np.save(tmp_path / "poses.npy", poses)
-    config = tmp_path / "config.json"
-    config.write_text('{"num_humans": [2, 3], "lidar": {"num_azimuths": 300}}')
-    make_synthetic.main(["--out", str(tmp_path / "ds"), "--frames", "2", "--config", str(config),
-                         "--poses", str(tmp_path / "poses.npy")])
-    info = Dataset(tmp_path / "ds").info["poses"]
+
+    def make(folder, *extra):
+        return make_synthetic.main(["--split", "train", f"--config.input.data_dir={folder}",
+                                    "--config.input.train_frames=2",
+                                    "--config.input.synthetic.num_humans=(2, 3)",
+                                    "--config.input.synthetic.lidar.num_azimuths=300", *extra])
+
+    make(tmp_path / "ds", "--poses", str(tmp_path / "poses.npy"))
+    info = Dataset(tmp_path / "ds" / "train").info["poses"]
     assert info["count"] == 3 and info["file"].endswith("poses.npy") and len(info["sha256"]) == 64
     poses[0, 0, 0] = np.inf
     np.save(tmp_path / "bad.npy", poses)
     with pytest.raises(ValueError, match="--poses .*bad.npy.*infinite"):
-        make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1",
-                             "--poses", str(tmp_path / "bad.npy")])
+        make(tmp_path / "x", "--poses", str(tmp_path / "bad.npy"))
     with pytest.raises(FileNotFoundError, match="no such file"):
-        make_synthetic.main(["--out", str(tmp_path / "x"), "--frames", "1",
-                             "--poses", str(tmp_path / "missing.npy")])
+        make(tmp_path / "x", "--poses", str(tmp_path / "missing.npy"))

@@ -75,4 +75,6 @@ def iou_bev_matrix(a: jax.Array, b: jax.Array) -> jax.Array:
     a, b = _check_boxes(a[:, None], b[None, :])
     intersection = bev_intersection_area(a, b)
     union = a[..., 3] * a[..., 4] + b[..., 3] * b[..., 4] - intersection
-    return _safe_ratio(intersection, union)
+    # Clipping the polygons of two equal boxes can give an IoU a few ulps above 1 (seen with
+    # XLA's optimisations off), which an NMS threshold of 1 must not read as an overlap.
+    return jnp.clip(_safe_ratio(intersection, union), 0.0, 1.0)
