@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-MAX_CHUNK, MIN_CHUNK = 2048, 64
+DEFAULT_CHUNK = 2048
 _NO_ROW = np.iinfo(np.int32).max
 
 
@@ -48,18 +48,6 @@ class _Schedule(NamedTuple):
     chunk_tap: jax.Array
     chunk_start: jax.Array
     num_chunks: jax.Array
-
-
-def default_chunk(rows: int) -> int:
-    """Pairs per chunk for a kernel map of `rows` rows: an eighth of the rows, rounded down to a
-    power of two, within [MIN_CHUNK, MAX_CHUNK] (and at most `rows`).
-
-    Every scheduled tap costs at least one whole chunk, so on a small tensor (the deep stages,
-    a small frame) a 2048-pair chunk is mostly padding: on 2 CPU cores a 3x3x3 SubM forward and
-    backward over 1,150 rows takes 1.8 ms with 1024-pair chunks and 0.9 ms with 128, a 5x5x5 one
-    over 190 rows 6.6 ms with 128 and 4.7 ms with 64. From 16k rows on, the chunk is 2048.
-    """
-    return min(rows, MAX_CHUNK, max(MIN_CHUNK, 1 << max(rows // 8, 1).bit_length() - 1))
 
 
 def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
@@ -188,29 +176,28 @@ _conv.defvjp(_conv_fwd, _conv_bwd)
 
 
 def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
-                  chunk: int | None = None) -> jax.Array:
+                  chunk: int = DEFAULT_CHUNK) -> jax.Array:
     """`out[q] = sum_r features[kmap[q, r]] @ weight[r]`, skipping `kmap[q, r] == N`.
 
     Args:
       features: [N, C_in].
       kmap: [M, K] int32 rows of `features`, N where there is none.
       weight: [K, C_in, C_out].
-      chunk: pairs per chunk (static; default `default_chunk(M)`): larger chunks mean fewer
-        loop steps but more padding per tap.
+      chunk: pairs per chunk (static): larger chunks mean fewer loop steps but more padding per tap.
     Returns:
       [M, C_out]; differentiable w.r.t. features and weight.
     """
     num_taps = kmap.shape[1]
     if weight.shape[0] != num_taps:
         raise ValueError(f"kernel map has {num_taps} taps, weight {weight.shape[0]}")
-    chunk = max(1, min(chunk or default_chunk(kmap.shape[0]), kmap.shape[0]))
+    chunk = max(1, min(chunk, kmap.shape[0]))
     taps = tuple(range(num_taps))
     schedule = _schedule(kmap, features.shape[0], taps, chunk)
     return _conv(features, weight, schedule, taps, False, kmap.shape[0], chunk)
 
 
 def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax.Array,
-                            weight: jax.Array, *, chunk: int | None = None) -> jax.Array:
+                            weight: jax.Array, *, chunk: int = DEFAULT_CHUNK) -> jax.Array:
     """`gather_matmul` over a submanifold kernel map given by its taps before the centre.
 
     Args:
@@ -219,7 +206,7 @@ def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax
       half_kmap: [N, K // 2] int32, `half_neighbor_table`: rows of `features`, N where there is
         none; tap K - 1 - r is taken to hold tap r's pairs reversed.
       weight: [K, C_in, C_out], K odd.
-      chunk: pairs per chunk (static; default `default_chunk(N)`).
+      chunk: pairs per chunk (static).
     Returns:
       [N, C_out]; differentiable w.r.t. features and weight.
     """
@@ -232,7 +219,7 @@ def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax
     features = jnp.where(mask[:, None], features, 0)
     if not num_half:
         return features @ weight[0]
-    chunk = max(1, min(chunk or default_chunk(num_inputs), num_inputs))
+    chunk = max(1, min(chunk, num_inputs))
     taps = tuple(range(num_half))
     schedule = _schedule(half_kmap, num_inputs, taps, chunk)
     return _conv(features, weight, schedule, taps, True, num_inputs, chunk)
