@@ -10,6 +10,11 @@ dataset folder, then read, transformed and batched by the training iterator
 (`train.batch_size` frames per device on every local device). The step time is the median over
 `--steps` steps after the compiling one; the input time is the iterator's (with
 `input.frame_workers` threads), measured before training so the two do not share the CPU.
+
+The step is compiled ahead of time first, so the memory it needs is known (XLA's buffer
+assignment: arguments, outputs and temporaries) before it runs. When that is more than the device
+(or, on CPU, the host) has available, the steps are not run and the table says so: the compile
+time and the memory needed are still measured.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import numpy as np
 from absl import flags
 
 from experiments import cli, inputs, run_config
-from experiments.memory import peak_memory
+from experiments.memory import available_memory, compiled_memory, peak_memory
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
@@ -56,20 +61,29 @@ def benchmark(config, steps: int) -> dict:
     start = time.perf_counter()
     state = jax.block_until_ready(driver.init_state(host_batches[0], jax.random.key(0)))
     init_s = time.perf_counter() - start
+    placed = [driver.place_batch(batch) for batch in host_batches]
+    start = time.perf_counter()
+    needed = compiled_memory(driver.compile(state, placed[0]))
+    compile_s = time.perf_counter() - start
+    available, available_source = available_memory()
+    result = {"device": str(jax.devices()[0].device_kind), "devices": len(jax.devices()),
+              "driver": config.train.driver, "frames_per_step": driver.frames_per_step,
+              "init_s": init_s, "compile_s": compile_s, "compiled_memory_bytes": needed,
+              "available_memory_bytes": available, "available_memory_source": available_source,
+              "fits": needed["needed"] <= available, "input_s_per_batch": input_s}
+    if not result["fits"]:
+        return result
     times, metrics = [], None
-    for batch in host_batches:
+    for batch in placed:
         start = time.perf_counter()
-        state, metrics = driver.step(state, driver.place_batch(batch))
+        state, metrics = driver.step(state, batch)
         jax.block_until_ready(metrics)
         times.append(time.perf_counter() - start)
     step_s = float(np.median(times[1:]))
     memory, memory_source = peak_memory()
-    return {"device": str(jax.devices()[0].device_kind), "devices": len(jax.devices()),
-            "driver": config.train.driver, "frames_per_step": driver.frames_per_step,
-            "init_s": init_s, "first_step_s": times[0], "step_s": step_s,
-            "steps_per_second": 1.0 / step_s, "input_s_per_batch": input_s,
-            "input_bound": input_s > step_s, "peak_memory_bytes": memory,
-            "peak_memory_source": memory_source,
+    return {**result, "first_step_s": times[0], "step_s": step_s,
+            "steps_per_second": 1.0 / step_s, "input_bound": input_s > step_s,
+            "peak_memory_bytes": memory, "peak_memory_source": memory_source,
             "overflow": {k: int(v) for k, v in jax.device_get(metrics).items()
                          if k.startswith(("overflow/", "dropped/"))}}
 
@@ -77,16 +91,29 @@ def benchmark(config, steps: int) -> dict:
 def main(argv):
     del argv
     r = benchmark(_CONFIG.value, _STEPS.value)
+    gib = 2 ** 30
+    rows = [("init (jitted, compile included)", f"{r['init_s']:.1f} s"),
+            ("compile of the step", f"{r['compile_s']:.1f} s"),
+            ("memory the step needs (XLA buffer assignment)",
+             f"{r['compiled_memory_bytes']['needed'] / gib:.2f} GiB, of which temporaries "
+             f"{r['compiled_memory_bytes']['temp'] / gib:.2f} GiB"),
+            (f"memory available ({r['available_memory_source']})",
+             f"{r['available_memory_bytes'] / gib:.2f} GiB"),
+            ("input pipeline", f"{r['input_s_per_batch']:.3f} s / batch")]
+    if r["fits"]:
+        rows += [("first step", f"{r['first_step_s']:.1f} s"),
+                 ("train step", f"{r['step_s']:.3f} s ({r['steps_per_second']:.2f} steps/s)"),
+                 (f"peak memory ({r['peak_memory_source']})",
+                  f"{r['peak_memory_bytes'] / gib:.2f} GiB")]
     print(f"device {r['device']} x {r['devices']}, driver {r['driver']}, {r['frames_per_step']} "
-          f"frames a step\n\n| measurement | value |\n|---|---|\n"
-          f"| init (jitted, compile included) | {r['init_s']:.1f} s |\n"
-          f"| first step (compile included) | {r['first_step_s']:.1f} s |\n"
-          f"| train step | {r['step_s']:.3f} s ({r['steps_per_second']:.2f} steps/s) |\n"
-          f"| input pipeline | {r['input_s_per_batch']:.3f} s / batch |\n"
-          f"| peak memory ({r['peak_memory_source']}) | "
-          f"{r['peak_memory_bytes'] / 2 ** 30:.2f} GiB |")
-    print("input-bound" if r["input_bound"] else "not input-bound", "; drops and overflow of the "
-          "last batch:", {k: v for k, v in r["overflow"].items() if v})
+          "frames a step\n\n| measurement | value |\n|---|---|\n"
+          + "".join(f"| {name} | {value} |\n" for name, value in rows))
+    if r["fits"]:
+        print("input-bound" if r["input_bound"] else "not input-bound", "; drops and overflow of "
+              "the last batch:", {k: v for k, v in r["overflow"].items() if v})
+    else:
+        print("the step needs more memory than is available, so it was not run; use a device "
+              "with more memory or smaller capacities (model.capacities, data.max_voxels)")
     if _JSON.value:
         write_text_atomic(_JSON.value, json.dumps(r, indent=1))
 

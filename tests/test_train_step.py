@@ -44,6 +44,10 @@ def test_drivers_train_as_one_device_without_recompiling_and_skip_non_finite(tmp
     result = run_drivers_check(tmp_path)
     reference = result["reference"]
     assert reference["traces"] == 1
+    memory = reference["memory"]           # of the ahead-of-time compiled reference step
+    assert memory["temp"] > 0 and memory["argument"] > 0 and memory["alias"] >= 0
+    assert memory["needed"] == (memory["argument"] + memory["output"] - memory["alias"]
+                                + memory["temp"])
     for kind in DRIVERS:
         run = result[kind]
         assert run["steps"] == 3, kind

@@ -1,6 +1,7 @@
 """Trains the tiny config 3 steps with every driver on 4 CPU devices (one frame per device) and with
-one device given the whole 4-frame batch, then feeds the one-device run a batch with a NaN
-feature; writes what the tests compare to the JSON file named by argv[1].
+one device given the whole 4-frame batch (compiled ahead of time, as the training benchmark does),
+then feeds the one-device run a batch with a NaN feature; writes what the tests compare to the
+JSON file named by argv[1].
 
 Run by tests/test_train_step.py in a subprocess, since the test process has 2 devices.
 """
@@ -23,6 +24,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import numpy as np  # noqa: E402
 
+from experiments.memory import compiled_memory  # noqa: E402
 from train_cases import batch_of_scenes, grid, tiny_config  # noqa: E402
 from voxelkp_jax.train.optim import make_optimizer  # noqa: E402
 from voxelkp_jax.train.step import DRIVERS, make_train_step  # noqa: E402
@@ -55,24 +57,26 @@ def main(out_path: str) -> None:
     reference = driver("jit", devices[:1], NUM_DEVICES)
     initial = host_copy(reference.host_state(reference.init_state(batches[0], jax.random.key(0))))
 
-    def train(run):
+    def train(run, ahead_of_time=False):
         start = time.perf_counter()
-        state, losses = run.place_state(initial), []
+        state, losses, memory = run.place_state(initial), [], None
+        if ahead_of_time:
+            memory = compiled_memory(run.compile(state, run.place_batch(batches[0])))
         for batch in batches:
             state, metrics = run.step(state, run.place_batch(batch))
             losses.append(float(metrics["loss"]))
         return host_copy(run.host_state(state)), host_copy(metrics), losses, (
-            time.perf_counter() - start)
+            time.perf_counter() - start), memory
 
-    expected, expected_metrics, expected_losses, seconds = train(reference)
-    result = {"reference": {"losses": expected_losses, "seconds": seconds,
+    expected, expected_metrics, expected_losses, seconds, memory = train(reference, True)
+    result = {"reference": {"losses": expected_losses, "seconds": seconds, "memory": memory,
                             "traces": reference.traces,
                             "metrics": {k: float(v) for k, v in expected_metrics.items()},
                             "max_abs_param": max(float(np.max(np.abs(p)))
                                                  for p in jax.tree.leaves(expected.params))}}
     for kind in DRIVERS:
         run = driver(kind, devices, 1)
-        state, metrics, losses, seconds = train(run)
+        state, metrics, losses, seconds, _ = train(run)
         result[kind] = {
             "losses": losses, "seconds": seconds, "traces": run.traces,
             "metrics": {k: float(v) for k, v in metrics.items()},

@@ -164,6 +164,7 @@ class TrainDriver:
         self._local_devices = [d for d in devices if d.process_index == jax.process_index()]
         self.frames_per_step = batch_size * len(devices)
         self.traces = 0
+        self._compiled = None
         mapped = kind != "jit"
         self.model = build_model(model_config,
                                  batch_size=batch_size if mapped else self.frames_per_step,
@@ -189,10 +190,17 @@ class TrainDriver:
     def step(self, state: TrainState, batch: Batch) -> tuple[TrainState, Metrics]:
         """(placed state, placed batch) -> (placed new state, metrics as global scalars). The
         input state's buffers are donated: use only the returned one."""
-        state, metrics = self._step(state, batch)
+        state, metrics = (self._compiled or self._step)(state, batch)
         if self.kind == "pmap":
             metrics = jax.tree.map(lambda m: m[0], metrics)
         return state, metrics
+
+    def compile(self, state: TrainState, batch: Batch) -> jax.stages.Compiled:
+        """Compiles the step ahead of time for these placed arguments and returns the executable,
+        whose `memory_analysis()` tells what the step needs before it runs; later `step` calls
+        run it, so they must pass arguments of the same shapes and layouts."""
+        self._compiled = self._step.lower(state, batch).compile()
+        return self._compiled
 
     def place_state(self, state: TrainState) -> TrainState:
         """A single (host or one-device) state -> the layout `step` takes."""
