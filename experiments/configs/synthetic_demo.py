@@ -4,8 +4,10 @@ generation and compilation included, on procedural frames made for it.
 What is kept of the paper (docs/design.md, Network and Ablations): 0.1 m voxels and the head
 stride of 8 (0.8 m head cells), the stem and its k5 s2 conv2, four stages with their strided
 convs (k5, k3, k3, k3), SSK blocks (3x3x3 and 5x5x5 branches) in every stage, box attention in
-conv5 and conv6, the hybrid per-voxel MLP beside each stage, the spatially aware BEV fusion with
-channel compensation, the neck and all heads, every loss term at the paper's weights. What is
+conv5 and conv6, the hybrid per-voxel MLP beside each stage, the spatially aware BEV fusion, the
+neck and all heads, every loss term at the paper's weights. The BEV's height encoding is 64
+channels wide, the fused stages' own width, so channel compensation (the paper's 128 -> 384)
+changes nothing here: `model.channel_compensation=False` builds the same network. What is
 smaller: one block per stage slot ("ssk;ssk;ssk,attn;ssk,attn" instead of the released two and
 four), one residual block in conv1 and conv2, channels (16 / 16 / 32 / 64 / 64 / 64, 64 after
 the BEV), capacities.
