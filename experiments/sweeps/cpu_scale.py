@@ -1,11 +1,10 @@
 """The paper's ablation tables at a scale that trains on 2 CPU cores: the demo config's model and
 data, a quarter of its training steps, validated once at the end.
 
-Sizing: the three tables hold 10 distinct runs when they share one --workdir (the full model is
-the same run in all three). Each run compiles its own model (about 2 minutes on 2 cores) and
-validates once (about 1 minute); a quarter of the demo's ~10 minutes of training adds about 2.5,
-so about 5.5 minutes a run and an hour for the three tables (estimated from the demo's budget, not
-measured; the variants without SSK or attention step faster, naive3d slower).
+Sizing, measured: the three tables hold 11 distinct runs when they share one --workdir (the full
+model is the same run in all three; the component table adds a second seed of it). On 2 idle
+cores they took 48 minutes in all, 2.5 to 7 minutes a run: compiling, 375 steps, one validation
+(README, Ablation sweeps).
 """
 
 from experiments.configs import synthetic_demo
