@@ -57,18 +57,19 @@ def main(out_path: str) -> None:
     reference = driver("jit", devices[:1], NUM_DEVICES)
     initial = host_copy(reference.host_state(reference.init_state(batches[0], jax.random.key(0))))
 
-    def train(run, ahead_of_time=False):
+    def train(run):
         start = time.perf_counter()
-        state, losses, memory = run.place_state(initial), [], None
-        if ahead_of_time:
-            memory = compiled_memory(run.compile(state, run.place_batch(batches[0])))
+        state, losses = run.place_state(initial), []
         for batch in batches:
             state, metrics = run.step(state, run.place_batch(batch))
             losses.append(float(metrics["loss"]))
         return host_copy(run.host_state(state)), host_copy(metrics), losses, (
-            time.perf_counter() - start), memory
+            time.perf_counter() - start)
 
-    expected, expected_metrics, expected_losses, seconds, memory = train(reference, True)
+    # Compiling ahead of time only reads the arguments' shapes and layouts: nothing is donated.
+    memory = compiled_memory(reference.compile(reference.place_state(initial),
+                                               reference.place_batch(batches[0])))
+    expected, expected_metrics, expected_losses, seconds = train(reference)
     result = {"reference": {"losses": expected_losses, "seconds": seconds, "memory": memory,
                             "traces": reference.traces,
                             "metrics": {k: float(v) for k, v in expected_metrics.items()},
@@ -76,7 +77,7 @@ def main(out_path: str) -> None:
                                                  for p in jax.tree.leaves(expected.params))}}
     for kind in DRIVERS:
         run = driver(kind, devices, 1)
-        state, metrics, losses, seconds, _ = train(run)
+        state, metrics, losses, seconds = train(run)
         result[kind] = {
             "losses": losses, "seconds": seconds, "traces": run.traces,
             "metrics": {k: float(v) for k, v in metrics.items()},

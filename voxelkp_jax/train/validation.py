@@ -98,18 +98,19 @@ class Validator:
         With `prediction_dir`, each frame's predictions are also written there as a prediction
         file (`voxelkp_jax.metrics.predictions`)."""
         predictions = self.predictions(_variables(state))
-        for frame_id, prediction in predictions.items() if prediction_dir is not None else ():
-            write_prediction(Path(prediction_dir) / prediction_filename(frame_id), prediction)
-        result = score_frames((self.source[i] for i in range(self.frames)),
-                              lambda frame: predictions[frame.frame_id],
-                              keypoint_metrics(self.config.eval))
-        return {"frames_left_out": self.frames_left_out, **result}
+        if prediction_dir is not None:
+            for frame_id, prediction in predictions.items():
+                write_prediction(Path(prediction_dir) / prediction_filename(frame_id), prediction)
+        return self._score(lambda frame: predictions[frame.frame_id])
 
     def baseline(self, mean_pose) -> dict:
         """The mean-pose baseline (`voxelkp_jax.baseline`, `mean_pose` [14, 3] in box units) on
         the same frames, scored the same way as `__call__`."""
-        result = score_frames((self.source[i] for i in range(self.frames)),
-                              functools.partial(mean_pose_prediction, mean_pose=mean_pose),
+        return self._score(functools.partial(mean_pose_prediction, mean_pose=mean_pose))
+
+    def _score(self, predict) -> dict:
+        """`score_frames` of the scored frames with `predict(frame) -> FramePrediction`."""
+        result = score_frames((self.source[i] for i in range(self.frames)), predict,
                               keypoint_metrics(self.config.eval))
         return {"frames_left_out": self.frames_left_out, **result}
 
