@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from voxelkp_jax import sparse
+from voxelkp_jax.sparse.neighbors import half_neighbor_table
 from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites
 
 SHAPE_3D, SHAPE_2D = (9, 10, 11), (12, 13)
@@ -164,3 +165,31 @@ def test_pair_positions_count_like_a_cumsum(length):
     active[:, 1] = True
     count = jax.jit(sparse.gather_matmul._inclusive_count)(jnp.asarray(active))
     np.testing.assert_array_equal(count, np.cumsum(active, axis=0))
+
+
+def test_subm_values_and_input_gradient_do_not_depend_on_the_chunk_size():
+    # Rows accumulate their taps in one order whatever the chunking, so a frame gives the same
+    # activations alone on a device as beside others in one tensor (only the weight gradient's
+    # sums over pairs are cut differently).
+    x = random_voxels(0, spatial_shape=(12, 16, 16), batch_size=2, num_active=700,
+                      capacity=1500, channels=8)
+    weight = _weight(9, (3, 3, 3), 8, 12).reshape(27, 8, 12)
+    half = half_neighbor_table(x, (3, 3, 3))
+    cotangent = jax.random.normal(jax.random.key(3), (x.capacity, 12))
+
+    def value_and_input_gradient(chunk, features):
+        out, vjp = jax.vjp(lambda f: sparse.gather_matmul.symmetric_gather_matmul(
+            f, x.mask, half, weight, chunk=chunk), features)
+        return out, vjp(cotangent)[0]
+
+    results = [jax.jit(value_and_input_gradient, static_argnums=0)(chunk, x.features)
+               for chunk in (64, 256, 1500)]
+    for got in results[1:]:
+        np.testing.assert_array_equal(got[0], results[0][0])
+        np.testing.assert_array_equal(got[1], results[0][1])
+
+
+@pytest.mark.parametrize("rows, chunk", [(10, 10), (500, 64), (1150, 128), (40_000, 4096),
+                                         (85_000, 8192), (600_000, 8192)])
+def test_chunks_are_an_eighth_of_the_rows_as_a_power_of_two(rows, chunk):
+    assert sparse.gather_matmul.default_chunk(rows) == chunk
