@@ -31,10 +31,28 @@ def test_sort_keys_orders_rows_by_batch_then_axes(shape, batch_size):
     np.testing.assert_array_equal(by_order[1], sorted_lo)
 
 
+def _rows_in_order(seed, n, shape, batch_size, swap):
+    """Random keys with their valid rows in sorted order (padding rows left where they are, as
+    between a batch's frames), or with two valid rows swapped."""
+    coords, valid, _, _ = _random_keys(seed, n, shape, batch_size)
+    rows = np.flatnonzero(valid)
+    coords[rows] = coords[rows][np.lexsort(coords[rows].T[::-1])]
+    if swap:
+        first, second = rows[10], rows[-10]
+        coords[[first, second]] = coords[[second, first]]
+    hi, lo = keys.pack_keys(jnp.asarray(coords[:, 0]), jnp.asarray(coords[:, 1:]),
+                            jnp.asarray(valid), shape, batch_size)
+    return coords, valid, hi, lo
+
+
+@pytest.mark.parametrize("order", ["random", "in order", "in order but two rows"])
 @pytest.mark.parametrize("shape,batch_size", [((5, 6, 7), 3), ((61, 1504, 1504), 20)])
 def test_sort_rows_matches_sort_by_keys_and_its_order_points_at_the_source_rows(shape,
-                                                                                batch_size):
-    coords, valid, hi, lo = _random_keys(3, 500, shape, batch_size)
+                                                                                batch_size, order):
+    # rows already in order skip the sort; one pair out of place must not
+    coords, valid, hi, lo = (_random_keys(3, 500, shape, batch_size) if order == "random" else
+                             _rows_in_order(3, 500, shape, batch_size, order != "in order"))
+    assert bool(keys._in_order(hi, lo)) == (order == "in order")
     sorted_hi, sorted_lo, order = keys.sort_rows(hi, lo, shape, batch_size)
     want_hi, want_lo, _ = keys.sort_by_keys(hi, lo)
     np.testing.assert_array_equal(sorted_hi, want_hi)

@@ -77,14 +77,46 @@ def sort_keys(hi: jax.Array, lo: jax.Array, spatial_shape: Sequence[int], batch_
     return _sort_packed(hi, lo, spatial_shape[-1])
 
 
+def _partition_sorted(hi: jax.Array, lo: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`sort_by_keys` of keys whose valid rows are already in order: the valid rows move to the
+    front (keeping their order) and the invalid ones after them, a scatter instead of a sort."""
+    valid = hi != INVALID_KEY
+    num_valid = jnp.sum(valid, dtype=jnp.int32)
+    position = jnp.where(valid, jnp.cumsum(valid, dtype=jnp.int32) - 1,
+                         num_valid + jnp.cumsum(~valid, dtype=jnp.int32) - 1)
+    order = jnp.zeros_like(hi).at[position].set(jnp.arange(hi.shape[0], dtype=jnp.int32),
+                                                unique_indices=True)
+    return hi[order], lo[order], order
+
+
+def _in_order(hi: jax.Array, lo: jax.Array) -> jax.Array:
+    """Whether the valid rows' keys never decrease down the rows (invalid rows in between or not):
+    bool scalar."""
+    valid = hi != INVALID_KEY
+    # the previous valid row's keys, found by carrying its index down the rows
+    previous = lax.cummax(jnp.where(valid, jnp.arange(hi.shape[0], dtype=jnp.int32), -1))
+    previous = jnp.concatenate([jnp.full((1,), -1, jnp.int32), previous[:-1]])
+    prev_hi, prev_lo = hi[jnp.maximum(previous, 0)], lo[jnp.maximum(previous, 0)]
+    ordered = (prev_hi < hi) | ((prev_hi == hi) & (prev_lo <= lo))
+    return jnp.all(~valid | (previous < 0) | ordered)
+
+
 def sort_rows(hi: jax.Array, lo: jax.Array, spatial_shape: Sequence[int], batch_size: int
               ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """`sort_by_keys` with the pair packed into one key where it fits, as in `sort_keys` (about
-    twice as fast on 82k rows); rows with equal keys come in no particular order."""
+    twice as fast on 82k rows); rows with equal keys come in no particular order.
+
+    Voxels usually arrive in order already (the voxelizer and the strided convs write their rows
+    sorted, a batch's frames one after another, padding between them): then only the padding
+    rows move, without a sort (on a dense 85k-voxel frame 1 ms against 15 ms). Which way it goes
+    is decided on the device, so any rows are sorted correctly.
+    """
     order = jnp.arange(hi.shape[0], dtype=jnp.int32)
     if not _fits_one_key(spatial_shape, batch_size):
-        return lax.sort((hi, lo, order), num_keys=2)
-    return _sort_packed(hi, lo, spatial_shape[-1], order)
+        sort = lambda hi, lo: lax.sort((hi, lo, order), num_keys=2)
+    else:
+        sort = lambda hi, lo: _sort_packed(hi, lo, spatial_shape[-1], order)
+    return lax.cond(_in_order(hi, lo), _partition_sorted, sort, hi, lo)
 
 
 def unpack_hi(hi: jax.Array, spatial_shape: Sequence[int]) -> jax.Array:
