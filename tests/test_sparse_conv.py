@@ -189,7 +189,7 @@ def test_subm_values_and_input_gradient_do_not_depend_on_the_chunk_size():
         np.testing.assert_array_equal(got[1], results[0][1])
 
 
-@pytest.mark.parametrize("rows, chunk", [(10, 10), (500, 64), (1150, 128), (40_000, 4096),
-                                         (85_000, 8192), (600_000, 8192)])
+@pytest.mark.parametrize("rows, chunk", [(10, 10), (500, 64), (1150, 128), (12_000, 1024),
+                                         (85_000, 2048), (600_000, 2048)])
 def test_chunks_are_an_eighth_of_the_rows_as_a_power_of_two(rows, chunk):
     assert sparse.gather_matmul.default_chunk(rows) == chunk

@@ -13,10 +13,10 @@ data-dependent trip count are not reverse-differentiable.
 A submanifold kernel map is symmetric: tap K - 1 - r holds the pairs of tap r reversed and the
 centre tap maps every row to itself. So `symmetric_gather_matmul` schedules only the taps before
 the centre and uses each chunk of pairs (q, p) of tap r twice, `out[q] += x[p] @ W[r]` and
-`out[p] += x[q] @ W[K - 1 - r]`: half the compaction and half the loop steps; the centre is a
-plain matmul. The two uses accumulate into separate buffers, summed at the end, so every row's
-sum runs over the taps in one fixed order and the forward pass and the input gradient do not
-depend on where the chunk boundaries fall (the chunk size, or which frames share a tensor).
+`out[p] += x[q] @ W[K - 1 - r]`: half the compaction; the centre is a plain matmul. The two uses
+run as two passes over the chunks, so every row adds the centre, then its taps before the centre,
+then those after it, in one fixed order: the forward pass and the input gradient do not depend on
+where the chunk boundaries fall (the chunk size, or which frames share a tensor).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-MAX_CHUNK, MIN_CHUNK = 8192, 64
+MAX_CHUNK, MIN_CHUNK = 2048, 64
 _NO_ROW = np.iinfo(np.int32).max
 
 
@@ -58,9 +58,9 @@ def default_chunk(rows: int) -> int:
 
     Every scheduled tap costs at least one whole chunk, so on a small tensor (the deep stages, a
     small frame) a large chunk is mostly padding: on 2 CPU cores a 3x3x3 SubM forward and backward
-    over 1,150 rows takes 1.8 ms with 1024-pair chunks and 0.9 ms with 128. On large tensors fewer,
-    larger chunks win: the 3x3x3 64->64 SubM forward over a dense 85k-voxel frame takes 0.126 s
-    with 2048-pair chunks and 0.114 s with 8192.
+    over 1,150 rows takes 1.8 ms with 1024-pair chunks and 0.9 ms with 128. Above 2048 pairs a
+    chunk saves little on a dense 85k-voxel frame (within the run-to-run spread) and pads the
+    sparser taps of the paper model's large tensors more.
     """
     return min(rows, MAX_CHUNK, max(MIN_CHUNK, 1 << max(rows // 8, 1).bit_length() - 1))
 
@@ -132,22 +132,23 @@ def _tap_weights(weight, taps, mirrored):
 
 
 def _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk):
-    zeros = jnp.zeros((num_outputs, weight.shape[-1]), jnp.result_type(features, weight))
     tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
 
-    def add_chunk(i, outs):
-        out, mirror_out = outs
+    def add_chunk(i, out):
         tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
-        out = out.at[out_rows].add(_gather(features, in_rows) @ tap_weights[tap], mode="drop")
-        if mirrored:
-            mirror_out = mirror_out.at[in_rows].add(
-                _gather(features, out_rows) @ mirror_weights[tap], mode="drop")
-        return out, mirror_out
+        return out.at[out_rows].add(_gather(features, in_rows) @ tap_weights[tap], mode="drop")
 
-    out, mirror_out = lax.fori_loop(0, schedule.num_chunks, add_chunk,
-                                    (zeros, zeros if mirrored else None))
+    def add_mirrored_chunk(i, out):
+        tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
+        return out.at[in_rows].add(_gather(features, out_rows) @ mirror_weights[tap], mode="drop")
+
     if mirrored:
-        out = features @ weight[weight.shape[0] // 2] + out + mirror_out
+        out = features @ weight[weight.shape[0] // 2]
+    else:
+        out = jnp.zeros((num_outputs, weight.shape[-1]), jnp.result_type(features, weight))
+    out = lax.fori_loop(0, schedule.num_chunks, add_chunk, out)
+    if mirrored:
+        out = lax.fori_loop(0, schedule.num_chunks, add_mirrored_chunk, out)
     return out
 
 
@@ -163,33 +164,36 @@ def _conv_fwd(features, weight, schedule, taps, mirrored, num_outputs, chunk):
 
 def _conv_bwd(taps, mirrored, num_outputs, chunk, residuals, grad_out):
     features, weight, schedule = residuals
-    zeros = jnp.zeros_like(features)
-    d_weight = jnp.zeros_like(weight)
-    if mirrored:
-        centre = weight.shape[0] // 2
-        d_weight = d_weight.at[centre].set(features.T @ grad_out)
     tap_index = jnp.array(taps)
     mirror_index = weight.shape[0] - 1 - tap_index
     tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
 
     def add_chunk(i, grads):
-        d_features, mirror_d_features, d_weight = grads
+        d_features, d_weight = grads
         tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
-        g_out, x_in = _gather(grad_out, out_rows), _gather(features, in_rows)
+        g_out = _gather(grad_out, out_rows)
         d_features = d_features.at[in_rows].add(g_out @ tap_weights[tap].T, mode="drop")
-        d_weight = d_weight.at[tap_index[tap]].add(x_in.T @ g_out)
-        if mirrored:
-            g_in, x_out = _gather(grad_out, in_rows), _gather(features, out_rows)
-            mirror_d_features = mirror_d_features.at[out_rows].add(
-                g_in @ mirror_weights[tap].T, mode="drop")
-            d_weight = d_weight.at[mirror_index[tap]].add(x_out.T @ g_in)
-        return d_features, mirror_d_features, d_weight
+        return d_features, d_weight.at[tap_index[tap]].add(_gather(features, in_rows).T @ g_out)
 
-    d_features, mirror_d_features, d_weight = lax.fori_loop(
-        0, schedule.num_chunks, add_chunk, (zeros, zeros if mirrored else None, d_weight))
+    def add_mirrored_chunk(i, grads):
+        d_features, d_weight = grads
+        tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
+        g_in = _gather(grad_out, in_rows)
+        d_features = d_features.at[out_rows].add(g_in @ mirror_weights[tap].T, mode="drop")
+        return d_features, d_weight.at[mirror_index[tap]].add(
+            _gather(features, out_rows).T @ g_in)
+
+    d_weight = jnp.zeros_like(weight)
     if mirrored:
-        d_features = grad_out @ weight[centre].T + d_features + mirror_d_features
-    return d_features, d_weight, None
+        centre = weight.shape[0] // 2
+        d_features = grad_out @ weight[centre].T
+        d_weight = d_weight.at[centre].set(features.T @ grad_out)
+    else:
+        d_features = jnp.zeros_like(features)
+    grads = lax.fori_loop(0, schedule.num_chunks, add_chunk, (d_features, d_weight))
+    if mirrored:
+        grads = lax.fori_loop(0, schedule.num_chunks, add_mirrored_chunk, grads)
+    return *grads, None
 
 
 _conv.defvjp(_conv_fwd, _conv_bwd)
