@@ -170,23 +170,29 @@ def test_pair_positions_count_like_a_cumsum(length):
 def test_subm_values_and_input_gradient_do_not_depend_on_the_chunk_size():
     # Rows accumulate their taps in one order whatever the chunking, so a frame gives the same
     # activations alone on a device as beside others in one tensor (only the weight gradient's
-    # sums over pairs are cut differently).
+    # sums over pairs are cut differently). With 64-pair chunks each tap spans several chunks.
     x = random_voxels(0, spatial_shape=(12, 16, 16), batch_size=2, num_active=700,
                       capacity=1500, channels=8)
-    weight = _weight(9, (3, 3, 3), 8, 12).reshape(27, 8, 12)
+    weight = _weight(9, (3, 3, 3), 8, 12)
     half = half_neighbor_table(x, (3, 3, 3))
     cotangent = jax.random.normal(jax.random.key(3), (x.capacity, 12))
 
-    def value_and_input_gradient(chunk, features):
-        out, vjp = jax.vjp(lambda f: sparse.gather_matmul.symmetric_gather_matmul(
-            f, x.mask, half, weight, chunk=chunk), features)
-        return out, vjp(cotangent)[0]
+    def value_and_gradients(chunk, features, weight):
+        out, vjp = jax.vjp(lambda f, w: sparse.gather_matmul.symmetric_gather_matmul(
+            f, x.mask, half, w.reshape(27, 8, 12), chunk=chunk), features, weight)
+        return out, *vjp(cotangent)
 
-    results = [jax.jit(value_and_input_gradient, static_argnums=0)(chunk, x.features)
+    results = [jax.jit(value_and_gradients, static_argnums=0)(chunk, x.features, weight)
                for chunk in (64, 256, 1500)]
     for got in results[1:]:
         np.testing.assert_array_equal(got[0], results[0][0])
         np.testing.assert_array_equal(got[1], results[0][1])
+        np.testing.assert_allclose(got[2], results[0][2], rtol=1e-5, atol=1e-4)
+    dense = dense_conv(x, x.features, weight, stride=(1,) * 3, padding=(1,) * 3,
+                       dilation=(1,) * 3)
+    expected = np.where(x.mask[:, None], read_sites(dense, x.coords), 0)
+    np.testing.assert_allclose(np.where(x.mask[:, None], results[0][0], 0), expected, rtol=1e-5,
+                               atol=1e-5)
 
 
 @pytest.mark.parametrize("rows, chunk", [(10, 10), (500, 64), (1150, 128), (12_000, 1024),

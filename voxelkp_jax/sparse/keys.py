@@ -79,7 +79,9 @@ def sort_keys(hi: jax.Array, lo: jax.Array, spatial_shape: Sequence[int], batch_
 
 def _partition_sorted(hi: jax.Array, lo: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """`sort_by_keys` of keys whose valid rows are already in order: the valid rows move to the
-    front (keeping their order) and the invalid ones after them, a scatter instead of a sort."""
+    front (keeping their order) and the invalid ones after them, a scatter instead of a sort.
+    Invalid rows are those with `hi == INVALID_KEY` (`pack_keys` gives them INVALID_KEY in both
+    halves)."""
     valid = hi != INVALID_KEY
     num_valid = jnp.sum(valid, dtype=jnp.int32)
     position = jnp.where(valid, jnp.cumsum(valid, dtype=jnp.int32) - 1,
@@ -116,6 +118,8 @@ def sort_rows(hi: jax.Array, lo: jax.Array, spatial_shape: Sequence[int], batch_
         sort = lambda hi, lo: lax.sort((hi, lo, order), num_keys=2)
     else:
         sort = lambda hi, lo: _sort_packed(hi, lo, spatial_shape[-1], order)
+    if hi.shape[0] < 2:
+        return sort(hi, lo)
     return lax.cond(_in_order(hi, lo), _partition_sorted, sort, hi, lo)
 
 
