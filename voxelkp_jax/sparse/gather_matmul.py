@@ -65,6 +65,10 @@ def default_chunk(rows: int) -> int:
     return min(rows, MAX_CHUNK, max(MIN_CHUNK, 1 << max(rows // 8, 1).bit_length() - 1))
 
 
+def _chunk_size(chunk: int | None, rows: int) -> int:
+    return max(1, min(default_chunk(rows) if chunk is None else chunk, rows))
+
+
 def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
     """Running count of True down the first axis: [M, T] bool -> [M, T] int32.
 
@@ -134,22 +138,21 @@ def _tap_weights(weight, taps, mirrored):
 def _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk):
     tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
 
-    def add_chunk(i, out):
-        tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
-        return out.at[out_rows].add(_gather(features, in_rows) @ tap_weights[tap], mode="drop")
-
-    def add_mirrored_chunk(i, out):
-        tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
-        return out.at[in_rows].add(_gather(features, out_rows) @ mirror_weights[tap], mode="drop")
+    def over_chunks(out, weights, reversed_pairs):
+        """Adds every chunk's products into `out`; with `reversed_pairs`, each pair's mirrored use
+        (the input row receives the output row's features)."""
+        def add_chunk(i, out):
+            tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
+            to, source = (in_rows, out_rows) if reversed_pairs else (out_rows, in_rows)
+            return out.at[to].add(_gather(features, source) @ weights[tap], mode="drop")
+        return lax.fori_loop(0, schedule.num_chunks, add_chunk, out)
 
     if mirrored:
         out = features @ weight[weight.shape[0] // 2]
     else:
         out = jnp.zeros((num_outputs, weight.shape[-1]), jnp.result_type(features, weight))
-    out = lax.fori_loop(0, schedule.num_chunks, add_chunk, out)
-    if mirrored:
-        out = lax.fori_loop(0, schedule.num_chunks, add_mirrored_chunk, out)
-    return out
+    out = over_chunks(out, tap_weights, False)
+    return over_chunks(out, mirror_weights, True) if mirrored else out
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
@@ -165,23 +168,19 @@ def _conv_fwd(features, weight, schedule, taps, mirrored, num_outputs, chunk):
 def _conv_bwd(taps, mirrored, num_outputs, chunk, residuals, grad_out):
     features, weight, schedule = residuals
     tap_index = jnp.array(taps)
-    mirror_index = weight.shape[0] - 1 - tap_index
     tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
 
-    def add_chunk(i, grads):
-        d_features, d_weight = grads
-        tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
-        g_out = _gather(grad_out, out_rows)
-        d_features = d_features.at[in_rows].add(g_out @ tap_weights[tap].T, mode="drop")
-        return d_features, d_weight.at[tap_index[tap]].add(_gather(features, in_rows).T @ g_out)
-
-    def add_mirrored_chunk(i, grads):
-        d_features, d_weight = grads
-        tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
-        g_in = _gather(grad_out, in_rows)
-        d_features = d_features.at[out_rows].add(g_in @ mirror_weights[tap].T, mode="drop")
-        return d_features, d_weight.at[mirror_index[tap]].add(
-            _gather(features, out_rows).T @ g_in)
+    def over_chunks(grads, weights, weight_index, reversed_pairs):
+        """The input and weight gradients of `_forward`'s `over_chunks` with the same arguments,
+        added into `grads`."""
+        def add_chunk(i, grads):
+            d_features, d_weight = grads
+            tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
+            to, source = (in_rows, out_rows) if reversed_pairs else (out_rows, in_rows)
+            g = _gather(grad_out, to)
+            d_features = d_features.at[source].add(g @ weights[tap].T, mode="drop")
+            return d_features, d_weight.at[weight_index[tap]].add(_gather(features, source).T @ g)
+        return lax.fori_loop(0, schedule.num_chunks, add_chunk, grads)
 
     d_weight = jnp.zeros_like(weight)
     if mirrored:
@@ -190,9 +189,9 @@ def _conv_bwd(taps, mirrored, num_outputs, chunk, residuals, grad_out):
         d_weight = d_weight.at[centre].set(features.T @ grad_out)
     else:
         d_features = jnp.zeros_like(features)
-    grads = lax.fori_loop(0, schedule.num_chunks, add_chunk, (d_features, d_weight))
+    grads = over_chunks((d_features, d_weight), tap_weights, tap_index, False)
     if mirrored:
-        grads = lax.fori_loop(0, schedule.num_chunks, add_mirrored_chunk, grads)
+        grads = over_chunks(grads, mirror_weights, weight.shape[0] - 1 - tap_index, True)
     return *grads, None
 
 
@@ -215,7 +214,7 @@ def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
     num_taps = kmap.shape[1]
     if weight.shape[0] != num_taps:
         raise ValueError(f"kernel map has {num_taps} taps, weight {weight.shape[0]}")
-    chunk = max(1, min(chunk or default_chunk(kmap.shape[0]), kmap.shape[0]))
+    chunk = _chunk_size(chunk, kmap.shape[0])
     taps = tuple(range(num_taps))
     schedule = _schedule(kmap, features.shape[0], taps, chunk)
     return _conv(features, weight, schedule, taps, False, kmap.shape[0], chunk)
@@ -244,7 +243,7 @@ def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax
     features = jnp.where(mask[:, None], features, 0)
     if not num_half:
         return features @ weight[0]
-    chunk = max(1, min(chunk or default_chunk(num_inputs), num_inputs))
+    chunk = _chunk_size(chunk, num_inputs)
     taps = tuple(range(num_half))
     schedule = _schedule(half_kmap, num_inputs, taps, chunk)
     return _conv(features, weight, schedule, taps, True, num_inputs, chunk)
