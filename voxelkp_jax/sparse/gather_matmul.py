@@ -37,16 +37,17 @@ class _Schedule(NamedTuple):
     """Active pairs of a kernel map, compacted per tap, and the chunks over them.
 
     Attributes:
-      kmap: [M, K] int32, the kernel map.
       out_rows: [T * L] int32; tap t's output rows (ascending) fill [t * L, t * L + count_t), M
         after; L = M rounded up to the chunk size.
+      in_rows: [T * L] int32, the input row each position's output row reads at its tap;
+        `_NO_ROW` where `out_rows` is M.
       chunk_tap, chunk_start: [T * L / chunk] int32, for chunk i < num_chunks its tap (index into
         `taps`) and its first position in `out_rows`.
       num_chunks: int32 scalar, the chunks that hold pairs.
     """
 
-    kmap: jax.Array
     out_rows: jax.Array
+    in_rows: jax.Array
     chunk_tap: jax.Array
     chunk_start: jax.Array
     num_chunks: jax.Array
@@ -101,32 +102,47 @@ def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: in
     trash = len(taps) * length
     flat = jnp.where(active, jnp.arange(len(taps), dtype=jnp.int32) * length + position, trash)
     rows = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32)[:, None], active.shape)
-    out_rows = jnp.full((trash + 1,), m, jnp.int32).at[flat.reshape(-1)].set(
-        rows.reshape(-1), mode="promise_in_bounds")[:trash]
+
+    def compacted(values, fill):
+        return jnp.full((trash + 1,), fill, jnp.int32).at[flat.reshape(-1)].set(
+            values.reshape(-1), mode="promise_in_bounds")[:trash]
+
+    # One scatter of the input rows here, rather than a gather from the kernel map per chunk in
+    # both passes of the forward and the backward (7 ms of gathers against a 2 ms scatter, in
+    # the profile of a forward on an 85k-row dense frame).
+    out_rows = compacted(rows, m)
+    in_rows = compacted(kmap[:, :len(taps)], _NO_ROW)
     chunks = -(-(position[-1] + 1) // chunk)                                       # [T]
     chunk_end = jnp.cumsum(chunks)
     index = jnp.arange(trash // chunk, dtype=jnp.int32)
     tap = jnp.minimum(jnp.searchsorted(chunk_end, index, side="right"), len(taps) - 1)
     start = tap * length + (index - (chunk_end - chunks)[tap]) * chunk
-    return _Schedule(kmap, out_rows, tap.astype(jnp.int32), start.astype(jnp.int32), chunk_end[-1])
+    return _Schedule(out_rows, in_rows, tap.astype(jnp.int32), start.astype(jnp.int32),
+                     chunk_end[-1])
 
 
-def _chunk(schedule: _Schedule, i: jax.Array, taps: tuple[int, ...], chunk: int):
-    """Chunk i: (tap index into `taps`, output rows [chunk], input rows [chunk]).
+def _chunk(schedule: _Schedule, i: jax.Array, chunk: int):
+    """Chunk i: (tap index into the scheduled taps, output rows [chunk], input rows [chunk]).
 
     Padding pairs have output row M and input row `_NO_ROW`; gathers fill them with zeros and
     scatters drop them.
     """
-    tap = schedule.chunk_tap[i]
-    out_rows = lax.dynamic_slice(schedule.out_rows, (schedule.chunk_start[i],), (chunk,))
-    num_taps = schedule.kmap.shape[1]
-    in_rows = schedule.kmap.reshape(-1).at[out_rows * num_taps + jnp.array(taps)[tap]].get(
-        mode="fill", fill_value=_NO_ROW)
-    return tap, out_rows, in_rows
+    start = (schedule.chunk_start[i],)
+    return (schedule.chunk_tap[i], lax.dynamic_slice(schedule.out_rows, start, (chunk,)),
+            lax.dynamic_slice(schedule.in_rows, start, (chunk,)))
 
 
 def _gather(rows: jax.Array, index: jax.Array) -> jax.Array:
-    return rows.at[index].get(mode="fill", fill_value=0)
+    """rows [N, C] at index [P] (N or more: a padding pair) -> [P, C], zero at padding pairs.
+
+    The product with the 0/1 mask changes no value (the select already zeroed those rows, so
+    non-finite features cannot leak into the weight gradient through it), but it makes XLA:CPU
+    emit the gather as an arithmetic loop fusion: feeding a matmul, that runs about twice as fast
+    as a fusion whose root is the gather or a select (2048 x 64 rows: 0.17 against 0.32 ms).
+    """
+    valid = (index < rows.shape[0])[:, None]
+    picked = jnp.where(valid, rows.at[index].get(mode="clip"), 0)
+    return picked * valid.astype(rows.dtype)
 
 
 def _tap_weights(weight, taps, mirrored):
@@ -142,7 +158,7 @@ def _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk):
         """Adds every chunk's products into `out`; with `reversed_pairs`, each pair's mirrored use
         (the input row receives the output row's features)."""
         def add_chunk(i, out):
-            tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
+            tap, out_rows, in_rows = _chunk(schedule, i, chunk)
             to, source = (in_rows, out_rows) if reversed_pairs else (out_rows, in_rows)
             return out.at[to].add(_gather(features, source) @ weights[tap], mode="drop")
         return lax.fori_loop(0, schedule.num_chunks, add_chunk, out)
@@ -175,7 +191,7 @@ def _conv_bwd(taps, mirrored, num_outputs, chunk, residuals, grad_out):
         added into `grads`."""
         def add_chunk(i, grads):
             d_features, d_weight = grads
-            tap, out_rows, in_rows = _chunk(schedule, i, taps, chunk)
+            tap, out_rows, in_rows = _chunk(schedule, i, chunk)
             to, source = (in_rows, out_rows) if reversed_pairs else (out_rows, in_rows)
             g = _gather(grad_out, to)
             d_features = d_features.at[source].add(g @ weights[tap].T, mode="drop")
