@@ -170,7 +170,8 @@ def test_pair_positions_count_like_a_cumsum(length):
 def test_subm_values_and_input_gradient_do_not_depend_on_the_chunk_size():
     # Rows accumulate their taps in one order whatever the chunking, so a frame gives the same
     # activations alone on a device as beside others in one tensor (only the weight gradient's
-    # sums over pairs are cut differently). With 64-pair chunks each tap spans several chunks.
+    # sums over pairs are cut differently). With 64-pair chunks each tap spans several chunks; a
+    # pair of sizes cuts the forward and the backward differently.
     x = random_voxels(0, spatial_shape=(12, 16, 16), batch_size=2, num_active=700,
                       capacity=1500, channels=8)
     weight = _weight(9, (3, 3, 3), 8, 12)
@@ -183,7 +184,7 @@ def test_subm_values_and_input_gradient_do_not_depend_on_the_chunk_size():
         return out, *vjp(cotangent)
 
     results = [jax.jit(value_and_gradients, static_argnums=0)(chunk, x.features, weight)
-               for chunk in (64, 256, 1500)]
+               for chunk in (64, 256, 1500, (256, 64), (1024, 128))]
     for got in results[1:]:
         np.testing.assert_array_equal(got[0], results[0][0])
         np.testing.assert_array_equal(got[1], results[0][1])
@@ -195,7 +196,36 @@ def test_subm_values_and_input_gradient_do_not_depend_on_the_chunk_size():
                                atol=1e-5)
 
 
-@pytest.mark.parametrize("rows, chunk", [(10, 10), (500, 64), (1150, 128), (12_000, 1024),
-                                         (85_000, 2048), (600_000, 2048)])
-def test_chunks_are_an_eighth_of_the_rows_as_a_power_of_two(rows, chunk):
+@pytest.mark.parametrize("rows, chunk, backward_chunk", [
+    (10, 10, 10), (500, 64, 64), (1150, 128, 128), (12_000, 1024, 1024), (20_000, 2048, 2048),
+    (40_000, 4096, 2048), (85_000, 8192, 2048), (600_000, 8192, 2048)])
+def test_chunks_are_an_eighth_of_the_rows_as_a_power_of_two(rows, chunk, backward_chunk):
     assert sparse.gather_matmul.default_chunk(rows) == chunk
+    assert sparse.gather_matmul.default_chunk(rows, backward=True) == backward_chunk
+
+
+@pytest.mark.parametrize("chunk", [32, (64, 16), (256, 64), None])
+def test_gather_matmul_matches_a_dense_gather_with_its_own_backward_chunks(chunk):
+    rng = np.random.default_rng(5)
+    n, m, k, c_in, c_out = 300, 200, 9, 5, 6
+    kmap = np.where(rng.random((m, k)) < 0.4, rng.integers(0, n, (m, k)), n).astype(np.int32)
+    features, weight, cotangent = (jnp.asarray(rng.standard_normal(shape), jnp.float32) for shape
+                                   in ((n, c_in), (k, c_in, c_out), (m, c_out)))
+
+    def dense(f, w):
+        return jnp.einsum("mki,kio->mo", jnp.take(f, kmap, axis=0, mode="fill", fill_value=0), w)
+
+    def chunked(f, w):
+        return sparse.gather_matmul.gather_matmul(f, jnp.asarray(kmap), w, chunk=chunk)
+
+    (want, want_vjp), (got, got_vjp) = (jax.vjp(fn, features, weight) for fn in (dense, chunked))
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    for g, w in zip(got_vjp(cotangent), want_vjp(cotangent), strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-4)
+
+
+def test_a_forward_chunk_must_be_a_multiple_of_the_backward_chunk():
+    kmap = jnp.zeros((200, 3), jnp.int32)
+    with pytest.raises(ValueError, match="multiple of the backward chunk"):
+        sparse.gather_matmul.gather_matmul(jnp.ones((10, 2)), kmap, jnp.ones((3, 2, 2)),
+                                           chunk=(100, 64))

@@ -8,7 +8,8 @@ over the chunks that exist (a data-dependent trip count, static shapes): gather 
 rows, multiply by that tap's weight, scatter-add into its output rows. Each tap can hold every row,
 so no pair can be lost. The backward pass is the same loop with the roles of input and output
 swapped, plus a per-chunk weight-gradient product, written as a custom VJP because loops with a
-data-dependent trip count are not reverse-differentiable.
+data-dependent trip count are not reverse-differentiable. It cuts the same compacted pairs into
+chunks of its own size (smaller by default, `default_chunk`).
 
 A submanifold kernel map is symmetric: tap K - 1 - r holds the pairs of tap r reversed and the
 centre tap maps every row to itself. So `symmetric_gather_matmul` schedules only the taps before
@@ -29,45 +30,71 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-MAX_CHUNK, MIN_CHUNK = 2048, 64
+MAX_CHUNK, MAX_BACKWARD_CHUNK, MIN_CHUNK = 8192, 2048, 64
 _NO_ROW = np.iinfo(np.int32).max
 
 
 class _Schedule(NamedTuple):
-    """Active pairs of a kernel map, compacted per tap, and the chunks over them.
+    """Active pairs of a kernel map, compacted per tap.
 
     Attributes:
-      out_rows: [T * L] int32; tap t's output rows (ascending) fill [t * L, t * L + count_t), M
-        after; L = M rounded up to the chunk size.
+      out_rows: [T * L] int32; tap t's output rows (ascending) fill [t * L, t * L + counts[t]),
+        M after; L = M rounded up to a multiple of every chunk size that will cut it.
       in_rows: [T * L] int32, the input row each position's output row reads at its tap;
         `_NO_ROW` where `out_rows` is M.
-      chunk_tap, chunk_start: [T * L / chunk] int32, for chunk i < num_chunks its tap (index into
-        `taps`) and its first position in `out_rows`.
-      num_chunks: int32 scalar, the chunks that hold pairs.
+      counts: [T] int32, the active pairs of each tap.
     """
 
     out_rows: jax.Array
     in_rows: jax.Array
-    chunk_tap: jax.Array
-    chunk_start: jax.Array
-    num_chunks: jax.Array
+    counts: jax.Array
 
 
-def default_chunk(rows: int) -> int:
+class _Chunks(NamedTuple):
+    """The schedule cut into chunks of one size, each within one tap.
+
+    Attributes:
+      tap, start: [T * L / chunk] int32, for chunk i < count its tap (index into the scheduled
+        taps) and its first position in the schedule.
+      count: int32 scalar, the chunks that hold pairs.
+    """
+
+    tap: jax.Array
+    start: jax.Array
+    count: jax.Array
+
+
+def default_chunk(rows: int, *, backward: bool = False) -> int:
     """Pairs per chunk for a kernel map of `rows` rows: an eighth of the rows, rounded down to a
-    power of two, within [MIN_CHUNK, MAX_CHUNK] (and at most `rows`).
+    power of two, within [MIN_CHUNK, MAX_CHUNK] (MAX_BACKWARD_CHUNK for the backward pass) and
+    at most `rows`.
 
     Every scheduled tap costs at least one whole chunk, so on a small tensor (the deep stages, a
     small frame) a large chunk is mostly padding: on 2 CPU cores a 3x3x3 SubM forward and backward
-    over 1,150 rows takes 1.8 ms with 1024-pair chunks and 0.9 ms with 128. Above 2048 pairs a
-    chunk saves little on a dense 85k-voxel frame (within the run-to-run spread) and pads the
-    sparser taps of the paper model's large tensors more.
+    over 1,150 rows takes 1.8 ms with 1024-pair chunks and 0.9 ms with 128. On a dense 85k-voxel
+    frame (A/B in one process) the forward gains from chunks up to 8192 pairs, as each loop step
+    costs less than its padding (3x3x3 64 -> 64 with its table: 0.134 s with 2048, 0.120 with
+    4096, 0.113 with 8192; 5x5x5: 0.398 against 0.343 s), but the backward, which adds a weight
+    product per chunk, does not (3x3x3 forward+backward the same; 5x5x5 0.60 s with 2048 against
+    0.65 with 8192), so it keeps chunks of at most 2048.
     """
-    return min(rows, MAX_CHUNK, max(MIN_CHUNK, 1 << max(rows // 8, 1).bit_length() - 1))
+    limit = MAX_BACKWARD_CHUNK if backward else MAX_CHUNK
+    return min(rows, limit, max(MIN_CHUNK, 1 << max(rows // 8, 1).bit_length() - 1))
 
 
-def _chunk_size(chunk: int | None, rows: int) -> int:
-    return max(1, min(default_chunk(rows) if chunk is None else chunk, rows))
+def _chunk_sizes(chunk: int | tuple[int, int] | None, rows: int) -> tuple[int, int]:
+    """(forward, backward) pairs per chunk from `chunk` (one size for both, a pair, or None for
+    the defaults). The forward size must be a multiple of the backward one, so that one schedule
+    layout serves both."""
+    if chunk is None:
+        return default_chunk(rows), default_chunk(rows, backward=True)
+    forward, backward = (chunk, chunk) if isinstance(chunk, int) else chunk
+    backward = max(1, min(backward, rows))
+    forward = max(1, min(forward, -(-rows // backward) * backward))
+    if forward % backward:
+        raise ValueError(f"the forward chunk ({forward} pairs) must be a multiple of the backward "
+                         f"chunk ({backward})")
+    return forward, backward
 
 
 def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
@@ -93,6 +120,7 @@ def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
 
 
 def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int) -> _Schedule:
+    """The schedule of `kmap`'s first len(taps) columns, laid out for chunks dividing `chunk`."""
     m = kmap.shape[0]
     length = -(-m // chunk) * chunk
     # taps is always a leading range of columns: a slice, where a list index would be a gather
@@ -110,25 +138,29 @@ def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: in
     # One scatter of the input rows here, rather than a gather from the kernel map per chunk in
     # both passes of the forward and the backward (7 ms of gathers against a 2 ms scatter, in
     # the profile of a forward on an 85k-row dense frame).
-    out_rows = compacted(rows, m)
-    in_rows = compacted(kmap[:, :len(taps)], _NO_ROW)
-    chunks = -(-(position[-1] + 1) // chunk)                                       # [T]
+    return _Schedule(compacted(rows, m), compacted(kmap[:, :len(taps)], _NO_ROW),
+                     position[-1] + 1)
+
+
+def _chunks(schedule: _Schedule, chunk: int) -> _Chunks:
+    num_taps = schedule.counts.shape[0]
+    length = schedule.out_rows.shape[0] // num_taps
+    chunks = -(-schedule.counts // chunk)                                          # [T]
     chunk_end = jnp.cumsum(chunks)
-    index = jnp.arange(trash // chunk, dtype=jnp.int32)
-    tap = jnp.minimum(jnp.searchsorted(chunk_end, index, side="right"), len(taps) - 1)
+    index = jnp.arange(num_taps * length // chunk, dtype=jnp.int32)
+    tap = jnp.minimum(jnp.searchsorted(chunk_end, index, side="right"), num_taps - 1)
     start = tap * length + (index - (chunk_end - chunks)[tap]) * chunk
-    return _Schedule(out_rows, in_rows, tap.astype(jnp.int32), start.astype(jnp.int32),
-                     chunk_end[-1])
+    return _Chunks(tap.astype(jnp.int32), start.astype(jnp.int32), chunk_end[-1])
 
 
-def _chunk(schedule: _Schedule, i: jax.Array, chunk: int):
+def _chunk(schedule: _Schedule, chunks: _Chunks, i: jax.Array, chunk: int):
     """Chunk i: (tap index into the scheduled taps, output rows [chunk], input rows [chunk]).
 
     Padding pairs have output row M and input row `_NO_ROW`; gathers fill them with zeros and
     scatters drop them.
     """
-    start = (schedule.chunk_start[i],)
-    return (schedule.chunk_tap[i], lax.dynamic_slice(schedule.out_rows, start, (chunk,)),
+    start = (chunks.start[i],)
+    return (chunks.tap[i], lax.dynamic_slice(schedule.out_rows, start, (chunk,)),
             lax.dynamic_slice(schedule.in_rows, start, (chunk,)))
 
 
@@ -153,15 +185,16 @@ def _tap_weights(weight, taps, mirrored):
 
 def _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk):
     tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
+    chunks = _chunks(schedule, chunk)
 
     def over_chunks(out, weights, reversed_pairs):
         """Adds every chunk's products into `out`; with `reversed_pairs`, each pair's mirrored use
         (the input row receives the output row's features)."""
         def add_chunk(i, out):
-            tap, out_rows, in_rows = _chunk(schedule, i, chunk)
+            tap, out_rows, in_rows = _chunk(schedule, chunks, i, chunk)
             to, source = (in_rows, out_rows) if reversed_pairs else (out_rows, in_rows)
             return out.at[to].add(_gather(features, source) @ weights[tap], mode="drop")
-        return lax.fori_loop(0, schedule.num_chunks, add_chunk, out)
+        return lax.fori_loop(0, chunks.count, add_chunk, out)
 
     if mirrored:
         out = features @ weight[weight.shape[0] // 2]
@@ -172,31 +205,34 @@ def _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk):
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
-def _conv(features, weight, schedule, taps, mirrored, num_outputs, chunk):
-    return _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk)
+def _conv(features, weight, schedule, taps, mirrored, num_outputs, chunk_sizes):
+    """chunk_sizes: (forward, backward) pairs per chunk."""
+    return _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk_sizes[0])
 
 
-def _conv_fwd(features, weight, schedule, taps, mirrored, num_outputs, chunk):
-    out = _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk)
+def _conv_fwd(features, weight, schedule, taps, mirrored, num_outputs, chunk_sizes):
+    out = _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk_sizes[0])
     return out, (features, weight, schedule)
 
 
-def _conv_bwd(taps, mirrored, num_outputs, chunk, residuals, grad_out):
+def _conv_bwd(taps, mirrored, num_outputs, chunk_sizes, residuals, grad_out):
     features, weight, schedule = residuals
     tap_index = jnp.array(taps)
     tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
+    chunk = chunk_sizes[1]
+    chunks = _chunks(schedule, chunk)  # the same layout, cut finer (`default_chunk`)
 
     def over_chunks(grads, weights, weight_index, reversed_pairs):
         """The input and weight gradients of `_forward`'s `over_chunks` with the same arguments,
         added into `grads`."""
         def add_chunk(i, grads):
             d_features, d_weight = grads
-            tap, out_rows, in_rows = _chunk(schedule, i, chunk)
+            tap, out_rows, in_rows = _chunk(schedule, chunks, i, chunk)
             to, source = (in_rows, out_rows) if reversed_pairs else (out_rows, in_rows)
             g = _gather(grad_out, to)
             d_features = d_features.at[source].add(g @ weights[tap].T, mode="drop")
             return d_features, d_weight.at[weight_index[tap]].add(_gather(features, source).T @ g)
-        return lax.fori_loop(0, schedule.num_chunks, add_chunk, grads)
+        return lax.fori_loop(0, chunks.count, add_chunk, grads)
 
     d_weight = jnp.zeros_like(weight)
     if mirrored:
@@ -215,29 +251,31 @@ _conv.defvjp(_conv_fwd, _conv_bwd)
 
 
 def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
-                  chunk: int | None = None) -> jax.Array:
+                  chunk: int | tuple[int, int] | None = None) -> jax.Array:
     """`out[q] = sum_r features[kmap[q, r]] @ weight[r]`, skipping `kmap[q, r] == N`.
 
     Args:
       features: [N, C_in].
       kmap: [M, K] int32 rows of `features`, N where there is none.
       weight: [K, C_in, C_out].
-      chunk: pairs per chunk (static; default `default_chunk(M)`): larger chunks mean fewer
-        loop steps but more padding per tap.
+      chunk: pairs per chunk, or (forward, backward) pairs per chunk, the forward a multiple of
+        the backward (static; default `default_chunk(M)` and `default_chunk(M, backward=True)`):
+        larger chunks mean fewer loop steps but more padding per tap.
     Returns:
       [M, C_out]; differentiable w.r.t. features and weight.
     """
     num_taps = kmap.shape[1]
     if weight.shape[0] != num_taps:
         raise ValueError(f"kernel map has {num_taps} taps, weight {weight.shape[0]}")
-    chunk = _chunk_size(chunk, kmap.shape[0])
+    chunk_sizes = _chunk_sizes(chunk, kmap.shape[0])
     taps = tuple(range(num_taps))
-    schedule = _schedule(kmap, features.shape[0], taps, chunk)
-    return _conv(features, weight, schedule, taps, False, kmap.shape[0], chunk)
+    schedule = _schedule(kmap, features.shape[0], taps, chunk_sizes[0])
+    return _conv(features, weight, schedule, taps, False, kmap.shape[0], chunk_sizes)
 
 
 def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax.Array,
-                            weight: jax.Array, *, chunk: int | None = None) -> jax.Array:
+                            weight: jax.Array, *, chunk: int | tuple[int, int] | None = None
+                            ) -> jax.Array:
     """`gather_matmul` over a submanifold kernel map given by its taps before the centre.
 
     Args:
@@ -246,7 +284,7 @@ def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax
       half_kmap: [N, K // 2] int32, `half_neighbor_table`: rows of `features`, N where there is
         none; tap K - 1 - r is taken to hold tap r's pairs reversed.
       weight: [K, C_in, C_out], K odd.
-      chunk: pairs per chunk (static; default `default_chunk(N)`).
+      chunk: pairs per chunk (static; default as for `gather_matmul`, with N rows).
     Returns:
       [N, C_out]; differentiable w.r.t. features and weight.
     """
@@ -259,7 +297,7 @@ def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax
     features = jnp.where(mask[:, None], features, 0)
     if not num_half:
         return features @ weight[0]
-    chunk = _chunk_size(chunk, num_inputs)
+    chunk_sizes = _chunk_sizes(chunk, num_inputs)
     taps = tuple(range(num_half))
-    schedule = _schedule(half_kmap, num_inputs, taps, chunk)
-    return _conv(features, weight, schedule, taps, True, num_inputs, chunk)
+    schedule = _schedule(half_kmap, num_inputs, taps, chunk_sizes[0])
+    return _conv(features, weight, schedule, taps, True, num_inputs, chunk_sizes)
