@@ -209,6 +209,7 @@ def test_gather_matmul_matches_a_dense_gather_with_its_own_backward_chunks(chunk
     rng = np.random.default_rng(5)
     n, m, k, c_in, c_out = 300, 200, 9, 5, 6
     kmap = np.where(rng.random((m, k)) < 0.4, rng.integers(0, n, (m, k)), n).astype(np.int32)
+    kmap[:, [0, 4, 8]] = n            # taps without pairs: first, middle and last
     features, weight, cotangent = (jnp.asarray(rng.standard_normal(shape), jnp.float32) for shape
                                    in ((n, c_in), (k, c_in, c_out), (m, c_out)))
 
@@ -229,3 +230,21 @@ def test_a_forward_chunk_must_be_a_multiple_of_the_backward_chunk():
     with pytest.raises(ValueError, match="multiple of the backward chunk"):
         sparse.gather_matmul.gather_matmul(jnp.ones((10, 2)), kmap, jnp.ones((3, 2, 2)),
                                            chunk=(100, 64))
+
+
+def test_nan_in_rows_that_no_pair_reads_stays_out_of_values_and_gradients():
+    # Padding pairs read a clipped row (the last one) and zero it; NaN there must not reach the
+    # values or either gradient (the weight gradient sums every pair of a chunk, padding included).
+    rng = np.random.default_rng(6)
+    n, m, k, c = 120, 100, 5, 4
+    kmap = np.where(rng.random((m, k)) < 0.5, rng.integers(0, n - 1, (m, k)), n).astype(np.int32)
+    kmap[-1] = n                      # the last output row reads nothing
+    features = rng.standard_normal((n, c)).astype(np.float32)
+    cotangent = rng.standard_normal((m, c)).astype(np.float32)
+    features[-1], cotangent[-1] = np.nan, np.nan
+    weight = jnp.asarray(rng.standard_normal((k, c, c)), jnp.float32)
+    out, vjp = jax.vjp(lambda f, w: sparse.gather_matmul.gather_matmul(
+        f, jnp.asarray(kmap), w, chunk=16), jnp.asarray(features), weight)
+    d_features, d_weight = vjp(jnp.asarray(cotangent))
+    assert np.isfinite(out).all() and np.isfinite(d_weight).all()
+    assert np.isfinite(d_features).all()

@@ -9,7 +9,7 @@ rows, multiply by that tap's weight, scatter-add into its output rows. Each tap 
 so no pair can be lost. The backward pass is the same loop with the roles of input and output
 swapped, plus a per-chunk weight-gradient product, written as a custom VJP because loops with a
 data-dependent trip count are not reverse-differentiable. It cuts the same compacted pairs into
-chunks of its own size (smaller by default, `default_chunk`).
+chunks of its own size (by default no larger, and smaller on large tensors: `default_chunk`).
 
 A submanifold kernel map is symmetric: tap K - 1 - r holds the pairs of tap r reversed and the
 centre tap maps every row to itself. So `symmetric_gather_matmul` schedules only the taps before
@@ -72,9 +72,9 @@ def default_chunk(rows: int, *, backward: bool = False) -> int:
     Every scheduled tap costs at least one whole chunk, so on a small tensor (the deep stages, a
     small frame) a large chunk is mostly padding: on 2 CPU cores a 3x3x3 SubM forward and backward
     over 1,150 rows takes 1.8 ms with 1024-pair chunks and 0.9 ms with 128. On a dense 85k-voxel
-    frame (A/B in one process) the forward gains from chunks up to 8192 pairs, as each loop step
-    costs less than its padding (3x3x3 64 -> 64 with its table: 0.134 s with 2048, 0.120 with
-    4096, 0.113 with 8192; 5x5x5: 0.398 against 0.343 s), but the backward, which adds a weight
+    frame the forward gains from chunks up to 8192 pairs, as each loop step costs more than its
+    padding (one A/B run in one process, 3x3x3 64 -> 64 with its table: 0.134 s with 2048, 0.120
+    with 4096, 0.113 with 8192; 5x5x5: 0.398 against 0.343 s), but the backward, which adds a weight
     product per chunk, does not (3x3x3 forward+backward the same; 5x5x5 0.60 s with 2048 against
     0.65 with 8192), so it keeps chunks of at most 2048.
     """
@@ -87,14 +87,15 @@ def _chunk_sizes(chunk: int | tuple[int, int] | None, rows: int) -> tuple[int, i
     the defaults). The forward size must be a multiple of the backward one, so that one schedule
     layout serves both."""
     if chunk is None:
-        return default_chunk(rows), default_chunk(rows, backward=True)
-    forward, backward = (chunk, chunk) if isinstance(chunk, int) else chunk
-    backward = max(1, min(backward, rows))
-    forward = max(1, min(forward, -(-rows // backward) * backward))
+        return max(1, default_chunk(rows)), max(1, default_chunk(rows, backward=True))
+    forward, backward = chunk if isinstance(chunk, tuple) else (chunk, chunk)
     if forward % backward:
         raise ValueError(f"the forward chunk ({forward} pairs) must be a multiple of the backward "
                          f"chunk ({backward})")
-    return forward, backward
+    # No larger than the rows need: the backward at most the rows, the forward at most the rows
+    # rounded up to the backward's multiple (so it stays one).
+    backward = max(1, min(backward, rows))
+    return max(1, min(forward, -(-rows // backward) * backward)), backward
 
 
 def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
@@ -220,7 +221,7 @@ def _conv_bwd(taps, mirrored, num_outputs, chunk_sizes, residuals, grad_out):
     tap_index = jnp.array(taps)
     tap_weights, mirror_weights = _tap_weights(weight, taps, mirrored)
     chunk = chunk_sizes[1]
-    chunks = _chunks(schedule, chunk)  # the same layout, cut finer (`default_chunk`)
+    chunks = _chunks(schedule, chunk)  # the same layout, cut no coarser (`default_chunk`)
 
     def over_chunks(grads, weights, weight_index, reversed_pairs):
         """The input and weight gradients of `_forward`'s `over_chunks` with the same arguments,
@@ -284,7 +285,8 @@ def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax
       half_kmap: [N, K // 2] int32, `half_neighbor_table`: rows of `features`, N where there is
         none; tap K - 1 - r is taken to hold tap r's pairs reversed.
       weight: [K, C_in, C_out], K odd.
-      chunk: pairs per chunk (static; default as for `gather_matmul`, with N rows).
+      chunk: pairs per chunk, or (forward, backward) pairs per chunk (static; default as for
+        `gather_matmul`, with N rows).
     Returns:
       [N, C_out]; differentiable w.r.t. features and weight.
     """
