@@ -4,7 +4,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from voxelkp_jax.boxes import bev_corners, distance_iou, iou3d, iou_bev_matrix
+from voxelkp_jax.boxes import (
+    axis_aligned_distance_iou,
+    bev_corners,
+    distance_iou,
+    iou3d,
+    iou_bev_matrix,
+)
 from voxelkp_jax.metrics import iou_3d_matrix
 
 
@@ -81,6 +87,23 @@ def test_distance_iou_penalty_uses_the_rotated_enclosing_box():
     np.testing.assert_allclose(jax.jit(distance_iou)(_f32(a), _f32(b)), expected, atol=1e-6)
 
 
+def test_axis_aligned_distance_iou_ignores_the_heading():
+    # 2 x 1 x 1 at the origin against 2 x 2 x 1 shifted by (1, 0.5, 0.5): overlap 1 x 1 x 0.5.
+    a = np.array([0, 0, 0, 2, 1, 1, 0.0])
+    b = np.array([1, 0.5, 0.5, 2, 2, 1, 0.0])
+    iou = 0.5 / (2 + 4 - 0.5)
+    enclosing = np.array([3.0, 2.0, 1.5])         # x -1..2, y -1..1, z -0.5..1
+    expected = iou - 1.5 / (enclosing @ enclosing)
+    diou = jax.jit(axis_aligned_distance_iou)
+    for heading_a, heading_b in [(0.0, 0.0), (0.7, -2.0), (np.pi, np.pi / 2)]:
+        turned_a, turned_b = a.copy(), b.copy()
+        turned_a[6], turned_b[6] = heading_a, heading_b
+        np.testing.assert_allclose(diou(_f32(turned_a), _f32(turned_b)), expected, atol=1e-6)
+    grad = jax.grad(axis_aligned_distance_iou)(_f32(a) + 0.1, _f32(b))
+    assert float(grad[6]) == 0.0 and np.all(np.isfinite(grad))
+    np.testing.assert_allclose(diou(_f32(a), _f32(a)), 1.0, atol=1e-6)
+
+
 def test_gradients_are_finite_on_degenerate_pairs():
     rng = np.random.default_rng(3)
     box = _random_boxes(rng, 1)[0]
@@ -102,6 +125,7 @@ def test_gradients_are_finite_on_degenerate_pairs():
     def values_and_grads(a, b):
         results = {}
         for name, fn in {"iou3d": iou3d, "distance_iou": distance_iou,
+                         "axis_aligned_distance_iou": axis_aligned_distance_iou,
                          "bev": lambda x, y: iou_bev_matrix(x[None], y[None])[0, 0]}.items():
             pair_fn = jax.vmap(jax.value_and_grad(fn, argnums=(0, 1)))
             results[name] = pair_fn(a, b)

@@ -60,6 +60,16 @@ def bones(keypoints):
     return np.array([np.linalg.norm(keypoints[j] - keypoints[i]) for i, j in BONES])
 
 
+def axis_aligned_diou(a, b):
+    """The released DIoU: both boxes as axis-aligned boxes (the heading is not read)."""
+    lo_a, hi_a, lo_b, hi_b = a[:3] - a[3:6] / 2, a[:3] + a[3:6] / 2, b[:3] - b[3:6] / 2, b[:3] + \
+        b[3:6] / 2
+    overlap = np.prod(np.clip(np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b), 0, None))
+    iou = overlap / (np.prod(a[3:6]) + np.prod(b[3:6]) - overlap)
+    diagonal = np.maximum(hi_a, hi_b) - np.minimum(lo_a, lo_b)
+    return iou - np.sum((a[:3] - b[:3]) ** 2) / np.sum(diagonal ** 2)
+
+
 def numpy_terms(predictions, targets, c):
     heads = {k: np.asarray(v, np.float64) for k, v in predictions.heads.items()}
     t = jax.tree.map(lambda x: np.asarray(x, np.float64), targets)
@@ -81,15 +91,18 @@ def numpy_terms(predictions, targets, c):
                         + np.sum(np.abs(row["dim"] - reg["dim"]))
                         + np.sum(np.abs(row["rot"] - reg["rot"])))
         labelled = (t.visibility[s, o] > 0) if c.mask_missing_keypoints else np.ones(14, bool)
-        per_keypoint = sum(np.abs(row[k][1:] - reg[k][1:]) for k in ("loc_x", "loc_y", "loc_z"))
+        per_keypoint = sum(np.abs(row[k][1:] - reg[k][1:]) for k in ("loc_x", "loc_y", "loc_z")) / 3
         sums["keypoints"] += np.sum(weights * per_keypoint * labelled)
-        sums["visibility"] += np.sum(np.abs(row["vis"] - reg["vis"]))
+        sums["visibility"] += np.mean(np.abs(row["vis"] - reg["vis"]))
         box, keypoints = numpy_decode(row, np.asarray(predictions.coords[i]))
         gt_box = t.boxes[s, o]
         iou = iou_3d_matrix(box[None], gt_box[None])[0, 0]
         sums["iou"] += abs(row["iou"][0] - (2 * iou - 1))
-        sums["diou"] += 1 - float(distance_iou(jnp.asarray(box, jnp.float32),
-                                               jnp.asarray(gt_box, jnp.float32)))
+        if c.diou == "rotated":
+            sums["diou"] += 1 - float(distance_iou(jnp.asarray(box, jnp.float32),
+                                                   jnp.asarray(gt_box, jnp.float32)))
+        else:
+            sums["diou"] += 1 - axis_aligned_diou(box, gt_box)
         difference = bones(keypoints) - bones(t.keypoints[s, o])
         has_label = t.visibility[s, o] > 0  # a bone needs both ends labelled, always
         bone_mask = np.array([has_label[a] and has_label[b] for a, b in BONES])
@@ -111,7 +124,7 @@ def numpy_terms(predictions, targets, c):
 
 
 @pytest.mark.parametrize("seed,changes", [
-    (0, {}), (1, dict(mask_missing_keypoints=True, skeleton="batch_mean"))])
+    (0, {}), (1, dict(mask_missing_keypoints=True, skeleton="batch_mean", diou="rotated"))])
 def test_each_term_matches_numpy(seed, changes):
     c = config(**changes)
     predictions, targets, _, _ = case(seed)
@@ -163,6 +176,35 @@ def test_gradients_finite_for_coincident_boxes_and_zero_size_bones():
             assert np.all(np.isfinite(g))
         for name in ("box", "keypoints", "visibility", "iou", "skeleton"):
             np.testing.assert_allclose(terms[name], 0.0, atol=1e-4, err_msg=f"{kind} {name}")
+
+
+def test_released_reductions_and_no_heading_gradient_from_diou():
+    """The keypoint term is the mean of its x, y and z errors and the visibility term the mean over
+    the 14 keypoints (the released head's reductions); the released DIoU sends the heading nothing,
+    the rotated one does."""
+    c = config()
+    predictions, targets, _, _ = case(11, noise=0.0)
+    exact = predictions_from_targets(predictions, targets)
+    _, base = jitted_loss(c)(exact, targets)
+    objects = int(np.sum(targets.positive))
+    rows = np.asarray(targets.positive_index)[np.asarray(targets.positive)]
+    row = next(r for r in rows if np.sum(rows == r) == 1)    # the positive of one object alone
+    heads = {name: np.array(value) for name, value in exact.heads.items()}
+    heads["loc_x"][row, 1] += 0.6                            # nose x off by 0.6 cells (weight 1)
+    heads["vis"][row, 3] += 0.7                              # one visibility off by 0.7
+    _, terms = jitted_loss(c)(dataclasses.replace(exact, heads=heads), targets)
+    np.testing.assert_allclose(terms["keypoints"] - base["keypoints"],
+                               c.regression_scale * c.keypoint_weight * 0.6 / 3 / objects,
+                               rtol=1e-4)
+    np.testing.assert_allclose(terms["visibility"] - base["visibility"],
+                               c.visibility_weight * 0.7 / 14 / objects, rtol=1e-4)
+
+    noisy = case(11)[0]
+    for kind, moves_heading in (("axis_aligned", False), ("rotated", True)):
+        diou_grad = jax.jit(jax.grad(lambda h, kind=kind: total_loss(
+            dataclasses.replace(noisy, heads=h), targets, GRID, config(diou=kind))[1]["diou"]))
+        rot = np.asarray(diou_grad(noisy.heads)["rot"])
+        assert np.any(rot != 0) == moves_heading, kind
 
 
 def test_replica_shares_add_up_to_the_single_device_loss():
@@ -223,6 +265,8 @@ def test_compiles_once_and_rejects_bad_config():
         total_loss(predictions, targets, GRID, config(keypoint_weights=(1.0,) * 13))
     with pytest.raises(ValueError, match="skeleton"):
         total_loss(predictions, targets, GRID, config(skeleton="l2"))
+    with pytest.raises(ValueError, match="loss.diou"):
+        total_loss(predictions, targets, GRID, config(diou="giou"))
 
 
 def test_naive3d_rows_give_the_bev_loss():

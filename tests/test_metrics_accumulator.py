@@ -135,3 +135,19 @@ def test_any_number_of_keypoints_and_custom_groups():
         metrics.update(poses(human(0, 0)), poses())
     with pytest.raises(ValueError, match="part group"):
         KeypointMetrics(part_groups={"A": (0, 5)}, oks_scales=np.full(3, 0.1))
+
+
+def test_heading_shares_count_matched_humans_near_the_truth_and_near_its_reverse():
+    metrics = KeypointMetrics()
+    assert np.isnan(metrics.result()["HEADING/WITHIN 30"])
+    truth = [human(4.0 * i, 0, heading=h) for i, h in enumerate((0.1, 3.0, -3.0, 1.0))]
+    # Off by 25 degrees (across -pi / pi), reversed within 20 degrees, off by 90 degrees, exact;
+    # the far false positive counts for neither.
+    predicted_headings = (0.1 + np.deg2rad(25), 3.0 - np.pi + np.deg2rad(20),
+                          -3.0 + np.pi / 2, 1.0)
+    predicted = [human(4.0 * i, 0, heading=h) for i, h in enumerate(predicted_headings)]
+    metrics.update(poses(*truth), poses(*predicted, human(40, 0, heading=0.1)))
+    result = metrics.result()
+    assert _counts(result) == (4, 0, 1)
+    assert result["HEADING/WITHIN 30"] == pytest.approx(2 / 4)
+    assert result["HEADING/REVERSED 30"] == pytest.approx(1 / 4)

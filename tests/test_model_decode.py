@@ -15,6 +15,7 @@ from voxelkp_jax.model.decode import (
     decode,
     decode_boxes,
     decode_keypoints,
+    heatmap_peaks,
 )
 from voxelkp_jax.model.predictions import HEAD_WIDTHS, HeadGrid, Predictions
 
@@ -161,6 +162,34 @@ def test_decode_thresholds_and_nms_are_config():
     np.testing.assert_array_less(everything.boxes[0, :, 0], 25.6)
     with pytest.raises(ValueError, match="max_humans"):
         decode(predictions, DEMO_GRID, _decode_config(max_humans=5))
+
+
+def test_heatmap_peaks_match_a_brute_force_local_maximum():
+    rng = np.random.default_rng(3)
+    cells = rng.choice(2 * 12 * 12, 90, replace=False)
+    coords = np.stack(np.unravel_index(np.sort(cells), (2, 12, 12)), axis=1).astype(np.int32)
+    capacity = 100
+    heatmap = np.zeros(capacity, np.float32)
+    heatmap[:90] = rng.choice(np.linspace(0, 1, 20), 90)         # ties happen
+    predictions = Predictions(
+        heads={}, coords=jnp.asarray(np.pad(coords, ((0, 10), (0, 0)))),
+        mask=jnp.arange(capacity) < 90, overflow={}, spatial_shape=(12, 12), batch_size=2)
+    peaks = np.asarray(jax.jit(heatmap_peaks)(jnp.asarray(heatmap), predictions))
+    expected = np.zeros(capacity, bool)
+    for i, (b, y, x) in enumerate(coords):
+        near = (coords[:, 0] == b) & (np.abs(coords[:, 1] - y) <= 1) & (np.abs(coords[:, 2] - x) <= 1)
+        expected[i] = heatmap[i] >= heatmap[:90][near].max()
+    np.testing.assert_array_equal(peaks, expected)
+    assert 0 < expected.sum() < 90
+
+
+def test_peak_filter_drops_a_neighbour_that_nms_keeps():
+    rows = [(0, 20, 10, 3.0, 0.6, True), (0, 20, 11, 2.5, 0.6, True), (0, 40, 40, 1.0, 0.6, True)]
+    loose = dict(nms_iou=1.0, score_threshold=0.05)
+    np.testing.assert_array_equal(_decode(_predictions(rows), **loose).mask[0], [True] * 3)
+    filtered = _decode(_predictions(rows), peak_filter=True, **loose)
+    np.testing.assert_array_equal(filtered.mask[0], [True, True, False])
+    np.testing.assert_allclose(filtered.boxes[0, 1], _expected_box(40, 40), rtol=1e-5, atol=1e-5)
 
 
 def test_decode_compiles_once_for_different_valid_counts():

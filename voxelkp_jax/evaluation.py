@@ -128,15 +128,18 @@ def scores_markdown(results: dict[str, dict], step: int | None = None) -> str:
     """The scores of several predictors on the same frames: one summary row each (MPJPE, PEM,
     OKS AP over all keypoints, detection recall), MPJPE of "model" over "baseline" when both are
     given, then each predictor's per-part table. `results` maps a name to a dict with "metrics"
-    (a `KeypointMetrics.result()`), "frames" and "frames_without_predictions"."""
+    (a `KeypointMetrics.result()`), "frames" and "frames_without_predictions". The summary also
+    gives the heading quality of the matched humans (within 30 degrees of the truth, and of its
+    reverse)."""
     summary = markdown_table(
         ["predictor", "MPJPE/ALL", "PEM/ALL", "OKS/ALL AP", "recall", "matched", "missed",
-         "false pos."],
+         "false pos.", "heading <= 30 deg", "reversed <= 30 deg"],
         ([name, *map(_number, (m["MPJPE/ALL"], m["PEM/ALL"], m["OKS/ALL AP"],
                                detection_recall(m))),
-          m["COUNT/MATCHED"], m["COUNT/FALSE_NEGATIVES"], m["COUNT/FALSE_POSITIVES"]]
+          m["COUNT/MATCHED"], m["COUNT/FALSE_NEGATIVES"], m["COUNT/FALSE_POSITIVES"],
+          *map(_number, (m["HEADING/WITHIN 30"], m["HEADING/REVERSED 30"]))]
          for name, m in ((name, r["metrics"]) for name, r in results.items())),
-        align="lrrrrrrr")
+        align="lrrrrrrrrr")
     lines = [f"Step {step}.", ""] if step is not None else []
     lines += [summary, ""]
     if {"model", "baseline"} <= results.keys():

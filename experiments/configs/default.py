@@ -166,6 +166,8 @@ def loss_config() -> ml_collections.ConfigDict:
         visibility_weight=1.0,
         iou_weight=1.0,
         diou_weight=2.0,
+        diou="axis_aligned",              # released: boxes read axis-aligned, no heading gradient;
+                                          # "rotated": rotated boxes (heading through atan2)
         skeleton="huber",                 # "huber" per object (paper); "batch_mean" L1 (released)
         skeleton_huber_delta=1.0,         # metres
         skeleton_weight=1.0,
@@ -179,6 +181,9 @@ def decode_config(data: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
         top_k=500,                 # voxels per sample by heatmap
         score_threshold=0.3,       # on the heatmap sigmoid (VoxelNeXt's Waymo config: 0.1)
         iou_rectify=0.68,          # a in hm^(1 - a) * iou^a
+        peak_filter=False,         # keep only 3x3 local maxima of the heatmap (the released
+                                   # max-pool head, voxelnext_head_maxpool.py); the released
+                                   # VoxelKP head does not
         nms_iou=0.8,               # rotated BEV IoU above which the lower score is dropped
         nms_pre=2048,              # candidates entering NMS (at most top_k take part)
         nms_post=200,              # kept by NMS

@@ -21,12 +21,13 @@ _JAX_NAMES = {
     "bev_intersection_area": "intersection",
     "iou3d": "iou",
     "distance_iou": "iou",
+    "axis_aligned_distance_iou": "iou",
     "iou_bev_matrix": "iou",
     "rotated_nms": "nms",
 }
 
-__all__ = ["bev_corners", "bev_intersection_area", "bev_overlap", "box_to_world", "distance_iou",
-           "first_box_of_point", "iou3d", "iou_bev_matrix", "points_in_boxes", "rotate_z",
+__all__ = ["axis_aligned_distance_iou", "bev_corners", "bev_intersection_area", "bev_overlap",
+           "box_to_world", "distance_iou", "first_box_of_point", "iou3d", "iou_bev_matrix", "points_in_boxes", "rotate_z",
            "rotated_nms", "world_to_box", "wrap_angle"]
 
 

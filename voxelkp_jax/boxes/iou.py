@@ -1,4 +1,5 @@
-"""IoU of rotated boxes in JAX: 3D IoU and distance-IoU of box pairs, the BEV IoU matrix.
+"""IoU of rotated boxes in JAX: 3D IoU and distance-IoU of box pairs (rotated, and the released
+axis-aligned one), the BEV IoU matrix.
 
 Boxes are `(cx, cy, cz, l, w, h, heading)` [..., 7] in metres and radians. Every function is
 jit-able, element-wise over broadcast pairs, and finite with finite gradients for identical,
@@ -67,6 +68,28 @@ def distance_iou(a: jax.Array, b: jax.Array) -> jax.Array:
     centre_distance_squared = jnp.sum((a[..., :3] - b[..., :3]) ** 2, axis=-1)
     penalty = _safe_ratio(centre_distance_squared, _enclosing_diagonal_squared(a, b))
     return iou3d(a, b) - penalty
+
+
+def axis_aligned_distance_iou(a: jax.Array, b: jax.Array) -> jax.Array:
+    """The released DIoU: both boxes read as axis-aligned (l along x, w along y, heading ignored).
+
+    [..., 7] x [..., 7] (broadcast) -> [...] in [-1, 1]: axis-aligned 3D IoU minus
+    |centre_a - centre_b|^2 / enclosing_diagonal^2. The heading takes no part, so the DIoU loss
+    sends it no gradient (a box turned by 180 degrees has the same IoU: the term carries no
+    front/back signal, and through atan2 of a hedging (cos, sin) its gradient would grow without
+    bound).
+    """
+    a, b = _check_boxes(a, b)
+    low = jnp.maximum(a[..., :2] - a[..., 3:5] / 2, b[..., :2] - b[..., 3:5] / 2)
+    high = jnp.minimum(a[..., :2] + a[..., 3:5] / 2, b[..., :2] + b[..., 3:5] / 2)
+    intersection = jnp.prod(jnp.maximum(high - low, 0.0), axis=-1) * _z_overlap(a, b)
+    union = jnp.prod(a[..., 3:6], axis=-1) + jnp.prod(b[..., 3:6], axis=-1) - intersection
+    lo = jnp.minimum(a[..., :3] - a[..., 3:6] / 2, b[..., :3] - b[..., 3:6] / 2)
+    hi = jnp.maximum(a[..., :3] + a[..., 3:6] / 2, b[..., :3] + b[..., 3:6] / 2)
+    diagonal_squared = jnp.sum((hi - lo) ** 2, axis=-1)
+    centre_distance_squared = jnp.sum((a[..., :3] - b[..., :3]) ** 2, axis=-1)
+    return _safe_ratio(intersection, union) - _safe_ratio(centre_distance_squared,
+                                                          diagonal_squared)
 
 
 def iou_bev_matrix(a: jax.Array, b: jax.Array) -> jax.Array:

@@ -4,7 +4,10 @@ Per frame: match (official mean-error matcher or 3D-box-IoU Hungarian), pair (`p
 add up the terms. At the end every metric is a micro average over all keypoints (MPJPE, PEM, PCK) or
 objects (OKS) of all frames. Keys follow upstream's naming: `MPJPE/ALL`, `PEM/HEAD`, `OKS/ALL AP`,
 `OKS/ALL P @ 0.50`, `PCK/ALL @ 0.20` (PCK thresholds are absolute, in metres), plus `COUNT/...` keys
-and `MATCHER`, the name of the matcher that produced them.
+and `MATCHER`, the name of the matcher that produced them. Beside the official metrics, the heading
+of the matched boxes: `HEADING/WITHIN 30` and `HEADING/REVERSED 30`, the shares of matched humans
+whose predicted box heading lies within 30 degrees of the true heading and of its reverse (a model
+that has the body's axis but not its front scores about the same on both).
 
 Two deliberate departures from upstream's Keras means, both documented in the README: an empty
 denominator gives NaN, not 0; and "AP" is the mean over thresholds of the precisions over all
@@ -28,6 +31,14 @@ from voxelkp_jax.metrics.keypoints import (
     pem_terms,
 )
 from voxelkp_jax.metrics.matching import MATCHERS, PairedPoses, Poses, match, pair_objects
+
+
+HEADING_TOLERANCE = np.deg2rad(30.0)
+
+
+def heading_error(predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """|predicted - true| wrapped to [0, pi] radians, element-wise."""
+    return np.abs(np.angle(np.exp(1j * (np.asarray(predicted) - np.asarray(true)))))
 
 
 class KeypointMetrics:
@@ -68,6 +79,7 @@ class KeypointMetrics:
         self._pck_hits = np.zeros((groups, len(self.pck_thresholds)))
         self._oks_above = np.zeros((groups, len(self.oks_thresholds)))
         self._counts = {"FRAMES": 0, "MATCHED": 0, "FALSE_NEGATIVES": 0, "FALSE_POSITIVES": 0}
+        self._headings = {"WITHIN 30": 0, "REVERSED 30": 0}
 
     @property
     def num_keypoints(self) -> int:
@@ -93,6 +105,10 @@ class KeypointMetrics:
         self._counts["FALSE_POSITIVES"] += pairs.num_false_positives
         for g, slots in enumerate(self.part_groups.values()):
             self._add_group(g, slots, pairs)
+        matched = slice(0, pairs.num_matched)
+        error = heading_error(pairs.pr.boxes[matched, 6], pairs.gt.boxes[matched, 6])
+        self._headings["WITHIN 30"] += int(np.sum(error <= HEADING_TOLERANCE))
+        self._headings["REVERSED 30"] += int(np.sum(error >= np.pi - HEADING_TOLERANCE))
         return pairs
 
     def _add_group(self, g: int, slots: np.ndarray, pairs: PairedPoses) -> None:
@@ -119,8 +135,9 @@ class KeypointMetrics:
         """All metrics so far, keyed as upstream names them.
 
         For every part group G: `MPJPE/G`, `PEM/G` (metres), `OKS/G AP`, `OKS/G P @ t`, `PCK/G @ t`;
-        then `COUNT/FRAMES`, `COUNT/MATCHED`, `COUNT/FALSE_NEGATIVES`, `COUNT/FALSE_POSITIVES` and
-        `MATCHER`. A metric with nothing to average is NaN.
+        then `HEADING/WITHIN 30`, `HEADING/REVERSED 30` (shares of the matched humans), `COUNT/FRAMES`,
+        `COUNT/MATCHED`, `COUNT/FALSE_NEGATIVES`, `COUNT/FALSE_POSITIVES` and `MATCHER`. A metric
+        with nothing to average is NaN.
         """
         def ratio(numerator, denominator):
             return float(numerator / denominator) if denominator > 0 else float("nan")
@@ -135,5 +152,7 @@ class KeypointMetrics:
             result[f"OKS/{name} AP"] = float(np.mean(precisions)) if precisions else float("nan")
             for threshold, hits in zip(self.pck_thresholds, self._pck_hits[g], strict=True):
                 result[f"PCK/{name} @ {threshold:.2f}"] = ratio(hits, self._sums["pck_weight"][g])
+        result.update({f"HEADING/{name}": ratio(count, self._counts["MATCHED"])
+                       for name, count in self._headings.items()})
         result.update({f"COUNT/{name}": count for name, count in self._counts.items()})
         return result

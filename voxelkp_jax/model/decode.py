@@ -13,6 +13,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from voxelkp_jax import sparse
 from voxelkp_jax.boxes import rotated_nms
 from voxelkp_jax.model.predictions import HeadGrid, Predictions
 
@@ -88,6 +89,17 @@ jax.tree_util.register_dataclass(
     Detections, data_fields=["boxes", "scores", "keypoints", "visibility", "mask"], meta_fields=[])
 
 
+def heatmap_peaks(heatmap: jax.Array, predictions: Predictions) -> jax.Array:
+    """Rows whose heatmap is the largest of their 3 x 3 (3 x 3 x 3 for naive 3D) neighbourhood of
+    valid rows, ties kept: the released max-pool head's filter (a submanifold max pool compared with
+    its input). heatmap: [cap] -> [cap] bool, False on padding rows."""
+    grid = sparse.SparseVoxels(heatmap[:, None], predictions.coords, predictions.mask,
+                               predictions.spatial_shape, predictions.batch_size)
+    neighbors = sparse.neighbor_table(grid, 3)                                   # [cap, K]
+    padded = jnp.concatenate([jnp.where(predictions.mask, heatmap, -jnp.inf), jnp.full(1, -jnp.inf)])
+    return predictions.mask & (heatmap >= jnp.max(padded[neighbors], axis=1))
+
+
 def _check_decode_config(config) -> None:
     if config.max_humans > config.nms_post:
         raise ValueError(f"decode.max_humans ({config.max_humans}) exceeds decode.nms_post "
@@ -103,7 +115,8 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
     """Detections of every sample (docs/design.md, Decoding); jit-able, fixed shapes.
 
     Per sample: the `top_k` valid voxels of that sample by heatmap sigmoid, kept when the sigmoid
-    exceeds `score_threshold` and the decoded centre lies in `point_range`; their score rectified
+    exceeds `score_threshold`, the decoded centre lies in `point_range` and, with `peak_filter`,
+    the row is a local maximum of the heatmap (`heatmap_peaks`); their score rectified
     to `hm ** (1 - a) * iou ** a` (a = `iou_rectify`, iou = clip((iou head + 1) / 2, 0, 1)); rotated
     BEV NMS at `nms_iou` over the `nms_pre` best, keeping `nms_post`; the `max_humans` best rows.
 
@@ -123,6 +136,7 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
     num_rows = predictions.mask.shape[0]
     heatmap = jax.nn.sigmoid(predictions.heads["hm"][:, 0])
     point_range = jnp.asarray(config.point_range, heatmap.dtype)
+    allowed = heatmap_peaks(heatmap, predictions) if config.peak_filter else predictions.mask
 
     def decode_sample(sample):
         in_sample = predictions.mask & (predictions.coords[:, 0] == sample)
@@ -132,7 +146,7 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
         boxes = decode_boxes(heads, coords, grid)
         in_range = jnp.all((boxes[:, :3] >= point_range[:3]) & (boxes[:, :3] <= point_range[3:]),
                            axis=-1)
-        candidate = in_sample[rows] & (hm > config.score_threshold) & in_range
+        candidate = in_sample[rows] & allowed[rows] & (hm > config.score_threshold) & in_range
         iou = jnp.clip((heads["iou"][:, 0] + 1) / 2, 0.0, 1.0)
         score = jnp.maximum(hm, 0.0) ** (1 - config.iou_rectify) * iou ** config.iou_rectify
         chosen, kept = rotated_nms(boxes, score, candidate, iou_threshold=config.nms_iou,

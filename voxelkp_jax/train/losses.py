@@ -16,10 +16,12 @@ weighted summand, so the terms add up to the total.
 
 Normalisers: the heatmap term divides by the number of positive rows, every per-object term by the
 number of objects with a positive (each at least 1), and the batch-mean skeleton variant by the
-number of objects counted per bone. Each per-object term sums over its channels (box: 8 numbers;
-keypoints: 14 x 3 with per-keypoint weights; visibility: 14; skeleton: 13 bones). The box and
-keypoint L1 compare the heads' encodings (x, y offsets in head cells, z and the rest as encoded);
-IoU, DIoU and skeleton compare decoded boxes and keypoints in metres. Padding rows,
+number of objects counted per bone. As in the released head, the box term sums its 8 numbers,
+the keypoint term sums over the 14 keypoints (with per-keypoint weights) the mean of x, y and z,
+the visibility term is the mean over the 14 keypoints, and the skeleton term sums over 13 bones.
+The box and keypoint L1 compare the heads' encodings (x, y offsets in head cells, z and the rest
+as encoded); IoU, DIoU and skeleton compare decoded boxes and keypoints in metres, the DIoU on
+axis-aligned boxes as released (`loss.diou`, DIOU_KINDS). Padding rows,
 padded objects and objects without a positive contribute exactly nothing, to the loss and to its
 gradient.
 
@@ -36,13 +38,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from voxelkp_jax.boxes import distance_iou, iou3d
+from voxelkp_jax.boxes import axis_aligned_distance_iou, distance_iou, iou3d
 from voxelkp_jax.keypoints import BONES, NUM_KEYPOINTS
 from voxelkp_jax.model.decode import decode_boxes, decode_keypoints
 from voxelkp_jax.model.predictions import HeadGrid, Predictions
 from voxelkp_jax.train.targets import REGRESSED_HEADS, Targets, bev_coords
 
 SKELETON_LOSSES = ("huber", "batch_mean")
+# The DIoU term's boxes: "axis_aligned" as released (the heading gets no gradient from it) or
+# "rotated" (the heading's gradient through atan2 grows as 1 / (cos^2 + sin^2) where the output
+# hedges between front and back, while a box turned by 180 degrees has the same IoU).
+DIOU_KINDS = {"axis_aligned": axis_aligned_distance_iou, "rotated": distance_iou}
 _BONES = np.asarray(BONES, np.int32)                  # [13, 2]
 
 
@@ -140,6 +146,8 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
                          f"{keypoint_weights.shape[0]}")
     if c.skeleton not in SKELETON_LOSSES:
         raise ValueError(f"unknown loss.skeleton {c.skeleton!r}; use one of {SKELETON_LOSSES}")
+    if c.diou not in DIOU_KINDS:
+        raise ValueError(f"unknown loss.diou {c.diou!r}; use one of {sorted(DIOU_KINDS)}")
     positive = targets.positive                                                 # [B, M]
     num_objects = jnp.maximum(_psum(jnp.sum(positive, dtype=jnp.float32), axis_name), 1.0)
 
@@ -156,7 +164,9 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
 
     box_error = (error["loc_x"][..., 0] + error["loc_y"][..., 0] + error["loc_z"][..., 0]
                  + jnp.sum(error["dim"], axis=-1) + jnp.sum(error["rot"], axis=-1))
-    keypoint_error = error["loc_x"][..., 1:] + error["loc_y"][..., 1:] + error["loc_z"][..., 1:]
+    # The released head averages its x, y and z keypoint terms.
+    keypoint_error = (error["loc_x"][..., 1:] + error["loc_y"][..., 1:]
+                      + error["loc_z"][..., 1:]) / 3
     keypoint_mask = (targets.visibility > 0) if c.mask_missing_keypoints else \
         jnp.ones_like(targets.visibility, bool)
     keypoint_error = jnp.sum(jnp.where(keypoint_mask, keypoint_error * keypoint_weights, 0.0),
@@ -165,7 +175,7 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
     predicted_boxes = decode_boxes(rows, columns, grid)                      # [B, M, 7]
     gt_boxes = jnp.where(positive[..., None], targets.boxes, _neutral_boxes(targets.boxes))
     iou_target = 2 * iou3d(jax.lax.stop_gradient(predicted_boxes), gt_boxes) - 1
-    diou = 1 - distance_iou(predicted_boxes, gt_boxes)
+    diou = 1 - DIOU_KINDS[c.diou](predicted_boxes, gt_boxes)
 
     predicted_keypoints = decode_keypoints(rows, columns, grid)              # [B, M, 14, 3]
     gt_keypoints = jnp.where(positive[..., None, None], targets.keypoints, 0.0)
@@ -184,7 +194,7 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
         "heatmap": c.heatmap_weight * heatmap,
         "box": c.regression_scale * c.box_weight * per_object(box_error),
         "keypoints": c.regression_scale * c.keypoint_weight * per_object(keypoint_error),
-        "visibility": c.visibility_weight * per_object(jnp.sum(error["vis"], axis=-1)),
+        "visibility": c.visibility_weight * per_object(jnp.mean(error["vis"], axis=-1)),
         "iou": c.iou_weight * per_object(jnp.abs(rows["iou"][..., 0] - iou_target)),
         "diou": c.diou_weight * per_object(diou),
         "skeleton": c.skeleton_weight * skeleton,
