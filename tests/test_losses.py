@@ -78,7 +78,8 @@ def numpy_terms(predictions, targets, c):
     focal = sum(np.log(p[i]) * (1 - p[i]) ** 2 if positive_rows[i]
                 else np.log(1 - p[i]) * p[i] ** 2 * (1 - t.heatmap[i]) ** 4
                 for i in range(len(mask)) if mask[i])
-    sums = dict(box=0.0, keypoints=0.0, visibility=0.0, iou=0.0, diou=0.0, skeleton=0.0)
+    sums = dict(box=0.0, keypoints=0.0, visibility=0.0, iou=0.0, diou=0.0, skeleton=0.0,
+                direction=0.0)
     bone_differences, bone_masks = [], []
     objects = list(zip(*np.nonzero(np.asarray(targets.positive)), strict=True))
     weights = np.asarray(c.keypoint_weights)
@@ -94,6 +95,11 @@ def numpy_terms(predictions, targets, c):
         per_keypoint = sum(np.abs(row[k][1:] - reg[k][1:]) for k in ("loc_x", "loc_y", "loc_z")) / 3
         sums["keypoints"] += np.sum(weights * per_keypoint * labelled)
         sums["visibility"] += np.mean(np.abs(row["vis"] - reg["vis"]))
+        if "dir" in row:
+            # bin 0: heading in [pi / 4, 5 pi / 4) modulo 2 pi
+            target = int(np.mod(t.boxes[s, o, 6] - np.pi / 4, 2 * np.pi) >= np.pi)
+            logits = row["dir"]
+            sums["direction"] += np.log(np.sum(np.exp(logits))) - logits[target]
         box, keypoints = numpy_decode(row, np.asarray(predictions.coords[i]))
         gt_box = t.boxes[s, o]
         iou = iou_3d_matrix(box[None], gt_box[None])[0, 0]
@@ -119,15 +125,19 @@ def numpy_terms(predictions, targets, c):
     scale = {"heatmap": c.heatmap_weight, "box": c.regression_scale * c.box_weight,
              "keypoints": c.regression_scale * c.keypoint_weight,
              "visibility": c.visibility_weight, "iou": c.iou_weight, "diou": c.diou_weight,
-             "skeleton": c.skeleton_weight}
+             "skeleton": c.skeleton_weight, "direction": c.direction_weight}
     return {k: scale[k] * v for k, v in terms.items()}
 
 
-@pytest.mark.parametrize("seed,changes", [
-    (0, {}), (1, dict(mask_missing_keypoints=True, skeleton="batch_mean", diou="rotated"))])
-def test_each_term_matches_numpy(seed, changes):
+@pytest.mark.parametrize("seed,changes,direction", [
+    (0, {}, False), (1, dict(mask_missing_keypoints=True, skeleton="batch_mean", diou="rotated"),
+                     False), (3, {}, True)])
+def test_each_term_matches_numpy(seed, changes, direction):
     c = config(**changes)
-    predictions, targets, _, _ = case(seed)
+    predictions, targets, _, rng = case(seed)
+    if direction:
+        logits = rng.normal(size=(len(predictions.mask), 2)).astype(np.float32)
+        predictions = dataclasses.replace(predictions, heads={**predictions.heads, "dir": logits})
     total, terms = jitted_loss(c)(predictions, targets)
     expected = numpy_terms(predictions, targets, c)
     assert set(terms) == set(expected)
@@ -135,6 +145,7 @@ def test_each_term_matches_numpy(seed, changes):
         np.testing.assert_allclose(terms[name], value, rtol=2e-4, atol=1e-5, err_msg=name)
     np.testing.assert_allclose(total, sum(terms.values()), rtol=1e-6)
     assert 0 < float(terms["iou"]) and 0 < float(terms["diou"])
+    assert (float(terms["direction"]) > 0) == direction
 
 
 def test_padding_rows_padded_objects_and_unassigned_objects_change_no_loss_and_no_gradient():

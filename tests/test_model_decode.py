@@ -15,7 +15,9 @@ from voxelkp_jax.model.decode import (
     decode,
     decode_boxes,
     decode_keypoints,
+    direction_bin,
     heatmap_peaks,
+    with_direction,
 )
 from voxelkp_jax.model.predictions import HEAD_WIDTHS, HeadGrid, Predictions
 
@@ -162,6 +164,29 @@ def test_decode_thresholds_and_nms_are_config():
     np.testing.assert_array_less(everything.boxes[0, :, 0], 25.6)
     with pytest.raises(ValueError, match="max_humans"):
         decode(predictions, DEMO_GRID, _decode_config(max_humans=5))
+
+
+def test_the_direction_classifier_picks_the_regressed_heading_or_its_reverse():
+    rng = np.random.default_rng(5)
+    true = rng.uniform(-np.pi, np.pi, 200)
+    regressed = true + rng.normal(0, 0.2, 200) + np.pi * rng.integers(0, 2, 200)
+    bins = np.asarray(direction_bin(jnp.asarray(true)))
+    # bin 0 is the half turn [pi / 4, 5 pi / 4)
+    np.testing.assert_array_equal(bins, np.mod(true - np.pi / 4, 2 * np.pi) >= np.pi)
+    logits = np.eye(2, dtype=np.float32)[bins] * 3.0
+    decoded = np.asarray(with_direction(jnp.asarray(regressed), jnp.asarray(logits)))
+    error = np.abs(np.angle(np.exp(1j * (decoded - true))))
+    near_boundary = np.abs(np.angle(np.exp(1j * (true - np.pi / 4)))) < 0.7
+    near_boundary |= np.abs(np.angle(np.exp(1j * (true - np.pi / 4 - np.pi)))) < 0.7
+    assert np.all(error[~near_boundary] < 0.7)
+    # Where the regressed heading already lies in the chosen half it is kept as it is.
+    same_half = np.asarray(direction_bin(jnp.asarray(regressed))) == bins
+    np.testing.assert_allclose(np.cos(decoded[same_half]), np.cos(regressed[same_half]), atol=1e-5)
+    heads = _random_heads(rng, (4,))
+    coords = np.array([[0, 1, 2]] * 4, np.int32)
+    with_dir = {**heads, "dir": np.array([[2.0, 0.0]] * 4, np.float32)}
+    boxes = np.asarray(decode_boxes(with_dir, coords, GRID))
+    assert np.all(np.asarray(direction_bin(jnp.asarray(boxes[:, 6]))) == 0)
 
 
 def test_heatmap_peaks_match_a_brute_force_local_maximum():

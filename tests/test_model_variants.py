@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from experiments.configs import default
-from voxelkp_jax.model.predictions import HEAD_WIDTHS
+from voxelkp_jax.model.predictions import HEAD_WIDTHS, OPTIONAL_HEAD_WIDTHS
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.sparse import SparseVoxels
 
@@ -29,6 +29,7 @@ VARIANTS = {
                                                    conv6=25, bev=200, neck=400)),
     "no_attention": dict(attention="none"),
     "stratified_attention": dict(attention="stratified", stratified_window=(4, 4, 4)),
+    "direction_classifier": dict(direction_classifier=True),
 }
 
 
@@ -87,7 +88,7 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
             shapes["batch_stats"])}
     rows = model.capacities["neck"]
     probes = {name: rng.normal(size=(rows, width)).astype(np.float32)
-              for name, width in sorted(HEAD_WIDTHS.items())}
+              for name, width in sorted({**HEAD_WIDTHS, **OPTIONAL_HEAD_WIDTHS}.items())}
 
     @jax.jit
     @chex.assert_max_traces(n=1)
@@ -95,7 +96,8 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
         def loss(params):
             predictions, _ = model.apply({"params": params, "batch_stats": batch_stats}, voxels,
                                          train=True, mutable=["batch_stats"])
-            return sum(jnp.sum(predictions.heads[n] * probes[n]) for n in probes), predictions
+            return sum(jnp.sum(head * probes[n]) for n, head in predictions.heads.items()), \
+                predictions
         return jax.value_and_grad(loss, has_aux=True)(params)
 
     chex.clear_trace_counter()
@@ -104,7 +106,10 @@ def test_variant_runs_with_gradients_for_every_parameter(variant):
     assert np.isfinite(value)
     assert all(int(v) == 0 for v in predictions.overflow.values()), predictions.overflow
     assert int(predictions.mask.sum()) > 0
-    for name, width in HEAD_WIDTHS.items():
+    widths = {**HEAD_WIDTHS, **({"dir": 2} if VARIANTS[variant].get("direction_classifier")
+                                else {})}
+    assert set(predictions.heads) == set(widths)
+    for name, width in widths.items():
         assert predictions.heads[name].shape == (predictions.mask.shape[0], width)
     zero = [jax.tree_util.keystr(path) for path, g in jax.tree_util.tree_leaves_with_path(grads)
             if not np.any(np.asarray(g) != 0) or not np.all(np.isfinite(np.asarray(g)))]

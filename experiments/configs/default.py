@@ -53,6 +53,9 @@ def model_config() -> ml_collections.ConfigDict:
                                           # height (r + 1) / 3 is (1/3, 2/3, 1)
         neck_channels=384,
         head_channels=384,
+        # Not in the paper or the released model: SECOND's 2-bin classifier of the heading's half
+        # turn (head "dir", loss.direction_weight), which decides front from back at decoding.
+        direction_classifier=False,
         # Rows per frame kept after each strided conv, the fused BEV and the neck's dilating conv;
         # the model compiles these times the frames of one application (`build_model`'s
         # batch_size). A procedural full-range frame (150k points, 59k voxels) needs conv2 156k,
@@ -166,6 +169,8 @@ def loss_config() -> ml_collections.ConfigDict:
         visibility_weight=1.0,
         iou_weight=1.0,
         diou_weight=2.0,
+        direction_weight=0.2,             # cross-entropy of the "dir" head (SECOND's 0.2), when
+                                          # model.direction_classifier is on
         diou="axis_aligned",              # released: boxes read axis-aligned, no heading gradient;
                                           # "rotated": rotated boxes (heading through atan2)
         skeleton="huber",                 # "huber" per object (paper); "batch_mean" L1 (released)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from voxelkp_jax import sparse
 from voxelkp_jax.boxes import rotated_nms
-from voxelkp_jax.model.predictions import HeadGrid, Predictions
+from voxelkp_jax.model.predictions import DIRECTION_OFFSET, HeadGrid, Predictions
 
 # Below this squared norm (cos, sin) has no direction; the heading is taken as 0 with zero gradient
 # instead of atan2's NaN gradient at the origin.
@@ -40,11 +40,30 @@ def _heading(cos: jax.Array, sin: jax.Array) -> jax.Array:
                                                 jnp.where(has_direction, cos, 1.0)), 0.0)
 
 
+def direction_bin(heading: jax.Array) -> jax.Array:
+    """The half turn a heading lies in, the direction classifier's target: 0 for headings in
+    [DIRECTION_OFFSET, DIRECTION_OFFSET + pi) (mod 2 pi), else 1. [...] float -> [...] int32."""
+    return (jnp.mod(heading - DIRECTION_OFFSET, 2 * jnp.pi) >= jnp.pi).astype(jnp.int32)
+
+
+def with_direction(heading: jax.Array, direction_logits: jax.Array) -> jax.Array:
+    """SECOND's decoding: the regressed heading moved into the half turn the classifier picks.
+
+    heading: [...] radians; direction_logits: [..., 2] -> [...] in [offset - pi, offset + pi).
+    Where the regressed heading already lies in the chosen half it is returned unchanged.
+    """
+    in_half = jnp.mod(heading - DIRECTION_OFFSET, jnp.pi) + DIRECTION_OFFSET
+    chosen = jnp.argmax(direction_logits, axis=-1)
+    return jnp.where(chosen == 1, in_half - jnp.pi, in_half)
+
+
 def decode_boxes(heads: dict[str, jax.Array], coords: jax.Array, grid: HeadGrid) -> jax.Array:
     """Boxes predicted by head rows.
 
     Args:
-      heads: {"loc_x", "loc_y", "loc_z": [..., 15], "dim": [..., 3], "rot": [..., 2], ...} float.
+      heads: {"loc_x", "loc_y", "loc_z": [..., 15], "dim": [..., 3], "rot": [..., 2], ...} float;
+        with a "dir" head [..., 2], the heading is put into the half turn it picks
+        (`with_direction`).
       coords: [..., 3] (b, y, x) or [..., 4] (b, z, y, x) int, the rows' head-grid voxels.
       grid: where the head cells lie.
     Returns:
@@ -52,6 +71,8 @@ def decode_boxes(heads: dict[str, jax.Array], coords: jax.Array, grid: HeadGrid)
     """
     x, y = _cell_positions(heads["loc_x"][..., :1], heads["loc_y"][..., :1], coords, grid)
     heading = _heading(heads["rot"][..., 0], heads["rot"][..., 1])
+    if "dir" in heads:
+        heading = with_direction(heading, heads["dir"])
     # Clamped before exp, as VoxelNeXt does: an untrained head's large log size would overflow
     # and give the DIoU loss a NaN gradient. e^5 = 148 m bounds any real box.
     size = jnp.exp(jnp.clip(heads["dim"], -LOG_SIZE_LIMIT, LOG_SIZE_LIMIT))

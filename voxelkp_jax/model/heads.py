@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from voxelkp_jax import sparse
-from voxelkp_jax.model.predictions import HEAD_WIDTHS, HEATMAP_BIAS
+from voxelkp_jax.model.predictions import HEAD_WIDTHS, HEATMAP_BIAS, OPTIONAL_HEAD_WIDTHS
 from voxelkp_jax.nn.conv import (
     Initializer,
     SparseConv,
@@ -34,6 +34,7 @@ class Neck(nn.Module):
         neighbors = sparse.neighbor_table(y, 3)
         y = SubMConv(self.features, 3, use_bias=True, name="subm")(y, neighbors)
         y = y.replace(features=nn.relu(self.norm(name="subm_bn")(y.features, y.mask, train=train)))
+        self.sow("intermediates", "output", y)
         return y, overflow, neighbors
 
 
@@ -50,8 +51,9 @@ def fused_head_init(names: tuple[str, ...]) -> Initializer:
 
 
 class Heads(nn.Module):
-    """The heads of HEAD_WIDTHS, each SubM k3 (with bias), BN, ReLU, then a 1x1 conv (a per-row
-    Linear) to its outputs; returns {name: [cap, width]}.
+    """The heads of HEAD_WIDTHS (then `extra` ones of OPTIONAL_HEAD_WIDTHS), each SubM k3 (with
+    bias), BN, ReLU, then a 1x1 conv (a per-row Linear) to its outputs; returns {name: [cap,
+    width]}.
 
     The heads' 3x3 convs run as one conv whose output channels are the heads' channels side by side
     (`conv`, [3, 3, C, 8 * C]): one gather and one compiled conv instead of eight, and since batch
@@ -61,12 +63,14 @@ class Heads(nn.Module):
     """
 
     features: int
+    extra: tuple[str, ...] = ()
     norm: NormFactory = MaskedBatchNorm
 
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors: jax.Array, *, train: bool
                  ) -> dict[str, jax.Array]:
-        names = tuple(HEAD_WIDTHS)
+        widths = {**HEAD_WIDTHS, **{name: OPTIONAL_HEAD_WIDTHS[name] for name in self.extra}}
+        names = tuple(widths)
         y = SubMConv(self.features * len(names), 3, use_bias=True,
                      kernel_init=fused_head_init(names), name="conv")(x, neighbors)
         y = y.replace(features=nn.relu(self.norm(name="bn")(y.features, y.mask, train=train)))
@@ -76,7 +80,7 @@ class Heads(nn.Module):
         for name, own_features in zip(names, jnp.split(y.features, len(names), axis=1),
                                       strict=True):
             own = y.replace(features=own_features)
-            out = nn.Dense(HEAD_WIDTHS[name],
+            out = nn.Dense(widths[name],
                            kernel_init=nn.initializers.lecun_normal() if name == "hm"
                            else kaiming_normal,
                            bias_init=nn.initializers.constant(HEATMAP_BIAS) if name == "hm"

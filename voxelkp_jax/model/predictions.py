@@ -10,6 +10,7 @@ towards 0 / 1 / 2.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 
 import jax
@@ -27,6 +28,12 @@ HEAD_WIDTHS = {
     "vis": NUM_KEYPOINTS,         # keypoint visibility, regressed towards 0 / 1 / 2
 }
 HEATMAP_BIAS = -2.19  # sigmoid(-2.19) = 0.1, CenterNet's prior
+# Heads a config may add (`model.direction_classifier`); the released model has none of them.
+OPTIONAL_HEAD_WIDTHS = {
+    "dir": 2,                     # SECOND's direction classifier: logits of the heading's half-turn
+}
+# SECOND's dir_offset: bin 0 holds headings in [offset, offset + pi), bin 1 the other half turn.
+DIRECTION_OFFSET = math.pi / 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +41,8 @@ class Predictions:
     """Per-voxel outputs on the head tensor (the BEV grid, or the 3D grid for naive3d).
 
     Attributes:
-      heads: {name: [cap, HEAD_WIDTHS[name]] float32}, zero on padding rows.
+      heads: {name: [cap, width] float32} for every head of HEAD_WIDTHS and the configured ones of
+        OPTIONAL_HEAD_WIDTHS, zero on padding rows.
       coords: [cap, 3] int32 (b, y, x), or [cap, 4] (b, z, y, x) for naive3d.
       mask: [cap] bool, valid rows.
       overflow: {capacity name: int32 scalar}, active sites dropped because a capacity was too small

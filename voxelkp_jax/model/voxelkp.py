@@ -4,6 +4,9 @@
     variables = model.init(rng, voxels)                  # voxels: SparseVoxels, (b, z, y, x)
     predictions = model.apply(variables, voxels)        # eval: running batch statistics
     predictions, updates = model.apply(variables, voxels, train=True, mutable=("batch_stats",))
+    predictions, state = model.apply(variables, voxels, mutable=("intermediates",))
+    # state["intermediates"][name]["output"]: SparseVoxels of each stage (conv1..conv6), the
+    # fused BEV ("bev") and the neck ("neck", the heads' input); experiments.probe reads them
 
 Every ablation of the paper is a config switch (`build_model(config.model, batch_size=B)`):
 spatial BEV / VoxelNeXt collapse / naive 3D, SSK or plain residual blocks, box / stratified / no
@@ -50,6 +53,9 @@ class VoxelKP(nn.Module):
     stage_blocks: block kinds of conv3..conv6 (see `stage_blocks`); capacities: rows of the
     compiled tensors (all frames of one application together) after each strided conv
     ("conv2".."conv6"), of the fused tensor ("bev") and after the neck's conv ("neck").
+    direction_classifier: add the "dir" head (OPTIONAL_HEAD_WIDTHS), SECOND's classifier of the
+      heading's half turn, which decoding uses to choose between the regressed heading and its
+      reverse. Not in the released model.
     bn_axis_name: the mapped axis (pmap / shard_map) whose replicas share batch statistics.
     """
 
@@ -73,6 +79,7 @@ class VoxelKP(nn.Module):
     height_weights: Sequence[float] = (1.0, 2.0, 3.0)
     neck_channels: int = 384
     head_channels: int = 384
+    direction_classifier: bool = False
     bn_momentum: float = 0.99
     bn_epsilon: float = 1e-3
     bn_axis_name: str | None = None
@@ -118,7 +125,8 @@ class VoxelKP(nn.Module):
                                            name="bev")(outputs[-NUM_FUSED:], train=train)
         x, overflow["neck"], neighbors = Neck(self.neck_channels, caps["neck"], norm=norm,
                                               name="neck")(fused, train=train)
-        heads = Heads(self.head_channels, norm=norm, name="heads")(x, neighbors, train=train)
+        heads = Heads(self.head_channels, extra=("dir",) if self.direction_classifier else (),
+                      norm=norm, name="heads")(x, neighbors, train=train)
         return Predictions(heads=heads, coords=x.coords, mask=x.mask,
                            overflow={k: jnp.asarray(v, jnp.int32) for k, v in overflow.items()},
                            spatial_shape=x.spatial_shape, batch_size=x.batch_size)
@@ -129,7 +137,7 @@ MODEL_KEYS = frozenset({
     "block_layout", "ssk", "squeeze_ratio", "attention", "attention_heads", "box_size",
     "stratified_window", "stratified_pool_stride", "hybrid", "hybrid_layers", "bev",
     "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
-    "head_channels", "capacities", "bn_momentum", "bn_epsilon"})
+    "head_channels", "direction_classifier", "capacities", "bn_momentum", "bn_epsilon"})
 CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
 
 
@@ -208,6 +216,7 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
         height_weights=tuple(config.height_weights),
         neck_channels=neck_channels,
         head_channels=head_channels,
+        direction_classifier=config.direction_classifier,
         bn_momentum=config.bn_momentum,
         bn_epsilon=config.bn_epsilon,
         bn_axis_name=bn_axis_name,

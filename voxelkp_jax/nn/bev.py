@@ -70,15 +70,20 @@ class BEVFusion(nn.Module):
         scales = tuple(2 ** r for r in range(len(xs)))
         grid = xs[0].spatial_shape
         if self.mode == "naive3d":
-            return _fuse_3d(xs, scales, self.out_capacity)
-        if self.mode == "voxelnext":
-            return sparse.bev_collapse(xs, scales=scales, offsets=(0,) * len(xs),
-                                       spatial_shape=grid[1:], out_capacity=self.out_capacity)
-        encoded = [HeightEncoding(self.features, norm=self.norm, name=f"height{r}")(x, train=train)
-                   for r, x in enumerate(xs)]
-        return sparse.bev_collapse(encoded, scales=scales, offsets=tuple(range(len(xs))),
-                                   weights=tuple(self.height_weights), spatial_shape=grid[1:],
-                                   out_capacity=self.out_capacity)
+            fused, overflow = _fuse_3d(xs, scales, self.out_capacity)
+        elif self.mode == "voxelnext":
+            fused, overflow = sparse.bev_collapse(xs, scales=scales, offsets=(0,) * len(xs),
+                                                  spatial_shape=grid[1:],
+                                                  out_capacity=self.out_capacity)
+        else:
+            encoded = [HeightEncoding(self.features, norm=self.norm, name=f"height{r}")(
+                x, train=train) for r, x in enumerate(xs)]
+            fused, overflow = sparse.bev_collapse(
+                encoded, scales=scales, offsets=tuple(range(len(xs))),
+                weights=tuple(self.height_weights), spatial_shape=grid[1:],
+                out_capacity=self.out_capacity)
+        self.sow("intermediates", "output", fused)
+        return fused, overflow
 
 
 def _fuse_3d(xs: Sequence[SparseVoxels], scales: Sequence[int], out_capacity: int

@@ -8,10 +8,12 @@ How the weights compose (every number from `config.loss`, experiments/configs/de
     total = heatmap_weight * heatmap
           + regression_scale * (box_weight * box + keypoint_weight * keypoints)
           + visibility_weight * visibility + iou_weight * iou + diou_weight * diou
-          + skeleton_weight * skeleton
+          + skeleton_weight * skeleton + direction_weight * direction
 
 With the defaults (1; 0.5 x (2, 2); 1; 1; 2; 1) this is the paper's heatmap + (box + keypoints) / 2
-+ visibility + iou + DIoU + skeleton with the released code's per-term weights. `terms` holds each
++ visibility + iou + DIoU + skeleton with the released code's per-term weights. The direction term
+(SECOND's cross-entropy of the heading's half turn) exists only with `model.direction_classifier`,
+which the released model does not have. `terms` holds each
 weighted summand, so the terms add up to the total.
 
 Normalisers: the heatmap term divides by the number of positive rows, every per-object term by the
@@ -37,10 +39,11 @@ from collections.abc import Mapping
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from voxelkp_jax.boxes import axis_aligned_distance_iou, distance_iou, iou3d
 from voxelkp_jax.keypoints import BONES, NUM_KEYPOINTS
-from voxelkp_jax.model.decode import decode_boxes, decode_keypoints
+from voxelkp_jax.model.decode import decode_boxes, decode_keypoints, direction_bin
 from voxelkp_jax.model.predictions import HeadGrid, Predictions
 from voxelkp_jax.train.targets import REGRESSED_HEADS, Targets, bev_coords
 
@@ -137,7 +140,7 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
 
     Returns:
       (total float32 scalar, {name: weighted float32 scalar}) with names heatmap, box, keypoints,
-      visibility, iou, diou, skeleton.
+      visibility, iou, diou, skeleton and direction (0 without a "dir" head).
     """
     c = loss_config
     keypoint_weights = np.asarray(c.keypoint_weights, np.float32)
@@ -187,6 +190,12 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
                              kind=c.skeleton, huber_delta=c.skeleton_huber_delta,
                              num_objects=num_objects, axis_name=axis_name)
 
+    if "dir" in predictions.heads:
+        direction_logits = predictions.heads["dir"][targets.positive_index]       # [B, M, 2]
+        direction_loss = optax.softmax_cross_entropy_with_integer_labels(
+            direction_logits, direction_bin(targets.boxes[..., 6]))
+    else:
+        direction_loss = jnp.zeros_like(positive, jnp.float32)
     heatmap = focal_heatmap_loss(predictions.heads["hm"][:, 0], targets, predictions.mask,
                                  alpha=c.focal_alpha, beta=c.focal_beta, clamp=c.heatmap_clamp,
                                  axis_name=axis_name)
@@ -198,5 +207,6 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
         "iou": c.iou_weight * per_object(jnp.abs(rows["iou"][..., 0] - iou_target)),
         "diou": c.diou_weight * per_object(diou),
         "skeleton": c.skeleton_weight * skeleton,
+        "direction": c.direction_weight * per_object(direction_loss),
     }
     return sum(terms.values()), terms

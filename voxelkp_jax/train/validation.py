@@ -117,8 +117,8 @@ class Validator:
 
 def logged_values(metrics: dict) -> dict[str, float]:
     """The numbers of a `KeypointMetrics.result()` that go to the metrics log: MPJPE, PEM and OKS
-    AP per part group and the match counts."""
+    AP per part group, the heading shares and the match counts."""
     names = [f"{metric}/{part}" for part in PART_GROUPS for metric in ("MPJPE", "PEM")]
     names += [f"OKS/{part} AP" for part in PART_GROUPS]
-    names += [k for k in metrics if k.startswith("COUNT/")]
+    names += [k for k in metrics if k.startswith(("HEADING/", "COUNT/"))]
     return {name: float(metrics[name]) for name in names}
