@@ -35,6 +35,7 @@ def batch_config(config: ml_collections.ConfigDict) -> BatchConfig:
     data = config.data
     return BatchConfig(point_range=tuple(data.point_range), voxel_size=tuple(data.voxel_size),
                        max_points_per_voxel=data.max_points_per_voxel,
+                       point_features=data.point_features,
                        max_voxels=data.max_voxels, point_capacity=config.input.point_capacity,
                        max_objects=config.input.max_objects)
 

@@ -12,9 +12,10 @@ nearest the box centre where none does). Beside them, the human's own points as 
 histograms (12.5 cm bins, centred on the points' centroid, in the vehicle frame: what a small
 network can be shown to learn the front from). On each, a small MLP (one hidden layer of 64) is
 fitted to the heading's (cos, sin) with the heads' L1 on the training humans and scored on the
-validation humans: the share of headings whose front is right (within 90 degrees of the truth),
-within 30 degrees of the truth, and within 30 degrees of the truth or its reverse (the body's axis
-without its front). A share that falls from one tensor to the next is where the cue is lost.
+validation humans: the share of headings whose front is right (within 90 degrees of the truth) and
+within 30 degrees of the truth. A second MLP regresses (cos, sin) of twice the heading, the body's
+axis without its front (which the first cannot express where the front is unknown): the share of
+axes within 30 degrees. A share that falls from one tensor to the next is where the cue is lost.
 
 Prints the table and writes it as JSON (default `DIR/probe.json`, written atomically).
 """
@@ -158,12 +159,14 @@ def collect(run: trained.TrainedRun, frames: list[FrameRecord], desc: str) -> Fe
 
 
 def fit_heading_probe(train_x: np.ndarray, train_heading: np.ndarray, steps: int,
-                      seed: int = 0):
-    """A one-hidden-layer MLP from standardised features to (cos, sin), L1, full-batch Adam;
-    returns features [n, C] -> predicted heading [n] radians."""
+                      seed: int = 0, turns: int = 1):
+    """A one-hidden-layer MLP from standardised features to (cos, sin) of `turns` times the
+    heading, L1, full-batch Adam; returns features [n, C] -> predicted heading [n] radians (with
+    `turns=2`, the body's axis: the heading modulo pi, whatever its front)."""
     mean, std = train_x.mean(axis=0), train_x.std(axis=0) + 1e-6
     x = jnp.asarray((train_x - mean) / std)
-    y = jnp.stack([jnp.cos(train_heading), jnp.sin(train_heading)], axis=-1)
+    angle = turns * jnp.asarray(train_heading)
+    y = jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
     k1, k2 = jax.random.split(jax.random.key(seed))
     params = {"w1": jax.random.normal(k1, (x.shape[1], HIDDEN)) / np.sqrt(x.shape[1]),
               "b1": jnp.zeros(HIDDEN), "w2": jax.random.normal(k2, (HIDDEN, 2)) / np.sqrt(HIDDEN),
@@ -187,17 +190,22 @@ def fit_heading_probe(train_x: np.ndarray, train_heading: np.ndarray, steps: int
 
     def predict(features):
         out = np.asarray(forward(params, jnp.asarray((features - mean) / std)))
-        return np.arctan2(out[:, 1], out[:, 0])
+        return np.arctan2(out[:, 1], out[:, 0]) / turns
 
     return predict
 
 
 def heading_shares(predicted: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    """Shares of headings [n] whose front is right and that lie within 30 degrees of the truth."""
     error = heading_error(predicted, true)
     return {"front right": float(np.mean(error < np.pi / 2)),
-            "within 30 deg": float(np.mean(error <= HEADING_TOLERANCE)),
-            "axis within 30 deg": float(np.mean((error <= HEADING_TOLERANCE)
-                                                | (error >= np.pi - HEADING_TOLERANCE)))}
+            "within 30 deg": float(np.mean(error <= HEADING_TOLERANCE))}
+
+
+def axis_share(predicted_axis: np.ndarray, true: np.ndarray) -> float:
+    """Share of axes [n] (headings modulo pi) within 30 degrees of the true heading's axis."""
+    error = heading_error(2 * predicted_axis, 2 * true) / 2
+    return float(np.mean(error <= HEADING_TOLERANCE))
 
 
 def probe(run: trained.TrainedRun, train: list[FrameRecord], val: list[FrameRecord],
@@ -210,9 +218,11 @@ def probe(run: trained.TrainedRun, train: list[FrameRecord], val: list[FrameReco
                          "humans with points; probe more frames (--train-frames, --val-frames)")
     rows = []
     for name in ("points histogram", *[n for n in STRIDES if n in train_x]):
-        predict = fit_heading_probe(train_x[name], train_heading, steps)
+        heading = fit_heading_probe(train_x[name], train_heading, steps)
+        axis = fit_heading_probe(train_x[name], train_heading, steps, turns=2)
         rows.append({"tensor": name, "channels": int(train_x[name].shape[1]),
-                     **heading_shares(predict(val_x[name]), val_heading)})
+                     **heading_shares(heading(val_x[name]), val_heading),
+                     "axis within 30 deg": axis_share(axis(val_x[name]), val_heading)})
     return {"step": run.step, "train_humans": len(train_heading),
             "val_humans": len(val_heading), "rows": rows}
 

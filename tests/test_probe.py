@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 
-from experiments import probe
+from experiments import crop_task, probe
 
 
 def test_point_histogram_counts_shares_in_three_views():
@@ -51,6 +51,12 @@ def test_heading_probe_reads_a_heading_that_is_in_the_features_and_not_one_that_
     blind = probe.fit_heading_probe(noise[:400], heading[:400], steps=800)
     shares = probe.heading_shares(blind(noise[400:]), heading[400:])
     assert 0.3 < shares["front right"] < 0.7 and shares["within 30 deg"] < 0.3
+    # Only the axis in the features: the heading probe is lost, the axis probe is not.
+    axis_only = np.column_stack([np.cos(2 * heading), np.sin(2 * heading), noise])
+    fitted = probe.fit_heading_probe(axis_only[:400], heading[:400], steps=800, turns=2)
+    assert probe.axis_share(fitted(axis_only[400:]), heading[400:]) > 0.8
+    blind_axis = probe.fit_heading_probe(noise[:400], heading[:400], steps=800, turns=2)
+    assert probe.axis_share(blind_axis(noise[400:]), heading[400:]) < 0.5
 
 
 def test_probe_command_on_the_tiny_run(trained_run, capsys):
@@ -64,3 +70,31 @@ def test_probe_command_on_the_tiny_run(trained_run, capsys):
         assert 0 <= row["within 30 deg"] <= row["axis within 30 deg"] <= 1
         assert 0 <= row["front right"] <= 1
     assert "| neck " in capsys.readouterr().out
+
+
+def test_crops_hold_each_human_in_its_box_frame():
+    from voxelkp_jax.data.frame import FrameRecord
+
+    box = np.array([3.0, -1.0, 0.9, 0.6, 0.5, 1.8, np.pi / 2])
+    ahead = np.array([[3.0, -0.5, 1.0, 0.2, 0.0], [30.0, 0.0, 1.0, 0.0, 0.0]] + [[3.0, -1.0, 1.0,
+                                                                                   0.0, 0.0]] * 4)
+    frame = FrameRecord.create("f", ahead, boxes=box[None])
+    (crop,) = crop_task.human_crops([frame], 1)
+    assert len(crop) == 5                       # the far point is left out
+    np.testing.assert_allclose(crop[0, :3], [0.5, 0.0, 1.0], atol=1e-6)   # 0.5 m ahead, z kept
+    rng = np.random.default_rng(0)
+    point_range = np.array([-2.0, -2.0, 0.0, 2.0, 2.0, 3.0])
+    points, mask, target = crop_task.crop_batch([crop], np.zeros(8, int), "front_back", rng,
+                                                point_range)
+    assert mask.sum(axis=1).tolist() == [5] * 8
+    # the point ahead lies at +x for label 0 and at -x for label 1 (a half turn)
+    np.testing.assert_allclose(points[:, 0, 0], np.where(target > 0.5, -0.5, 0.5), atol=1e-6)
+
+
+def test_crop_task_runs_and_scores(trained_run):
+    result = crop_task.main(["--config", str(trained_run / "config.json"), "--task", "heading",
+                             "--steps", "2", "--crops", "2", "--every", "1",
+                             "--train-frames", "2"])
+    assert [row["step"] for row in result["rows"]] == [1, 2]
+    for row in result["rows"]:
+        assert np.isfinite(row["loss"]) and 0 <= row["within 30 deg"] <= row["front right"] <= 1

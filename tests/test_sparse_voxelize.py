@@ -122,3 +122,26 @@ def test_bad_shapes_and_empty_input_are_rejected():
         sparse.voxelize(np.zeros((4, 4)), np.ones(4, bool), **kwargs)
     with pytest.raises(ValueError, match="no points"):
         sparse.voxelize(np.zeros((0, 5)), np.ones(0, bool), **kwargs)
+
+
+def test_voxel_offsets_replace_x_and_y_by_the_mean_offset_from_the_voxel_centre():
+    point_range, voxel_size = (-1.0, -1.0, 0.0, 1.0, 1.0, 1.0), (0.5, 0.25, 0.5)
+    # two points in voxel (x 3, y 6, z 0) whose centre is (0.75, 0.625); one in (x 0, y 0, z 1)
+    points = np.array([[0.6, 0.55, 0.1, 1.0, 0.3], [0.7, 0.6, 0.2, 1.0, 0.3],
+                       [-0.9, -0.95, 0.9, 0.0, 0.0]], np.float32)
+    kwargs = dict(point_range=point_range, voxel_size=voxel_size, max_points_per_voxel=5,
+                  capacity=4)
+    absolute, _ = sparse.voxelize(points, np.ones(3, bool), **kwargs)
+    offsets, _ = sparse.voxelize(points, np.ones(3, bool), point_features="voxel_offsets",
+                                 **kwargs)
+    np.testing.assert_array_equal(offsets.coords, absolute.coords)
+    rows = {tuple(c[1:]): i for i, c in enumerate(np.asarray(absolute.coords)[:2])}
+    first, second = rows[(0, 6, 3)], rows[(1, 0, 0)]
+    np.testing.assert_allclose(offsets.features[first, :2], [(0.65 - 0.75) / 0.5,
+                                                             (0.575 - 0.625) / 0.25], atol=1e-5)
+    np.testing.assert_allclose(offsets.features[second, :2], [(-0.9 + 0.75) / 0.5,
+                                                              (-0.95 + 0.875) / 0.25], atol=1e-5)
+    np.testing.assert_array_equal(offsets.features[:, 2:], absolute.features[:, 2:])
+    assert not np.asarray(offsets.features)[2:].any()          # padding rows stay zero
+    with pytest.raises(ValueError, match="point_features"):
+        sparse.voxelize(points, np.ones(3, bool), point_features="relative", **kwargs)

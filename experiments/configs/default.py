@@ -21,6 +21,9 @@ def data_config() -> ml_collections.ConfigDict:
         point_range=WAYMO_POINT_RANGE,                       # x0, y0, z0, x1, y1, z1 (metres)
         voxel_size=WAYMO_VOXEL_SIZE,
         max_points_per_voxel=5,
+        point_features="absolute",                           # x, y channels: "absolute" means
+                                                             # (MeanVFE, released) or
+                                                             # "voxel_offsets" from the centres
         max_voxels=150_000,                                  # voxel capacity per frame
     ))
 

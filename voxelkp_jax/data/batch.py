@@ -37,6 +37,7 @@ class BatchConfig:
     point_capacity: int = 200_000
     max_objects: int = 32
     voxelize_seed: int = 0
+    point_features: str = "absolute"      # sparse.POINT_FEATURES
 
     def __post_init__(self):
         for name in ("max_points_per_voxel", "max_voxels", "point_capacity", "max_objects"):
@@ -186,7 +187,8 @@ def voxelize_points(points, point_mask, config: BatchConfig
     return sparse.voxelize_batch(points, point_mask, point_range=config.point_range,
                                  voxel_size=config.voxel_size,
                                  max_points_per_voxel=config.max_points_per_voxel,
-                                 capacity=config.max_voxels, seed=config.voxelize_seed)
+                                 capacity=config.max_voxels, seed=config.voxelize_seed,
+                                 point_features=config.point_features)
 
 
 def select_points(points: np.ndarray, rng: np.random.Generator, config: BatchConfig

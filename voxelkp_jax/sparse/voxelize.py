@@ -22,6 +22,10 @@ from voxelkp_jax.sparse.keys import INVALID_KEY
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
 POINT_CHANNELS = 5  # x, y, z, intensity, elongation
+# What a voxel's x and y channels hold: "absolute", the mean of its points (MeanVFE, as released),
+# or "voxel_offsets", that mean's offset from the voxel's centre in voxel sizes (in [-0.5, 0.5],
+# PointPillars' x_p, y_p): the same local shape then gives the same features wherever it stands.
+POINT_FEATURES = ("absolute", "voxel_offsets")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +90,7 @@ def voxel_index(xyz, point_range: Sequence[float], voxel_size: Sequence[float]):
 
 
 def _voxelize_frame(points, point_mask, key, *, point_range, voxel_size, max_points_per_voxel,
-                    capacity):
+                    capacity, point_features="absolute"):
     """One frame -> (features [cap, 5], zyx [cap, 3], mask [cap], VoxelizeStats)."""
     n = points.shape[0]
     _, gy, _ = grid_shape(point_range, voxel_size)
@@ -131,7 +135,20 @@ def _voxelize_frame(points, point_mask, key, *, point_range, voxel_size, max_poi
         voxels_kept=voxels_kept,
         voxels_dropped=num_voxels - voxels_kept,
     )
-    return total / jnp.maximum(count, 1)[:, None], zyx, jnp.arange(capacity) < voxels_kept, stats
+    features = total / jnp.maximum(count, 1)[:, None]
+    valid = jnp.arange(capacity) < voxels_kept
+    if point_features == "voxel_offsets":
+        size = jnp.asarray(voxel_size[:2], points.dtype)
+        centre = jnp.asarray(point_range[:2], points.dtype) + (zyx[:, :0:-1] + 0.5) * size
+        offsets = jnp.where(valid[:, None], (features[:, :2] - centre) / size, 0)
+        features = features.at[:, :2].set(offsets)
+    return features, zyx, valid, stats
+
+
+def _check_point_features(point_features: str) -> None:
+    if point_features not in POINT_FEATURES:
+        raise ValueError(f"unknown point_features {point_features!r}; use one of "
+                         f"{POINT_FEATURES}")
 
 
 def _check_points(points, point_mask, batch_dims: int) -> None:
@@ -152,8 +169,8 @@ def _check_points(points, point_mask, batch_dims: int) -> None:
 
 
 def voxelize(points, point_mask, *, point_range: Sequence[float], voxel_size: Sequence[float],
-             max_points_per_voxel: int, capacity: int, seed: int = 0
-             ) -> tuple[SparseVoxels, VoxelizeStats]:
+             max_points_per_voxel: int, capacity: int, seed: int = 0,
+             point_features: str = "absolute") -> tuple[SparseVoxels, VoxelizeStats]:
     """Voxelizes one frame.
 
     Args:
@@ -164,6 +181,7 @@ def voxelize(points, point_mask, *, point_range: Sequence[float], voxel_size: Se
       max_points_per_voxel: points averaged per voxel at most.
       capacity: rows of the result.
       seed: decides which points / voxels survive the limits.
+      point_features: one of POINT_FEATURES, what the x and y channels hold.
     Returns:
       (SparseVoxels with features [capacity, 5] = mean of the kept points, coords (0, z, y, x)
        sorted, spatial_shape `sparse_shape(point_range, voxel_size)`, batch_size 1;
@@ -174,16 +192,18 @@ def voxelize(points, point_mask, *, point_range: Sequence[float], voxel_size: Se
     """
     points, point_mask = jnp.asarray(points), jnp.asarray(point_mask, bool)
     _check_points(points, point_mask, 0)
+    _check_point_features(point_features)
     features, zyx, mask, stats = _voxelize_frame(
         points, point_mask, jax.random.key(seed), point_range=tuple(point_range),
-        voxel_size=tuple(voxel_size), max_points_per_voxel=max_points_per_voxel, capacity=capacity)
+        voxel_size=tuple(voxel_size), max_points_per_voxel=max_points_per_voxel, capacity=capacity,
+        point_features=point_features)
     coords = jnp.concatenate([jnp.zeros((capacity, 1), jnp.int32), zyx], axis=1)
     return SparseVoxels(features, coords, mask, sparse_shape(point_range, voxel_size), 1), stats
 
 
 def voxelize_batch(points, point_mask, *, point_range: Sequence[float], voxel_size: Sequence[float],
-                   max_points_per_voxel: int, capacity: int, seed: int = 0
-                   ) -> tuple[SparseVoxels, VoxelizeStats]:
+                   max_points_per_voxel: int, capacity: int, seed: int = 0,
+                   point_features: str = "absolute") -> tuple[SparseVoxels, VoxelizeStats]:
     """Voxelizes B frames, `capacity` rows each, frame-major (frame b in rows [b*cap, (b+1)*cap)).
 
     Args:
@@ -195,11 +215,13 @@ def voxelize_batch(points, point_mask, *, point_range: Sequence[float], voxel_si
     """
     points, point_mask = jnp.asarray(points), jnp.asarray(point_mask, bool)
     _check_points(points, point_mask, 1)
+    _check_point_features(point_features)
     frames = points.shape[0]
     keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(jax.random.key(seed), jnp.arange(frames))
     voxelize_one = lambda p, m, k: _voxelize_frame(
         p, m, k, point_range=tuple(point_range), voxel_size=tuple(voxel_size),
-        max_points_per_voxel=max_points_per_voxel, capacity=capacity)
+        max_points_per_voxel=max_points_per_voxel, capacity=capacity,
+        point_features=point_features)
     features, zyx, mask, stats = jax.vmap(voxelize_one)(points, point_mask, keys)
     batch = jnp.broadcast_to(jnp.arange(frames, dtype=jnp.int32)[:, None, None],
                              (frames, capacity, 1))
