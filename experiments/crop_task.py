@@ -14,7 +14,8 @@ the output of the heads at that cell is trained:
 - `heading`: the crop is turned by a random angle and `rot` regresses (cos, sin) of the heading
   with the heads' L1, as in full training.
 
-Crops are mirrored across the heading's axis at random (the front stays the front). Adam, constant
+Crops are mirrored across the heading's axis at random (the front stays the front) and, with
+`--shift`, moved by up to that many metres in x and y. Adam, constant
 learning rate. Every `--every` steps the validation split's humans are scored: the share whose
 front is right (`front_back`: the logit's sign; `heading`: within 90 degrees) and, for `heading`,
 within 30 degrees. If the network learns here what it does not learn in full training, the block
@@ -62,6 +63,10 @@ def parse_args(argv) -> argparse.Namespace:
                         help="steps between validations")
     parser.add_argument("--train-frames", type=cli.positive_int, default=300,
                         help="training frames whose humans are cropped")
+    parser.add_argument("--shift", type=cli.non_negative_float, default=0.0,
+                        help="crops move by up to this many metres in x and y (the human then "
+                             "stands anywhere in its head cell, as in full frames, for --shift "
+                             "0.4 with 0.8 m cells)")
     parser.add_argument("--seed", type=cli.non_negative_int, default=0)
     parser.add_argument("--out", type=cli.output_file, default=None, help="JSON file to write")
     return parser.parse_args(argv)
@@ -84,7 +89,8 @@ def human_crops(dataset: Dataset, frames: int) -> list[np.ndarray]:
 
 
 def crop_batch(crops: list[np.ndarray], indices: np.ndarray, task: str,
-               rng: np.random.Generator, point_range) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               rng: np.random.Generator, point_range, shift: float = 0.0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(points [N, CROP_POINTS, 5], mask [N, CROP_POINTS], targets [N]): the label (0 / 1) for
     front_back, the heading (radians) for heading."""
     points = np.zeros((len(indices), CROP_POINTS, 5), np.float32)
@@ -100,6 +106,7 @@ def crop_batch(crops: list[np.ndarray], indices: np.ndarray, task: str,
         else:
             angle = targets[row] = rng.uniform(-np.pi, np.pi)
         crop[:, :3] = rotate_z(crop[:, :3], angle)
+        crop[:, :2] += rng.uniform(-shift, shift, 2)
         inside = np.all((crop[:, :3] >= point_range[:3]) & (crop[:, :3] < point_range[3:]), 1)
         crop = crop[inside][:CROP_POINTS]
         points[row, :len(crop)] = crop
@@ -108,7 +115,7 @@ def crop_batch(crops: list[np.ndarray], indices: np.ndarray, task: str,
 
 
 def run(config, task: str, steps: int, crops_per_step: int, learning_rate: float, every: int,
-        train_frames: int, seed: int) -> dict:
+        train_frames: int, seed: int, shift: float = 0.0) -> dict:
     splits = inputs.open_splits(config.input, make_missing=False)
     train, val = human_crops(splits["train"], train_frames), human_crops(splits["val"], 10 ** 9)
     if len(train) < crops_per_step or len(val) < crops_per_step:
@@ -167,7 +174,7 @@ def run(config, task: str, steps: int, crops_per_step: int, learning_rate: float
         front, within = [], []
         for start in range(0, len(val) - crops_per_step + 1, crops_per_step):
             points, mask, target = crop_batch(val, np.arange(start, start + crops_per_step), task,
-                                              val_rng, point_range)
+                                              val_rng, point_range, shift)
             rot, found = jax.device_get(outputs(params, batch_stats, points, mask))
             if task == "front_back":
                 front += list(((rot[:, 0] > 0) == (target > 0.5))[found])
@@ -176,13 +183,13 @@ def run(config, task: str, steps: int, crops_per_step: int, learning_rate: float
                 front += list(error < np.pi / 2)
                 within += list(error <= HEADING_TOLERANCE)
         return {"front right": float(np.mean(front)),
-                "within 30 deg": float(np.mean(within)) if within else float("nan")}
+                "within 30 deg": float(np.mean(within)) if within else None}
 
     params, batch_stats = variables["params"], variables["batch_stats"]
     opt_state, losses, rows, start = optimizer.init(params), [], [], time.time()
     for i in range(1, steps + 1):
         points, mask, target = crop_batch(train, rng.integers(0, len(train), crops_per_step),
-                                          task, rng, point_range)
+                                          task, rng, point_range, shift)
         params, batch_stats, opt_state, loss = step(params, batch_stats, opt_state, points, mask,
                                                     target)
         losses.append(float(loss))
@@ -191,22 +198,27 @@ def run(config, task: str, steps: int, crops_per_step: int, learning_rate: float
                          **validate(params, batch_stats), "seconds": time.time() - start})
             print(f"step {i}: {rows[-1]}", file=sys.stderr)
     return {"task": task, "crops_per_step": crops_per_step, "learning_rate": learning_rate,
+            "shift": shift, "point_features": config.data.point_features,
             "train_crops": len(train), "val_crops": len(val), "rows": rows}
 
 
 def format_table(result: dict) -> str:
+    def number(value):
+        return "n/a" if value is None else f"{value:.3f}"
+
     body = markdown_table(["step", "train loss", "front right", "within 30 deg"],
-                          ([r["step"], f"{r['loss']:.3f}", f"{r['front right']:.3f}",
-                            f"{r['within 30 deg']:.3f}"] for r in result["rows"]), align="rrrr")
-    return (f"Crop task {result['task']}: {result['crops_per_step']} crops a step from "
-            f"{result['train_crops']} training humans, scored on {result['val_crops']} "
-            f"validation humans.\n\n{body}\n")
+                          ([r["step"], number(r["loss"]), number(r["front right"]),
+                            number(r["within 30 deg"])] for r in result["rows"]), align="rrrr")
+    return (f"Crop task {result['task']} (point features {result['point_features']}, shift "
+            f"{result['shift']} m, learning rate {result['learning_rate']}): "
+            f"{result['crops_per_step']} crops a step from {result['train_crops']} training "
+            f"humans, scored on {result['val_crops']} validation humans.\n\n{body}\n")
 
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
     result = run(args.config, args.task, args.steps, args.crops, args.learning_rate, args.every,
-                 args.train_frames, args.seed)
+                 args.train_frames, args.seed, args.shift)
     if args.out:
         write_text_atomic(args.out, json.dumps(result, indent=1))
     print(format_table(result), end="")

@@ -289,3 +289,36 @@ def test_naive3d_rows_give_the_bev_loss():
     total, _ = jitted_loss(c)(predictions, targets)
     naive_total, _ = jitted_loss(c)(naive, assign(*humans, naive, GRID))
     np.testing.assert_allclose(naive_total, total, rtol=1e-6)
+
+
+def test_dense_regression_weighs_every_owned_row():
+    c = config(dense_regression=True)
+    predictions, targets, _, rng = case(12)
+    logits = rng.normal(size=(len(predictions.mask), 2)).astype(np.float32)
+    predictions = dataclasses.replace(predictions, heads={**predictions.heads, "dir": logits})
+    _, terms = jitted_loss(c)(predictions, targets)
+    heads = {k: np.asarray(v, np.float64) for k, v in predictions.heads.items()}
+    dense = {k: np.asarray(v, np.float64) for k, v in targets.dense_regression.items()}
+    weight = np.asarray(targets.dense_weight, np.float64)
+    objects = int(np.sum(targets.positive))
+    box = sum(np.abs(heads[k][:, 0] - dense[k][:, 0]) for k in ("loc_x", "loc_y", "loc_z")) + \
+        np.sum(np.abs(heads["dim"] - dense["dim"]) + 0, axis=1) + \
+        np.sum(np.abs(heads["rot"] - dense["rot"]), axis=1)
+    per_keypoint = sum(np.abs(heads[k][:, 1:] - dense[k][:, 1:]) for k in ("loc_x", "loc_y",
+                                                                              "loc_z")) / 3
+    keypoints = np.sum(per_keypoint * np.asarray(c.keypoint_weights), axis=1)
+    visibility = np.mean(np.abs(heads["vis"] - dense["vis"]), axis=1)
+    heading = np.arctan2(dense["rot"][:, 1], dense["rot"][:, 0])
+    label = (np.mod(heading - np.pi / 4, 2 * np.pi) >= np.pi).astype(int)
+    cross_entropy = np.log(np.sum(np.exp(logits), 1)) - logits[np.arange(len(label)), label]
+    expected = {"box": c.regression_scale * c.box_weight * box,
+                "keypoints": c.regression_scale * c.keypoint_weight * keypoints,
+                "visibility": c.visibility_weight * visibility,
+                "direction": c.direction_weight * cross_entropy}
+    for name, values in expected.items():
+        np.testing.assert_allclose(terms[name], np.sum(weight * values) / objects, rtol=2e-4,
+                                   err_msg=name)
+    # the other terms stay at the positive rows
+    _, sparse_terms = jitted_loss(config())(predictions, targets)
+    for name in ("heatmap", "iou", "diou", "skeleton"):
+        np.testing.assert_allclose(terms[name], sparse_terms[name], rtol=1e-6, err_msg=name)

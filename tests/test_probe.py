@@ -96,5 +96,6 @@ def test_crop_task_runs_and_scores(trained_run):
                              "--steps", "2", "--crops", "2", "--every", "1",
                              "--train-frames", "2"])
     assert [row["step"] for row in result["rows"]] == [1, 2]
+    assert "| n/a" not in crop_task.format_table(result)
     for row in result["rows"]:
         assert np.isfinite(row["loss"]) and 0 <= row["within 30 deg"] <= row["front right"] <= 1

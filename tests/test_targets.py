@@ -162,3 +162,50 @@ def test_compiles_once_and_rejects_bad_input():
     flat = dataclasses.replace(random_predictions(rng), coords=np.zeros((64, 2), np.int32))
     with pytest.raises(ValueError, match="coords"):
         assign_targets(*case, flat, GRID)
+
+
+def test_dense_targets_match_a_brute_force_owner_per_row():
+    rng = np.random.default_rng(7)
+    predictions = random_predictions(rng, valid=40)
+    boxes, box_mask, keypoints, visibility = random_humans(rng)
+    targets = assign(boxes, box_mask, keypoints, visibility, predictions, GRID)
+    origin, cell = np.asarray(GRID.origin), np.asarray(GRID.cell_size)
+    coords, mask = np.asarray(predictions.coords), np.asarray(predictions.mask)
+    positive, index = np.asarray(targets.positive), np.asarray(targets.positive_index)
+    b, m = box_mask.shape
+    expected_owner = np.full(len(mask), -1)
+    best = np.zeros(len(mask))
+    for s, o in zip(*np.nonzero(positive), strict=True):
+        centre = (boxes[s, o, :2] - origin) / cell
+        radius = int(heatmap_radius(jnp.asarray(boxes[s, o]), GRID))
+        sigma = (2 * radius + 1) / 6
+        for i in np.nonzero(mask & (coords[:, 0] == s))[0]:
+            xy = np.array([coords[i, 2], coords[i, 1]], float)
+            near = min(np.sum((xy - centre) ** 2),
+                       np.sum((xy - coords[index[s, o], :0:-1]) ** 2))
+            g = np.exp(-near / (2 * sigma ** 2))
+            if g > best[i]:
+                best[i] = g
+                expected_owner[i] = s * m + o if near <= radius ** 2 else -1
+    weight = np.asarray(targets.dense_weight)
+    owned = expected_owner >= 0
+    np.testing.assert_array_equal(weight > 0, owned)
+    np.testing.assert_array_equal(np.asarray(targets.dense_boxes)[owned], expected_owner[owned])
+    # each object's rows weigh 1 together, its positive the most
+    for flat in np.unique(expected_owner[owned]):
+        rows = expected_owner == flat
+        np.testing.assert_allclose(weight[rows].sum(), 1.0, rtol=1e-5)
+        s, o = divmod(flat, m)
+        assert weight[index[s, o]] == weight[rows].max()
+    # targets relative to each owned row
+    for i in np.nonzero(owned)[0][:10]:
+        s, o = divmod(expected_owner[i], m)
+        xy = np.array([coords[i, 2], coords[i, 1]], float)
+        np.testing.assert_allclose(targets.dense_regression["loc_x"][i, 0],
+                                   (boxes[s, o, 0] - origin[0]) / cell[0] - xy[0], atol=2e-5)
+        np.testing.assert_allclose(targets.dense_regression["loc_y"][i, 1:],
+                                   (keypoints[s, o, :, 1] - origin[1]) / cell[1] - xy[1],
+                                   atol=2e-5)
+        np.testing.assert_allclose(targets.dense_regression["rot"][i],
+                                   [np.cos(boxes[s, o, 6]), np.sin(boxes[s, o, 6])], atol=1e-6)
+    assert not np.asarray(targets.dense_regression["dim"])[~owned].any()

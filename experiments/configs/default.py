@@ -174,6 +174,9 @@ def loss_config() -> ml_collections.ConfigDict:
         diou_weight=2.0,
         direction_weight=0.2,             # cross-entropy of the "dir" head (SECOND's 0.2), when
                                           # model.direction_classifier is on
+        dense_regression=False,           # box, keypoint, visibility and direction terms at every
+                                          # row of an object's Gaussian, weighted (TTFNet); the
+                                          # released code trains them at the positive row only
         diou="axis_aligned",              # released: boxes read axis-aligned, no heading gradient;
                                           # "rotated": rotated boxes (heading through atan2)
         skeleton="huber",                 # "huber" per object (paper); "batch_mean" L1 (released)

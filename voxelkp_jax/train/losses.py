@@ -126,6 +126,28 @@ def skeleton_loss(predicted: jax.Array, target: jax.Array, bone_mask: jax.Array,
     raise ValueError(f"unknown skeleton loss {kind!r}; use one of {SKELETON_LOSSES}")
 
 
+def regression_errors(heads: dict[str, jax.Array], regression: dict[str, jax.Array],
+                      keypoint_weights: np.ndarray, mask_missing_keypoints: bool
+                      ) -> dict[str, jax.Array]:
+    """The box, keypoint and visibility L1 of head rows [..., width] against their targets in the
+    heads' encodings (`Targets.regression` or `dense_regression`): {"box", "keypoints",
+    "visibility": [...]}, each reduced over its channels as the released head does."""
+    error = {name: jnp.abs(heads[name] - regression[name]) for name in REGRESSED_HEADS}
+    box = (error["loc_x"][..., 0] + error["loc_y"][..., 0] + error["loc_z"][..., 0]
+           + jnp.sum(error["dim"], axis=-1) + jnp.sum(error["rot"], axis=-1))
+    # The released head averages its x, y and z keypoint terms.
+    keypoints = (error["loc_x"][..., 1:] + error["loc_y"][..., 1:] + error["loc_z"][..., 1:]) / 3
+    labelled = (regression["vis"] > 0) if mask_missing_keypoints else \
+        jnp.ones_like(regression["vis"], bool)
+    keypoints = jnp.sum(jnp.where(labelled, keypoints * keypoint_weights, 0.0), axis=-1)
+    return {"box": box, "keypoints": keypoints, "visibility": jnp.mean(error["vis"], axis=-1)}
+
+
+def direction_cross_entropy(logits: jax.Array, heading: jax.Array) -> jax.Array:
+    """Cross-entropy of direction logits [..., 2] against the half turn of `heading` [...]."""
+    return optax.softmax_cross_entropy_with_integer_labels(logits, direction_bin(heading))
+
+
 def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
                loss_config: Mapping, axis_name: str | None = None
                ) -> tuple[jax.Array, dict[str, jax.Array]]:
@@ -163,17 +185,15 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
     rows = jax.tree.map(lambda row, neutral: jnp.where(positive[..., None], row, neutral),
                         gathered, _neutral_rows(gathered))
     columns = bev_coords(predictions.coords[targets.positive_index])            # [B, M, 3]
-    error = {name: jnp.abs(rows[name] - targets.regression[name]) for name in REGRESSED_HEADS}
-
-    box_error = (error["loc_x"][..., 0] + error["loc_y"][..., 0] + error["loc_z"][..., 0]
-                 + jnp.sum(error["dim"], axis=-1) + jnp.sum(error["rot"], axis=-1))
-    # The released head averages its x, y and z keypoint terms.
-    keypoint_error = (error["loc_x"][..., 1:] + error["loc_y"][..., 1:]
-                      + error["loc_z"][..., 1:]) / 3
-    keypoint_mask = (targets.visibility > 0) if c.mask_missing_keypoints else \
-        jnp.ones_like(targets.visibility, bool)
-    keypoint_error = jnp.sum(jnp.where(keypoint_mask, keypoint_error * keypoint_weights, 0.0),
-                             axis=-1)
+    errors = regression_errors(rows, targets.regression, keypoint_weights,
+                               c.mask_missing_keypoints)
+    regression_terms = {name: per_object(value) for name, value in errors.items()}
+    if c.dense_regression:
+        # Every row an object owns, weighted so that the object's rows weigh 1 (TTFNet).
+        dense = regression_errors(predictions.heads, targets.dense_regression, keypoint_weights,
+                                  c.mask_missing_keypoints)
+        regression_terms = {name: jnp.sum(targets.dense_weight * value) / num_objects
+                            for name, value in dense.items()}
 
     predicted_boxes = decode_boxes(rows, columns, grid)                      # [B, M, 7]
     gt_boxes = jnp.where(positive[..., None], targets.boxes, _neutral_boxes(targets.boxes))
@@ -190,23 +210,27 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
                              kind=c.skeleton, huber_delta=c.skeleton_huber_delta,
                              num_objects=num_objects, axis_name=axis_name)
 
+    direction = jnp.zeros((), jnp.float32)
     if "dir" in predictions.heads:
-        direction_logits = predictions.heads["dir"][targets.positive_index]       # [B, M, 2]
-        direction_loss = optax.softmax_cross_entropy_with_integer_labels(
-            direction_logits, direction_bin(targets.boxes[..., 6]))
-    else:
-        direction_loss = jnp.zeros_like(positive, jnp.float32)
+        if c.dense_regression:
+            heading = jnp.arctan2(targets.dense_regression["rot"][:, 1],
+                                  targets.dense_regression["rot"][:, 0])
+            direction = jnp.sum(targets.dense_weight * direction_cross_entropy(
+                predictions.heads["dir"], heading)) / num_objects
+        else:
+            direction = per_object(direction_cross_entropy(
+                predictions.heads["dir"][targets.positive_index], targets.boxes[..., 6]))
     heatmap = focal_heatmap_loss(predictions.heads["hm"][:, 0], targets, predictions.mask,
                                  alpha=c.focal_alpha, beta=c.focal_beta, clamp=c.heatmap_clamp,
                                  axis_name=axis_name)
     terms = {
         "heatmap": c.heatmap_weight * heatmap,
-        "box": c.regression_scale * c.box_weight * per_object(box_error),
-        "keypoints": c.regression_scale * c.keypoint_weight * per_object(keypoint_error),
-        "visibility": c.visibility_weight * per_object(jnp.mean(error["vis"], axis=-1)),
+        "box": c.regression_scale * c.box_weight * regression_terms["box"],
+        "keypoints": c.regression_scale * c.keypoint_weight * regression_terms["keypoints"],
+        "visibility": c.visibility_weight * regression_terms["visibility"],
         "iou": c.iou_weight * per_object(jnp.abs(rows["iou"][..., 0] - iou_target)),
         "diou": c.diou_weight * per_object(diou),
         "skeleton": c.skeleton_weight * skeleton,
-        "direction": c.direction_weight * per_object(direction_loss),
+        "direction": c.direction_weight * direction,
     }
     return sum(terms.values()), terms

@@ -52,6 +52,14 @@ class Targets:
       keypoints: [B, M, 14, 3] float32, ground-truth keypoints (metres) for the skeleton loss.
       visibility: [B, M, 14] int32, codes 0 missing / 1 occluded / 2 visible.
       objects_without_positive: [B] int32, valid objects of each sample without a positive.
+      dense_weight: [cap] float32, for regression at every row of an object's Gaussian
+        (TTFNet-style, `loss.dense_regression`): the row's heatmap target divided by the sum of
+        the targets of the rows its object owns, so each object's rows weigh 1 together; 0 on rows
+        no object owns and on padding rows. A row is owned by the object whose Gaussian is largest
+        there if it lies within that object's radius of its centre or of its positive.
+      dense_regression: {name: [cap, width] float32}, the owning object's regression targets
+        relative to each row (0 where `dense_weight` is 0).
+      dense_boxes: [cap] int32 flat index b * M + m of each row's owner (0 where none).
     """
 
     heatmap: jax.Array
@@ -63,6 +71,9 @@ class Targets:
     keypoints: jax.Array
     visibility: jax.Array
     objects_without_positive: jax.Array
+    dense_weight: jax.Array
+    dense_regression: dict[str, jax.Array]
+    dense_boxes: jax.Array
 
 
 jax.tree_util.register_dataclass(
@@ -149,6 +160,14 @@ def assign_targets(boxes: jax.Array, box_mask: jax.Array, keypoints: jax.Array,
     gaussian = jnp.where(positive[..., None] & in_sample[:, None], gaussian, 0.0)
     heatmap = jnp.max(gaussian, axis=(0, 1))                                    # [cap]
     cap = predictions.mask.shape[0]
+    owner = jnp.argmax(gaussian.reshape(b * m, cap), axis=0).astype(jnp.int32)  # [cap]
+    # A row is owned within its owner's radius (the Gaussian itself never reaches 0).
+    near_d2 = jnp.minimum(exact_d2, positive_d2).reshape(b * m, cap)
+    owner_radius = radius.reshape(b * m)[owner].astype(jnp.float32)
+    owned = (heatmap > 0) & (jnp.take_along_axis(near_d2, owner[None], axis=0)[0]
+                             <= owner_radius ** 2)
+    owner_total = jnp.zeros(b * m).at[owner].add(jnp.where(owned, heatmap, 0.0))
+    dense_weight = jnp.where(owned, heatmap / jnp.maximum(owner_total[owner], 1e-12), 0.0)
     positive_rows = jnp.zeros(cap, bool).at[positive_index].max(positive)
 
     def at_positive(x):
@@ -156,9 +175,31 @@ def assign_targets(boxes: jax.Array, box_mask: jax.Array, keypoints: jax.Array,
 
     keypoint_cells = (keypoints[..., :2] - origin) / cell                       # [B, M, 14, 2]
     points = jnp.concatenate([centre[:, :, None], keypoint_cells], axis=2)       # [B, M, 15, 2]
-    offsets = points - positive_xy[:, :, None]
+    regression = _regression(points - positive_xy[:, :, None], boxes, keypoints, visibility)
+    flat = jax.tree.map(lambda x: x.reshape(b * m, *x.shape[2:]),
+                        (points, boxes, keypoints, jnp.asarray(visibility, jnp.float32)))
+    dense_points, dense_box, dense_keypoints, dense_visibility = jax.tree.map(
+        lambda x: x[owner], flat)
+    dense_regression = _regression(dense_points - row_xy[:, None], dense_box, dense_keypoints,
+                                   dense_visibility)
+    dense_regression = jax.tree.map(
+        lambda x: jnp.where(owned.reshape(cap, *(1,) * (x.ndim - 1)), x, 0.0), dense_regression)
+    return Targets(
+        heatmap=heatmap, positive_rows=positive_rows, positive_index=positive_index,
+        positive=positive, regression={k: at_positive(v) for k, v in regression.items()},
+        boxes=at_positive(boxes), keypoints=at_positive(keypoints),
+        visibility=jnp.where(positive[..., None], jnp.asarray(visibility, jnp.int32), 0),
+        objects_without_positive=jnp.sum(box_mask & ~positive, axis=1, dtype=jnp.int32),
+        dense_weight=dense_weight, dense_regression=dense_regression,
+        dense_boxes=jnp.where(owned, owner, 0))
+
+
+def _regression(offsets: jax.Array, boxes: jax.Array, keypoints: jax.Array,
+                visibility: jax.Array) -> dict[str, jax.Array]:
+    """The heads' encodings of objects [..., 7] seen from rows whose offsets (cells) to the box
+    centre and the keypoints are `offsets` [..., 15, 2]."""
     heading = boxes[..., 6]
-    regression = {
+    return {
         "dim": jnp.log(jnp.maximum(boxes[..., 3:6], MIN_BOX_SIZE)),
         "rot": jnp.stack([jnp.cos(heading), jnp.sin(heading)], axis=-1),
         "loc_x": offsets[..., 0],
@@ -166,12 +207,6 @@ def assign_targets(boxes: jax.Array, box_mask: jax.Array, keypoints: jax.Array,
         "loc_z": jnp.concatenate([boxes[..., 2:3], keypoints[..., 2]], axis=-1),
         "vis": jnp.asarray(visibility, jnp.float32),
     }
-    return Targets(
-        heatmap=heatmap, positive_rows=positive_rows, positive_index=positive_index,
-        positive=positive, regression={k: at_positive(v) for k, v in regression.items()},
-        boxes=at_positive(boxes), keypoints=at_positive(keypoints),
-        visibility=jnp.where(positive[..., None], jnp.asarray(visibility, jnp.int32), 0),
-        objects_without_positive=jnp.sum(box_mask & ~positive, axis=1, dtype=jnp.int32))
 
 
 def targets_for_batch(batch: Batch, predictions: Predictions, grid: HeadGrid,
