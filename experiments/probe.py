@@ -37,7 +37,7 @@ from experiments import cli, inputs, trained
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import world_to_box
 from voxelkp_jax.data.batch import voxelize_points
-from voxelkp_jax.data.frame import HUMAN, Dataset, FrameRecord
+from voxelkp_jax.data.frame import HUMAN, FrameRecord
 from voxelkp_jax.data.transforms import filters
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.metrics.accumulator import HEADING_TOLERANCE, heading_error

@@ -202,7 +202,8 @@ def test_heatmap_peaks_match_a_brute_force_local_maximum():
     peaks = np.asarray(jax.jit(heatmap_peaks)(jnp.asarray(heatmap), predictions))
     expected = np.zeros(capacity, bool)
     for i, (b, y, x) in enumerate(coords):
-        near = (coords[:, 0] == b) & (np.abs(coords[:, 1] - y) <= 1) & (np.abs(coords[:, 2] - x) <= 1)
+        near = ((coords[:, 0] == b) & (np.abs(coords[:, 1] - y) <= 1)
+                & (np.abs(coords[:, 2] - x) <= 1))
         expected[i] = heatmap[i] >= heatmap[:90][near].max()
     np.testing.assert_array_equal(peaks, expected)
     assert 0 < expected.sum() < 90

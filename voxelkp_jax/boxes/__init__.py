@@ -27,8 +27,8 @@ _JAX_NAMES = {
 }
 
 __all__ = ["axis_aligned_distance_iou", "bev_corners", "bev_intersection_area", "bev_overlap",
-           "box_to_world", "distance_iou", "first_box_of_point", "iou3d", "iou_bev_matrix", "points_in_boxes", "rotate_z",
-           "rotated_nms", "world_to_box", "wrap_angle"]
+           "box_to_world", "distance_iou", "first_box_of_point", "iou3d", "iou_bev_matrix",
+           "points_in_boxes", "rotate_z", "rotated_nms", "world_to_box", "wrap_angle"]
 
 
 def __getattr__(name: str):

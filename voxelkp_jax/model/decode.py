@@ -117,7 +117,8 @@ def heatmap_peaks(heatmap: jax.Array, predictions: Predictions) -> jax.Array:
     grid = sparse.SparseVoxels(heatmap[:, None], predictions.coords, predictions.mask,
                                predictions.spatial_shape, predictions.batch_size)
     neighbors = sparse.neighbor_table(grid, 3)                                   # [cap, K]
-    padded = jnp.concatenate([jnp.where(predictions.mask, heatmap, -jnp.inf), jnp.full(1, -jnp.inf)])
+    padded = jnp.concatenate([jnp.where(predictions.mask, heatmap, -jnp.inf),
+                              jnp.full(1, -jnp.inf)])
     return predictions.mask & (heatmap >= jnp.max(padded[neighbors], axis=1))
 
 
