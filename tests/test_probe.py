@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from experiments import crop_task, probe
 
@@ -59,6 +60,7 @@ def test_heading_probe_reads_a_heading_that_is_in_the_features_and_not_one_that_
     assert probe.axis_share(blind_axis(noise[400:]), heading[400:]) < 0.5
 
 
+@pytest.mark.slow
 def test_probe_command_on_the_tiny_run(trained_run, capsys):
     out = trained_run.parent / "probe.json"
     result = probe.main(["--workdir", str(trained_run), "--train-frames", "2", "--val-frames", "2",
@@ -91,6 +93,7 @@ def test_crops_hold_each_human_in_its_box_frame():
     np.testing.assert_allclose(points[:, 0, 0], np.where(target > 0.5, -0.5, 0.5), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_crop_task_runs_and_scores(trained_run):
     result = crop_task.main(["--config", str(trained_run / "config.json"), "--task", "heading",
                              "--steps", "2", "--crops", "2", "--every", "1",
