@@ -14,7 +14,12 @@ What differs from `synthetic_demo.py`, and why (docs/results/learning.md):
 - `train.peak_learning_rate = 0.001`: the released 0.003 was set for 16 frames a step; on the crop
   task (`experiments.crop_task`) 0.003 learns front from back far more slowly than 0.001.
 - 24,000 steps (`train.num_steps`; the one-cycle schedule spans exactly these), validation every
-  1,500. About 2 h 15 min on 2 CPU cores.
+  1,500: about 2 h 15 min on 2 idle CPU cores at the demo's 3 steps/s (not yet run to the end).
+
+Measured (docs/results/learning.md, section 4): cut to a 6,000-step schedule
+(`--config.train.num_steps=6000`), the network learns the front between steps 1,500 and 3,000; at
+step 4,500, 79 % of the matched humans' headings lie within 30 degrees of the truth (1.3 %
+reversed) and MPJPE/ALL is 0.1527 against the true-heading baseline's 0.1373.
 """
 
 from experiments.configs import synthetic_demo
