@@ -69,8 +69,9 @@ def test_probe_command_on_the_tiny_run(trained_run, capsys):
     assert names == ["points histogram", *probe.STRIDES]
     assert json.loads(out.read_text()) == result
     for row in result["rows"]:
-        assert 0 <= row["within 30 deg"] <= row["axis within 30 deg"] <= 1
-        assert 0 <= row["front right"] <= 1
+        # within 30 degrees implies the front is right; the axis is fitted on its own
+        assert 0 <= row["within 30 deg"] <= row["front right"] <= 1
+        assert 0 <= row["axis within 30 deg"] <= 1
     assert "| neck " in capsys.readouterr().out
 
 
