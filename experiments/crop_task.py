@@ -83,7 +83,7 @@ def human_crops(dataset: Dataset, frames: int) -> list[np.ndarray]:
                 continue
             points = frame.points[near].copy()
             flat_box = np.concatenate([box[:2], [0.0], box[3:]])  # keep absolute heights
-            points[:, :3] = world_to_box(points[:, :3], flat_box[None].repeat(near.sum(), 0))
+            points[:, :3] = world_to_box(points[:, :3], flat_box)
             crops.append(points)
     return crops
 

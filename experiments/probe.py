@@ -93,7 +93,7 @@ def pooled_features(features: np.ndarray, centres: np.ndarray, box: np.ndarray,
                     cell: np.ndarray) -> np.ndarray:
     """Mean of one frame's rows [n, C] whose centres [n, 3] lie in `box` grown by half a `cell`
     (metres, x y z) in each direction; the row nearest the box centre when none does."""
-    local = world_to_box(np.nan_to_num(centres, nan=box[2]), box[None].repeat(len(centres), 0))
+    local = world_to_box(np.nan_to_num(centres, nan=box[2]), box)
     inside = np.all(np.abs(local) <= box[3:6] / 2 + cell / 2, axis=1)
     if not inside.any():
         inside = np.arange(len(centres)) == np.argmin(
@@ -144,7 +144,7 @@ def collect(run: trained.TrainedRun, frames: list[FrameRecord], desc: str) -> Fe
         outputs = jax.device_get(tensors(run.variables, cloud.points, cloud.mask))
         points = cloud.points[cloud.mask, :3]
         for box in frame.boxes[frame.box_class == HUMAN]:
-            local = world_to_box(points, box[None].repeat(len(points), 0))
+            local = world_to_box(points, box)
             own = np.all(np.abs(local) <= box[3:6] / 2 + 0.05, axis=1)
             if own.sum() < 3:
                 continue

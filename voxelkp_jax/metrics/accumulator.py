@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from voxelkp_jax import keypoints as keypoint_defaults
+from voxelkp_jax.boxes import wrap_angle
 from voxelkp_jax.metrics.keypoints import (
     DEFAULT_OKS_THRESHOLDS,
     DEFAULT_PCK_THRESHOLDS,
@@ -37,7 +38,7 @@ HEADING_TOLERANCE = np.deg2rad(30.0)
 
 def heading_error(predicted: np.ndarray, true: np.ndarray) -> np.ndarray:
     """|predicted - true| wrapped to [0, pi] radians, element-wise."""
-    return np.abs(np.angle(np.exp(1j * (np.asarray(predicted) - np.asarray(true)))))
+    return np.abs(wrap_angle(np.asarray(predicted) - np.asarray(true)))
 
 
 class KeypointMetrics:
