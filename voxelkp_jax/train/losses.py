@@ -185,15 +185,16 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
     rows = jax.tree.map(lambda row, neutral: jnp.where(positive[..., None], row, neutral),
                         gathered, _neutral_rows(gathered))
     columns = bev_coords(predictions.coords[targets.positive_index])            # [B, M, 3]
-    errors = regression_errors(rows, targets.regression, keypoint_weights,
-                               c.mask_missing_keypoints)
-    regression_terms = {name: per_object(value) for name, value in errors.items()}
     if c.dense_regression:
         # Every row an object owns, weighted so that the object's rows weigh 1 (TTFNet).
         dense = regression_errors(predictions.heads, targets.dense_regression, keypoint_weights,
                                   c.mask_missing_keypoints)
         regression_terms = {name: jnp.sum(targets.dense_weight * value) / num_objects
                             for name, value in dense.items()}
+    else:
+        errors = regression_errors(rows, targets.regression, keypoint_weights,
+                                   c.mask_missing_keypoints)
+        regression_terms = {name: per_object(value) for name, value in errors.items()}
 
     predicted_boxes = decode_boxes(rows, columns, grid)                      # [B, M, 7]
     gt_boxes = jnp.where(positive[..., None], targets.boxes, _neutral_boxes(targets.boxes))
