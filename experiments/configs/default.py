@@ -2,6 +2,10 @@
 Network). Other configs start
 here and change only what differs. The returned config is locked: a misspelt key raises instead of
 being silently added, on the command line (`--config.model.atention=box`) and in code.
+
+Every command without `--config` uses it, e.g. `python -m experiments.bench_model` (the paper's
+model; docs/performance.md). As a training run it is `voxelkp_waymo.py` (that file's docstring has
+the command and the paper's expected result).
 """
 
 import dataclasses

@@ -21,6 +21,13 @@ the step several times slower (docs/design.md, Voxelization). About 1,500 voxels
 three quarters of them on people. Augmentation keeps the scene flips, rotation and scaling and
 the per-object rotation and scaling; frustum dropout, inter-object noise and point jitter are off,
 as they slow learning more than they help in 1,500 steps.
+
+    python -m experiments.train --config=experiments/configs/synthetic_demo.py --workdir=runs/demo
+
+Expected (commit b5d3804, 2026-12-18, 2 CPU cores shared with two other trainings, 16 min 39 s;
+about 11 min idle): MPJPE/ALL 0.2220 against the true-heading baseline's 0.1373, recall 0.9907,
+659 false positives, OKS AP 0.0006, headings within 30 degrees 17 % (reversed 20 %): it finds the
+people but not which way they face (docs/results/learning.md).
 """
 
 from experiments.configs import default

@@ -8,6 +8,11 @@ cars, trees, poles, people 3 to 50 m away, a Waymo TOP-like 64 x 2650 LiDAR): ab
 and 59k voxels a frame. The splits are made on first use (2.5 s a frame on one CPU core, so the
 default 2000 + 200 frames take about an hour on 8 generator processes); point
 `input.data_dir` at a copy to reuse them.
+
+    python -m experiments.train --config=experiments/configs/synthetic_full.py --workdir=runs/full
+
+Expected: not measured yet; it needs a GPU of 32 GB or more (its train step needs 25.5 GiB at 2
+frames as XLA:CPU compiles it, docs/performance.md), and no GPU run has been made.
 """
 
 from experiments.configs import default
