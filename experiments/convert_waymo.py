@@ -1,7 +1,7 @@
 """Converts Waymo Open Dataset v2 Parquet segments into a project dataset.
 
     python -m experiments.convert_waymo --root DIR --split validation --out DIR [--segments N]
-        [--json PATH] [--config=experiments/configs/NAME.py]
+        [--json PATH] [--overwrite] [--config=experiments/configs/NAME.py]
         [--config.input.waymo.keypoint_frames_only=False] [--config.input.waymo.lasers="(1,2)"]
         [--config.input.waymo.returns="(1,2)"] [--config.input.waymo.ego_motion_correction=True]
         [--config.input.waymo.drop_no_label_zone=True]
@@ -11,6 +11,10 @@ what the run config's `input.waymo` says. By default only frames with keypoint l
 the paper trains and evaluates on them. `ego_motion_correction` also reads `lidar_pose` and
 `vehicle_pose` to correct the TOP lidar's points for the vehicle's motion during the sweep. Prints
 one row per segment with what was kept and dropped.
+
+`--out` must be a new or empty folder; `--overwrite` replaces the dataset in it. Page checksums are
+verified where the files carry them, and a range beyond 300 m or a non-finite value in a range
+image is an error naming the file (a corrupt file, not a point to drop): nothing is written then.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ from tqdm import tqdm
 from experiments import cli
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.frame import FrameRecord, write_dataset
+from voxelkp_jax.data.frame import FrameRecord, check_dataset_target, write_dataset
 from voxelkp_jax.data.sources.waymo import (
     ALL_LASERS,
     COMPONENTS,
@@ -66,6 +70,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="convert only the first N segments (sorted by name)")
     parser.add_argument("--json", default=None, type=cli.output_file,
                         help="also write the summary table as JSON here")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the dataset in --out (by default --out must be new or empty)")
     return parser.parse_args(argv)
 
 
@@ -92,6 +98,7 @@ def format_counts(rows: dict[str, SegmentCounts]) -> str:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    check_dataset_target(args.out, args.overwrite)
     options = waymo_options(args.config.input.waymo)
     keypoint_frames_only = options["keypoint_frames_only"]
     names = list_segments(args.root, args.split)[:args.segments]
@@ -128,7 +135,7 @@ def main(argv=None) -> dict:
 
     info = {"source": "waymo_v2", "split": args.split, "segments": names, **options}
     start = time.perf_counter()
-    write_dataset(args.out, frames(), info=info)
+    write_dataset(args.out, frames(), info=info, overwrite=args.overwrite)
     seconds = time.perf_counter() - start
 
     total = SegmentCounts()

@@ -21,7 +21,13 @@ from tqdm import tqdm
 
 import voxelkp_jax
 from voxelkp_jax.data.batch import BatchConfig, Batcher
-from voxelkp_jax.data.frame import Dataset, write_dataset
+from voxelkp_jax.data.frame import (
+    INDEX_FILE,
+    Dataset,
+    FrameFileError,
+    check_dataset_target,
+    write_dataset,
+)
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.sources.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
 from voxelkp_jax.data.sources.synthetic.given_poses import check_poses
@@ -56,10 +62,15 @@ def _frame(index: int, seed: int, config: SyntheticConfig, poses: np.ndarray | N
 
 
 def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1,
-                 poses: np.ndarray | None = None, poses_source: str | None = None) -> Dataset:
+                 poses: np.ndarray | None = None, poses_source: str | None = None,
+                 overwrite: bool = False) -> Dataset:
     """Generates and writes `frames` procedural frames in `workers` processes (same result for any
     count); frame i gets seed `seed * 2**32 + i`, so datasets of different seeds share no frame.
-    With `poses` ([P, 14, 3], read from `poses_source`) every person takes one of them."""
+    With `poses` ([P, 14, 3], read from `poses_source`) every person takes one of them. `out` must
+    be missing or empty unless `overwrite` (`write_dataset`)."""
+    for name, value, low in (("frames", frames, 1), ("seed", seed, 0), ("workers", workers, 1)):
+        check_integer(name, value, low)
+    check_dataset_target(out, overwrite)  # before the workers start, not after the first frame
     info = {"source": "synthetic", "generator": "voxelkp_jax.data.sources.synthetic",
             "version": voxelkp_jax.__version__, "seed": seed, "frames": frames,
             "frame_seed": "seed * 2**32 + index", "config": config.to_dict()}
@@ -69,9 +80,15 @@ def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, work
     make = functools.partial(_frame, seed=seed, config=config, poses=poses)
     bar = dict(total=frames, desc="frames", unit="frame")
     if workers == 1:
-        return write_dataset(out, tqdm(map(make, range(frames)), **bar), info)
+        return write_dataset(out, tqdm(map(make, range(frames)), **bar), info, overwrite)
     with multiprocessing.get_context("spawn").Pool(workers) as pool:
-        return write_dataset(out, tqdm(pool.imap(make, range(frames)), **bar), info)
+        return write_dataset(out, tqdm(pool.imap(make, range(frames)), **bar), info, overwrite)
+
+
+def check_integer(name: str, value, low: int) -> None:
+    """Raises ValueError unless `value` (a generator's count or seed) is an integer >= `low`."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} is {value!r}; it must be an integer of at least {low}")
 
 
 def poses_record(poses: np.ndarray | None, source: str | None) -> dict | None:
@@ -104,38 +121,89 @@ def _recorded(dataset: Dataset) -> dict:
             "poses": info.get("poses")}
 
 
-def open_split(input_config: ml_collections.ConfigDict, split: str, make_missing: bool = True,
-               poses: np.ndarray | None = None, poses_source: str | None = None) -> Dataset:
-    """The split's Dataset. A procedural split that is missing is generated (with a progress
-    bar) when `make_missing`, its people in `poses` if given; an existing one must have been made
-    from the same seed, frame count, generator config and poses."""
+def check_split_config(input_config: ml_collections.ConfigDict, split: str) -> None:
+    """Raises ValueError naming the key when a value generating the split would use is wrong."""
+    check_integer(f"input.{split}_frames", input_config[f"{split}_frames"], 1)
+    check_integer(f"input.{split}_seed", input_config[f"{split}_seed"], 0)
+    check_integer("input.generator_workers", input_config.generator_workers, 1)
+    if input_config.train_seed == input_config.val_seed:
+        raise ValueError("input.train_seed and input.val_seed must differ, or validation frames "
+                         "would repeat training frames")
+
+
+def existing_split(input_config: ml_collections.ConfigDict, split: str, make_missing: bool = True,
+                   poses: np.ndarray | None = None, poses_source: str | None = None,
+                   overwrite: bool = False) -> Dataset | None:
+    """The split's Dataset when it is there and is this config's, or None when it is to be made;
+    raises, before anything is written, when it can be neither.
+
+    A procedural split is to be made when it is missing and `make_missing`, or when it is another
+    split and `overwrite`; a missing split is refused when not `make_missing` (a reader must not
+    spend minutes writing one), another split is refused unless `overwrite`, and so is a folder
+    holding other files (`check_dataset_target`).
+    """
     kind = input_config.dataset
     if kind not in DATASET_KINDS:
         raise ValueError(f"input.dataset must be one of {DATASET_KINDS}, got {kind!r}")
-    if input_config.train_seed == input_config.val_seed and kind == "synthetic":
-        raise ValueError("input.train_seed and input.val_seed must differ, or validation frames "
-                         "would repeat training frames")
     folder = split_folder(input_config, split)
-    if kind == "synthetic" and make_missing and not (folder / "index.json").exists():
-        make_dataset(str(folder), input_config[f"{split}_frames"], input_config[f"{split}_seed"],
-                     synthetic_config(input_config), workers=input_config.generator_workers,
-                     poses=poses, poses_source=poses_source)
-    dataset = Dataset(folder)
-    if kind == "synthetic":
-        recorded = _recorded(dataset)
-        wanted = _split_spec(input_config, split, poses_record(poses, poses_source))
-        if recorded != wanted:
-            differing = sorted(k for k in wanted if recorded[k] != wanted[k])
-            raise ValueError(f"{folder} was made with another {', '.join(differing)} than "
-                             f"input.{split}_seed / {split}_frames / synthetic (and --poses) ask "
-                             "for; delete it or point input.data_dir elsewhere")
-    return dataset
+    if kind != "synthetic":
+        return Dataset(folder)
+    check_split_config(input_config, split)
+    if not (folder / INDEX_FILE).exists():
+        if not make_missing:
+            raise FrameFileError(
+                f"{folder.absolute()}: no {split} split there (input.data_dir is "
+                f"{input_config.data_dir!r}, relative to where the command runs); make it with "
+                "`python -m experiments.make_synthetic --config=FILE` (the run's config.json or "
+                "config file), or point --config.input.data_dir at the folder holding the splits")
+        check_dataset_target(folder, overwrite)
+        return None
+    try:
+        dataset = Dataset(folder)
+    except FrameFileError:
+        if overwrite:
+            return None
+        raise
+    recorded = _recorded(dataset)
+    wanted = _split_spec(input_config, split, poses_record(poses, poses_source))
+    if recorded == wanted:
+        return dataset
+    if overwrite and make_missing:
+        return None
+    differing = sorted(k for k in wanted if recorded[k] != wanted[k])
+    raise ValueError(f"{folder} was made with another {', '.join(differing)} than "
+                     f"input.{split}_seed / {split}_frames / synthetic (and --poses) ask for; "
+                     "point input.data_dir elsewhere, or replace it with `python -m "
+                     "experiments.make_synthetic --overwrite`")
 
 
-def open_splits(input_config: ml_collections.ConfigDict, make_missing: bool = True
-                ) -> dict[str, Dataset]:
-    """{"train": Dataset, "val": Dataset} under `input.data_dir`, as `open_split` opens them."""
-    return {split: open_split(input_config, split, make_missing) for split in SPLITS}
+def make_split(input_config: ml_collections.ConfigDict, split: str,
+               poses: np.ndarray | None = None, poses_source: str | None = None,
+               overwrite: bool = False) -> Dataset:
+    """Generates the procedural split (with a progress bar), its people in `poses` if given."""
+    return make_dataset(str(split_folder(input_config, split)), input_config[f"{split}_frames"],
+                        input_config[f"{split}_seed"], synthetic_config(input_config),
+                        workers=input_config.generator_workers, poses=poses,
+                        poses_source=poses_source, overwrite=overwrite)
+
+
+def open_split(input_config: ml_collections.ConfigDict, split: str, make_missing: bool = True,
+               poses: np.ndarray | None = None, poses_source: str | None = None,
+               overwrite: bool = False) -> Dataset:
+    """The split's Dataset, made first when `existing_split` says so."""
+    return open_splits(input_config, make_missing, poses, poses_source, overwrite, (split,))[split]
+
+
+def open_splits(input_config: ml_collections.ConfigDict, make_missing: bool = True,
+                poses: np.ndarray | None = None, poses_source: str | None = None,
+                overwrite: bool = False, splits=SPLITS) -> dict[str, Dataset]:
+    """{split: Dataset} of `splits` under `input.data_dir`, as `open_split` opens them; every split
+    is checked before any is written, so a bad value of the second does not come after minutes of
+    writing the first."""
+    found = {split: existing_split(input_config, split, make_missing, poses, poses_source,
+                                   overwrite) for split in splits}
+    return {split: make_split(input_config, split, poses, poses_source, overwrite)
+            if dataset is None else dataset for split, dataset in found.items()}
 
 
 def train_iterator(config: ml_collections.ConfigDict, source: Dataset, batcher: Batcher, *,

@@ -100,7 +100,7 @@ def _npz_files(root):
 
 def test_shorter_rewrite_leaves_no_stale_frames(tmp_path):
     write_dataset(tmp_path / "ds", [_frame(f"old{i}", seed=i) for i in range(3)])
-    ds = write_dataset(tmp_path / "ds", [_frame("new0", seed=5)])
+    ds = write_dataset(tmp_path / "ds", [_frame("new0", seed=5)], overwrite=True)
     assert ds.frame_ids == ["new0"] and _npz_files(tmp_path / "ds") == ds.files
     assert ds[0].frame_id == "new0"
 
@@ -118,7 +118,7 @@ def test_interrupted_rewrite_keeps_the_old_dataset_whole(tmp_path):
             yield _frame(f"new{i}", seed=10 + i)
 
     with pytest.raises(RuntimeError, match="killed mid-way"):
-        write_dataset(tmp_path / "ds", frames())
+        write_dataset(tmp_path / "ds", frames(), overwrite=True)
     assert seen_mid_write == ["old0", "old1", "old2"]
     after = Dataset(tmp_path / "ds")
     assert [frame.frame_id for frame in after] == old.frame_ids
@@ -133,13 +133,13 @@ def test_rewrite_removes_leftovers_and_the_old_frames_folder(tmp_path):
     index["files"] = ["frames/000000.npz"]
     (root / "index.json").write_text(json.dumps(index))
     assert Dataset(root)[0].frame_id == "a"
-    (root / "frames-0123456789ab").mkdir()  # what a killed write leaves
-    _frame("x").save(root / "frames-0123456789ab" / "000000.npz")
-    (root / "frames_mine").mkdir()  # not a name write_dataset uses: kept
+    (root / ".frames-0123456789ab.tmp").mkdir()  # what a killed write leaves
+    _frame("x").save(root / ".frames-0123456789ab.tmp" / "000000.npz")
+    (root / "frames-ba9876543210").mkdir()  # not listed, so not known to be a write's: kept
     (root / "notes.txt").write_text("kept")
-    ds = write_dataset(root, [_frame("b")])
+    ds = write_dataset(root, [_frame("b")], overwrite=True)
     assert sorted(p.name for p in root.iterdir()) == sorted(
-        ["index.json", "notes.txt", "frames_mine", Path(ds.files[0]).parent.name])
+        ["index.json", "notes.txt", "frames-ba9876543210", Path(ds.files[0]).parent.name])
 
 
 def test_frame_file_must_hold_the_frame_its_index_lists(tmp_path):

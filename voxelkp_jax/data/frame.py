@@ -3,8 +3,9 @@
 A frame is stored as one `.npz` file (read with `allow_pickle=False`); a dataset is a folder of
 frames plus `index.json`, which lists the frame ids in order, the file of each, and where the data
 came from. Files are written to a temporary name and renamed, so a crash never leaves a half-written
-frame or index; a dataset is (re)written into a new frames folder that the index is then swapped
-onto, so a reader sees the old dataset or the new one, never a mix.
+frame or index; a dataset is written into a hidden temporary frames folder, renamed once whole, and
+the index is then swapped onto it, so a reader sees the old dataset or the new one, never a mix, and
+a killed write leaves only hidden temporary names, never a folder that looks like a dataset.
 """
 
 from __future__ import annotations
@@ -32,10 +33,17 @@ INDEX_FILE = "index.json"
 INDEX_VERSION = 1
 # Each write's frames go to `frames-{12 hex digits}/` (before that layout: `frames/`).
 FRAMES_FOLDER = re.compile(r"frames(-[0-9a-f]{12})?")
+# What a write killed before it finished leaves: its frames folder before the rename, and the
+# index's temporary file (`atomic.unique_sibling`). Only these names are removed unasked.
+WRITE_LEFTOVER = re.compile(r"\.frames-[0-9a-f]{12}\.tmp|\.index\.json\.[0-9a-f]{32}\.tmp")
 
 
 class FrameFileError(ValueError):
     """A frame or dataset file is missing, truncated, corrupt or of the wrong layout."""
+
+
+class DatasetExistsError(FrameFileError):
+    """The folder a dataset is to be written to already holds something."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,52 +218,82 @@ class Dataset:
         return self.root / self.files[self.frame_ids.index(frame_id)]
 
 
+def check_dataset_target(root: str | os.PathLike, overwrite: bool = False) -> None:
+    """Raises DatasetExistsError unless `root` is missing or empty (a killed write's leftovers
+    aside), or `overwrite`: a dataset writer never replaces what it was not asked to."""
+    root = Path(root)
+    if overwrite or not root.is_dir():
+        return
+    held = sorted(name for name in os.listdir(root) if not WRITE_LEFTOVER.fullmatch(name))
+    if not held:
+        return
+    shown = ", ".join(held[:4]) + (f" and {len(held) - 4} more" if len(held) > 4 else "")
+    try:
+        dataset = Dataset(root)
+        source = dataset.info.get("source", "unknown")
+        shown = f"a dataset of {len(dataset)} frames from {source!r} ({shown})"
+    except FrameFileError:
+        pass
+    raise DatasetExistsError(f"{root} already holds {shown}; write to a new or empty folder, or "
+                             "pass --overwrite to replace its dataset")
+
+
 def write_dataset(root: str | os.PathLike, frames: Iterable[FrameRecord],
-                  info: Mapping[str, Any] | None = None) -> Dataset:
+                  info: Mapping[str, Any] | None = None, overwrite: bool = False) -> Dataset:
     """Writes frames as `root/frames-{hex}/{i:06d}.npz`, then the index; returns the opened dataset.
 
-    Over an existing dataset, the new frames go to a folder of their own and only the (atomic)
-    replacement of `index.json` switches readers to them; the old frames are removed afterwards. So
-    a reader sees the old dataset or the new one, never a mix, an interrupted write leaves the old
-    dataset whole, and a shorter rewrite leaves no stale frames. A `Dataset` opened before a rewrite
-    finds its frames gone (FrameFileError): open it again. One writer per folder at a time.
+    `root` must be missing or empty (see `check_dataset_target`), unless `overwrite`: then the new
+    dataset replaces the one there, and files that are not the old dataset's are kept. The new
+    frames go to a hidden folder of their own, renamed once all are written, and only the (atomic)
+    replacement of `index.json` switches readers to them; the old frames are removed afterwards.
+    So a reader sees the old dataset or the new one, never a mix, an interrupted write leaves the
+    old dataset whole (or, in an empty folder, no dataset), and a shorter rewrite leaves no stale
+    frames; a failed write into a folder it made removes that folder. A `Dataset` opened before a
+    rewrite finds its frames gone (FrameFileError): open it again. One writer per folder at a time.
     """
     root = Path(root)
+    check_dataset_target(root, overwrite)
+    made_root = not root.exists()
     root.mkdir(parents=True, exist_ok=True)
-    previous = _frame_folders(root)
-    for leftover in _frame_folders(root, listed=False) - previous:  # from a killed write
-        shutil.rmtree(root / leftover)
-    folder = f"frames-{uuid.uuid4().hex[:12]}"
-    (root / folder).mkdir()
+    for leftover in os.listdir(root):
+        if WRITE_LEFTOVER.fullmatch(leftover):
+            path = root / leftover
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+    previous = _listed_frame_folders(root)
+    key = uuid.uuid4().hex[:12]
+    folder, writing = f"frames-{key}", root / f".frames-{key}.tmp"
+    writing.mkdir()
     try:
-        frame_ids, files, seen = [], [], set()
+        frame_ids, seen = [], set()
         for i, frame in enumerate(frames):
             if frame.frame_id in seen:
                 raise ValueError(f"duplicate frame id {frame.frame_id!r}; frame ids must be unique")
             seen.add(frame.frame_id)
-            name = f"{folder}/{i:06d}.npz"
-            frame.save(root / name)
+            frame.save(writing / f"{i:06d}.npz")
             frame_ids.append(frame.frame_id)
-            files.append(name)
-        index = {"version": INDEX_VERSION, "frame_ids": frame_ids, "files": files,
+        writing.rename(root / folder)
+        index = {"version": INDEX_VERSION, "frame_ids": frame_ids,
+                 "files": [f"{folder}/{i:06d}.npz" for i in range(len(frame_ids))],
                  "info": dict(info or {})}
         write_text_atomic(root / INDEX_FILE, json.dumps(index, indent=1))
     except BaseException:
+        shutil.rmtree(writing, ignore_errors=True)
         shutil.rmtree(root / folder, ignore_errors=True)
+        if made_root and not any(root.iterdir()):
+            root.rmdir()
         raise
     for old in previous - {folder}:
         shutil.rmtree(root / old, ignore_errors=True)
     return Dataset(root)
 
 
-def _frame_folders(root: Path, listed: bool = True) -> set[str]:
-    """The frames folders (`FRAMES_FOLDER` names) under `root` that its index lists (`listed`), or
-    all of them."""
-    if listed:
-        try:
-            names = {Path(f).parts[0] for f in Dataset(root).files if len(Path(f).parts) == 2}
-        except FrameFileError:
-            return set()
-    else:
-        names = {p.name for p in root.iterdir()}
+def _listed_frame_folders(root: Path) -> set[str]:
+    """The frames folders (`FRAMES_FOLDER` names) under `root` that its index lists."""
+    try:
+        names = {Path(f).parts[0] for f in Dataset(root).files if len(Path(f).parts) == 2}
+    except FrameFileError:
+        return set()
     return {n for n in names if FRAMES_FOLDER.fullmatch(n) and (root / n).is_dir()}
