@@ -109,7 +109,8 @@ def hkp_locations(timestamp, object_id, types):
 def write_parquet(path, columns):
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {name: pa.array(values, type) for name, (values, type) in columns.items()}
-    pq.write_table(pa.table(arrays), path, row_group_size=3)
+    # With page checksums, as a reader can verify them (whether Waymo's files carry them or not).
+    pq.write_table(pa.table(arrays), path, row_group_size=3, write_page_checksum=True)
 
 
 def segment_keys(segment, n, **more):
@@ -148,8 +149,12 @@ def top_pixel_poses(ts):
 
 
 def write_segment(root, split="validation", hkp_type=INT8, drop_columns=(), boxes=BOXES, hkp=HKP,
-                  segment=SEG):
+                  segment=SEG, edit_images=None):
+    """Writes the segment's files under `root/split`; `edit_images`, given, changes the
+    `range_images` dict in place first (to write corrupt values). Returns that dict."""
     images = range_images(0)
+    if edit_images is not None:
+        edit_images(images)
     lidar_keys = [(ts, laser) for ts in TIMESTAMPS for laser in LASERS]
     lidar = segment_keys(segment, len(lidar_keys), **{
         "key.frame_timestamp_micros": ([ts for ts, _ in lidar_keys], INT64),

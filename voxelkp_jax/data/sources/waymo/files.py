@@ -96,12 +96,14 @@ def missing_files(root: str | Path, split: str, segment: str,
 
 
 def open_parquet(path: Path, component: str, columns: Sequence[str]) -> pq.ParquetFile:
-    """Opens a component file and checks that it has `columns`."""
+    """Opens a component file and checks that it has `columns`; its reads verify the page
+    checksums where the file carries them (a flipped bit in a page is an error, not a wrong
+    number)."""
     if not path.is_file():
         raise WaymoFileError(f"{path}: no such file; download the {component!r} component of this "
                              "segment (Waymo v2 Parquet) into that folder")
     try:
-        parquet = pq.ParquetFile(path)
+        parquet = pq.ParquetFile(path, page_checksum_verification=True)
     except (pa.ArrowException, OSError) as e:
         raise WaymoFileError(f"{path}: not a readable Parquet file ({e}); download it again") from e
     missing = [c for c in columns if c not in parquet.schema_arrow.names]
@@ -112,10 +114,23 @@ def open_parquet(path: Path, component: str, columns: Sequence[str]) -> pq.Parqu
     return parquet
 
 
+def read_columns(parquet: pq.ParquetFile, path: Path, columns: Sequence[str],
+                 row_group: int | None = None) -> pa.Table:
+    """`columns` of the whole file, or of one row group; a page that fails its checksum or does
+    not decode is a WaymoFileError naming the file (whose name is the segment's)."""
+    try:
+        if row_group is None:
+            return parquet.read(columns=list(columns))
+        return parquet.read_row_group(row_group, columns=list(columns))
+    except (pa.ArrowException, OSError) as e:
+        raise WaymoFileError(f"{path}: corrupt data in columns {list(columns)} ({e}); download "
+                             "this file of the segment again") from e
+
+
 def read_component(path: Path, component: str, segment: str) -> pa.Table:
     """Reads the `COMPONENT_COLUMNS` of a (small) component file, checking it is `segment`'s."""
     columns = COMPONENT_COLUMNS[component]
-    table = open_parquet(path, component, columns).read(columns=list(columns))
+    table = read_columns(open_parquet(path, component, columns), path, columns)
     check_segment_column(table, path, segment)
     return table
 

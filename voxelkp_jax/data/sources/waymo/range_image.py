@@ -6,11 +6,21 @@ along the sensor azimuth `(2 (W - w - 0.5) / W - 1) pi - yaw`, where `yaw = atan
 is the sensor's yaw in the vehicle frame; so column azimuths are fixed in the vehicle frame whatever
 way the sensor faces. Pixels with range <= 0 hold no return. The no-label-zone flag is -1 outside
 the zones Waymo left unlabelled (OpenPCDet, which VoxelKP builds on, drops the points inside them).
+
+A range beyond `MAX_RANGE_M`, or a non-finite range, intensity, elongation or pixel pose, is an
+error rather than a point to drop: no Waymo lidar reaches that far (the TOP lidar's ranges stop at
+75 m), so such a value means the file is corrupt, and dropping it would hide that.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+MAX_RANGE_M = 300.0
+# Decoded points may lie a little farther from the vehicle origin than their range: the lidars sit
+# metres from it, and the vehicle moves during a sweep. Farther than this, calibration or poses are
+# corrupt.
+MAX_POINT_DISTANCE_M = MAX_RANGE_M + 100.0
 
 
 def beam_inclinations(height: int, inclination_min: float, inclination_max: float,
@@ -67,6 +77,22 @@ def pixels_with_return(range_image: np.ndarray, drop_no_label_zone: bool = False
     return keep
 
 
+def check_image(image: np.ndarray, name: str, channels: int | None = None,
+                max_range: float | None = None) -> None:
+    """Raises ValueError when the first `channels` (default all) of an [H, W, C] image hold a
+    non-finite value, or, given `max_range`, channel 0 (the range) a value beyond it."""
+    values = image[..., :channels]
+    bad = ~np.isfinite(values).all(axis=-1)
+    if max_range is not None:
+        bad |= values[..., 0] > max_range
+    if bad.any():
+        row, col = (int(i[0]) for i in np.nonzero(bad))
+        beyond = "" if max_range is None else f" or a range beyond {max_range:.0f} m"
+        raise ValueError(f"{int(bad.sum())} pixels of the {name} hold a non-finite value{beyond} "
+                         f"(first at row {row}, column {col}: {values[row, col].tolist()}); the "
+                         "file is corrupt, download it again")
+
+
 def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
                           inclinations: np.ndarray, pixel_pose: np.ndarray | None = None,
                           frame_pose: np.ndarray | None = None,
@@ -105,6 +131,10 @@ def range_image_to_points(range_image: np.ndarray, extrinsic: np.ndarray,
                          f"[{height}, {width}, 6] like the range image")
     if frame_pose is not None and np.shape(frame_pose) != (4, 4):
         raise ValueError(f"frame pose has shape {list(np.shape(frame_pose))}, expected [4, 4]")
+
+    check_image(range_image, "range image", channels=3, max_range=MAX_RANGE_M)
+    if pixel_pose is not None:
+        check_image(np.asarray(pixel_pose), "pixel pose")
 
     yaw = np.arctan2(extrinsic[1, 0], extrinsic[0, 0])
     azimuth = (2.0 * (width - np.arange(width, dtype=np.float64) - 0.5) / width - 1.0) * np.pi - yaw

@@ -30,7 +30,7 @@ class RangeImageRows:
         key_columns = list(files.COMPONENT_COLUMNS[component])
         value_columns = [c for pair in self._columns.values() for c in pair]
         self._parquet = files.open_parquet(path, component, key_columns + value_columns)
-        keys = self._parquet.read(columns=key_columns)
+        keys = files.read_columns(self._parquet, path, key_columns)
         files.check_segment_column(keys, path, segment)
         timestamps = files.numbers(keys, files.KEY_TIMESTAMP, np.int64, path)
         laser_names = files.numbers(keys, files.KEY_LASER, np.int64, path)
@@ -68,7 +68,7 @@ class RangeImageRows:
         cache = {}
         for frame_ts, groups in zip(timestamps, groups_of_frame, strict=True):
             for group in groups - cache.keys():
-                cache[group] = self._parquet.read_row_group(group, columns=value_columns)
+                cache[group] = files.read_columns(self._parquet, self.path, value_columns, group)
             yield {(laser, r): self._image(cache, frame_ts, laser, r)
                    for laser in self.lasers for r in self.returns}
             for group in groups:

@@ -8,8 +8,9 @@ lidar's points are also corrected with its per-pixel poses (`lidar_pose`, `vehic
 Boxes and keypoints are joined on (`key.frame_timestamp_micros`, `key.laser_object_id`).
 Keypoints of an object without a box in that frame are dropped and counted, keypoint types outside
 the 14 slots are ignored and counted (`SegmentCounts`); anything else that does not fit (missing
-files or columns, duplicate labels, labels of frames the lidar file lacks) is a `WaymoFileError`
-naming the file.
+files or columns, duplicate labels, labels of frames the lidar file lacks, pages failing their
+checksum or not decoding, ranges beyond `MAX_RANGE_M` or non-finite values, points decoding far
+beyond it) is a `WaymoFileError` naming the file, whose name is the segment's.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, FrameRecord
 from voxelkp_jax.data.sources.waymo import files
 from voxelkp_jax.data.sources.waymo.files import WaymoFileError, list_segments, missing_files
 from voxelkp_jax.data.sources.waymo.range_image import (
+    MAX_POINT_DISTANCE_M,
     beam_inclinations,
     pixels_with_return,
     range_image_to_points,
@@ -334,6 +336,15 @@ class WaymoSegment:
         except ValueError as e:
             raise WaymoFileError(f"{self.paths['lidar']}: laser {laser} at timestamp {frame_ts}: "
                                  f"{e}") from e
+        distance = np.linalg.norm(points[:, :3], axis=-1)
+        if np.any(distance > MAX_POINT_DISTANCE_M):
+            suspects = [self.paths["lidar_calibration"]]
+            if pixel_pose is not None:
+                suspects += [self.paths["lidar_pose"], self.paths["vehicle_pose"]]
+            raise WaymoFileError(f"{self.paths['lidar']}: laser {laser} at timestamp {frame_ts}: a "
+                                 f"point decodes to {distance.max():.3g} m from the vehicle, "
+                                 f"beyond {MAX_POINT_DISTANCE_M:.0f} m, from ranges within bounds; "
+                                 f"{' or '.join(map(str, suspects))} is corrupt, download it again")
         self.counts.no_label_zone_points_dropped += (
             int(np.count_nonzero(pixels_with_return(image))) - len(points))
         return points
