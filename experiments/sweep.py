@@ -8,9 +8,10 @@ config first, so a misspelt key or a folder holding another config fails before 
 Then each run trains in its own process and folder, `python -m experiments.train --config=BASE
 --workdir=DIR/NAME --config.KEY=VALUE ... --config.train.seed=SEED`, one after the other:
 
-- a finished run (DIR/NAME/eval/scores.json beside the same config) is skipped, so a rerun of the
-  command only trains what is missing; an unfinished one (a killed sweep) resumes from its last
-  checkpoint, which the trainer restores bit for bit;
+- a finished run (the same config, a checkpoint at train.num_steps and DIR/NAME/eval/scores.json
+  of that step) is skipped, so a rerun of the command only trains what is missing; an unfinished
+  one (a killed sweep, even if `eval` scored an earlier checkpoint meanwhile) resumes from its
+  last checkpoint, which the trainer restores bit for bit;
 - a run that fails is reported (name, exit status, its last stderr line) and the sweep goes on;
   the command exits with status 1 at the end if any did;
 - sweeps sharing a DIR share runs of the same name and config (the three paper tables all hold the
@@ -73,9 +74,12 @@ def _train(run: Run, base: str, workdir: Path, version: str) -> dict:
                else f"exit {exit_code}")
         return _outcome(workdir, f"failed ({how}): {error}", exit_code, error)
     try:  # the trainer stored the config this sweep resolved (the same parser), or it is an error
-        sweep_runs.run_state(workdir, run)
+        state = sweep_runs.run_state(workdir, run)
     except sweep_runs.SweepRunError as e:
         return _outcome(workdir, f"failed: {e}")
+    if state != FINISHED:
+        return _outcome(workdir, "failed: the trainer exited without a checkpoint at "
+                                 f"train.num_steps and its {sweep_runs.SCORES_FILE}")
     return _outcome(workdir, FINISHED)
 
 

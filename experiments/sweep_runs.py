@@ -14,10 +14,8 @@ and DIR/.jax_cache/ holds the trainers' compiled programs (unless JAX_COMPILATIO
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import datetime
-import fcntl
 import json
 import os
 import re
@@ -26,7 +24,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 
 from experiments.code_version import CHECKOUT
@@ -37,6 +35,7 @@ from voxelkp_jax.train.run_dir import (
     CONFIG_FILE,
     config_values,
     differing_keys,
+    exclusive_lock,
     read_config_values,
 )
 
@@ -53,9 +52,11 @@ class SweepRunError(ValueError):
 
 
 def run_state(workdir: Path, run: Run) -> str:
-    """NEW (no config.json yet), UNFINISHED (the same config, no final scores) or FINISHED
-    (the same config and eval/scores.json). A folder holding another config is an error: the
-    trainer would refuse it too, and after the other runs had trained."""
+    """NEW (no config.json yet), UNFINISHED (the same config, not trained to the end) or FINISHED
+    (the same config, a checkpoint at train.num_steps and eval/scores.json of that step: an
+    `eval` of an earlier checkpoint leaves scores too, of a run not finished). A folder holding
+    another config is an error: the trainer would refuse it too, and after the other runs had
+    trained."""
     if not (workdir / CONFIG_FILE).is_file():
         return NEW
     differing = differing_keys(read_config_values(workdir), config_values(run.config))
@@ -64,7 +65,17 @@ def run_state(workdir: Path, run: Run) -> str:
                                             if len(differing) > 5 else "")
         raise SweepRunError(f"run {run.name}: {workdir} holds a run of another config ({shown} "
                             "differ); remove that folder or give the sweep another --workdir")
-    return FINISHED if (workdir / SCORES_FILE).is_file() else UNFINISHED
+    last = run.config.train.num_steps
+    finished = latest_checkpoint(workdir) == last and scored_step(workdir) == last
+    return FINISHED if finished else UNFINISHED
+
+
+def scored_step(workdir: Path) -> int | None:
+    """The step of the model eval/scores.json scores; None without a readable one."""
+    try:
+        return json.loads((workdir / SCORES_FILE).read_text())["model"]["step"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def latest_checkpoint(workdir: Path) -> int | None:
@@ -130,25 +141,15 @@ def trainer_env(sweep_dir: Path, environ: Mapping[str, str]) -> dict[str, str]:
     return env
 
 
-@contextlib.contextmanager
-def _only_trainer(run: Run, workdir: Path) -> Iterator[None]:
-    """Holds DIR/NAME/.sweep.lock, so two sweeps sharing DIR never train one run at once (the
-    operating system drops the lock when the sweep dies)."""
-    with (workdir / LOCK_FILE).open("w") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise SweepRunError(f"run {run.name}: another sweep is training it in {workdir}; "
-                                "rerun this sweep when that one is done") from None
-        yield
-
-
 def train(run: Run, base: str, workdir: Path, code_version: str) -> tuple[int, str]:
     """Runs (or resumes) the trainer for `run` in `workdir` and waits for it; returns its exit
     status and the line of what it wrote on stderr this time that says why it stopped
     (`error_line`). Raises SweepRunError if another sweep is training the run."""
     workdir.mkdir(parents=True, exist_ok=True)
-    with _only_trainer(run, workdir):
+    # DIR/NAME/.sweep.lock: two sweeps sharing DIR never train one run at once (the trainer takes
+    # its own lock besides, which the sweep's holder line would not explain).
+    with exclusive_lock(workdir / LOCK_FILE, f"run {run.name}: another sweep is training it in "
+                        f"{workdir}; rerun this sweep when that one is done", SweepRunError):
         return _launch(run, base, workdir, code_version)
 
 

@@ -4,8 +4,12 @@
         [--config.train.num_steps=2000] [--config.train.driver=pmap]
 
 Rerunning the same command on the same DIR resumes from its latest checkpoint (bit for bit on CPU);
-a different config is refused with the keys that differ. `--config=DIR/config.json` is the run's
-own config, as every command takes it (experiments/run_config.py). DIR receives:
+a different config is refused with the keys that differ, and so is a second trainer while one runs
+(DIR/.train.lock names it; eval and predict may read DIR meanwhile). Every setting is checked
+before anything is written (experiments/config_checks.py), and config.json only once the data and
+the model are ready, so a start that fails leaves no config to refuse the corrected command with.
+`--config=DIR/config.json` is the run's own config, as every command takes it
+(experiments/run_config.py). DIR receives:
 
     config.json          the resolved config: enough to rebuild the run (voxelkp_jax.train.restore)
     checkpoints/<step>/  orbax checkpoints: the last train.keep_checkpoints and the best by MPJPE
@@ -22,6 +26,7 @@ each reads its own share of the training frames (docs/design.md, Training).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import sys
@@ -111,10 +116,16 @@ def host_scalars(metrics) -> dict[str, float]:
 
 def train(config, workdir: str) -> dict:
     """Trains to `config.train.num_steps` (resuming `workdir`), validating every `eval.every`
-    steps and at the end; returns the final validation result."""
+    steps and at the end; returns the final validation result. Process 0 holds the workdir's
+    trainer lock throughout."""
     initialize_distributed()
+    root = run_dir.check(workdir, config)
+    with run_dir.trainer_lock(root) if jax.process_index() == 0 else contextlib.nullcontext():
+        return _train(config, root)
+
+
+def _train(config, root) -> dict:
     main_process = jax.process_index() == 0
-    root = run_dir.prepare(workdir, config)
     splits = open_data(config)
     grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
     driver = make_train_step(config.train.driver, model_config=config.model,
@@ -126,6 +137,7 @@ def train(config, workdir: str) -> dict:
         batch_size=driver.frames_per_step // jax.process_count(),
         process_index=jax.process_index(), process_count=jax.process_count())
     validator = validation.Validator(config, grid, splits["val"], batcher)
+    run_dir.store_config(root, config)  # the run starts: nothing cheap is left to fail
     checkpoints = Checkpoints(root, keep=config.train.keep_checkpoints)
     state, start = resume(checkpoints, driver, train_batches.make_batch(0, 0), config,
                           train_batches)

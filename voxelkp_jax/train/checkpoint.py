@@ -5,8 +5,11 @@ Each step's folder holds the train state (parameters, optimizer state, batch sta
 whatever pytree the trainer passes) as item "state" and the input iterator's position as item
 "input", so a resumed run reads exactly the batches the uninterrupted one would have. Orbax writes a
 step into a temporary folder and renames it when complete, so a kill during a save leaves the
-previous checkpoint the latest usable one (the half-written folder is removed on the next start).
-Kept: the last `keep` checkpoints and the one with the lowest validation MPJPE.
+previous checkpoint the latest usable one; the trainer, which alone writes (it holds the run's
+lock, run_dir.trainer_lock), removes such half-written folders when it starts. Readers (eval,
+predict, export: `restore_step`) open the folder read-only and never touch a temporary folder, so
+they may run beside the trainer. Kept: the last `keep` checkpoints and the one with the lowest
+validation MPJPE.
 """
 
 from __future__ import annotations
@@ -16,7 +19,9 @@ import os
 from pathlib import Path
 from typing import Any
 
+import jax
 import ml_collections
+import numpy as np
 import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as policies
 
@@ -25,18 +30,20 @@ from voxelkp_jax.train import run_dir
 CHECKPOINT_DIR = "checkpoints"
 BEST_METRIC = "val_mpjpe"
 VARIABLE_COLLECTIONS = ("params", "batch_stats")  # what `restore` returns of the train state
-_UNSCORED_WARNING = "did not provide metrics"
+# Orbax warns on every save without metrics once metrics are tracked (most steps are not
+# validated, so that is the normal case here), and on every read-only opening.
+_NORMAL_WARNINGS = ("did not provide metrics", "read_only=True, setting",
+                    "Given directory is read only")
 
 
-class _DropUnscoredWarning(logging.Filter):
-    """Orbax warns on every save without metrics once metrics are tracked; most steps are not
-    validated, so that is the normal case here."""
+class _DropNormalWarnings(logging.Filter):
+    """Orbax's warnings about how this module uses it on purpose."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return _UNSCORED_WARNING not in record.getMessage()
+        return not any(text in record.getMessage() for text in _NORMAL_WARNINGS)
 
 
-logging.getLogger("absl").addFilter(_DropUnscoredWarning())
+logging.getLogger("absl").addFilter(_DropNormalWarnings())
 
 
 class CheckpointError(ValueError):
@@ -48,11 +55,6 @@ def checkpoint_dir(workdir: str | os.PathLike) -> Path:
     return Path(workdir).resolve() / CHECKPOINT_DIR
 
 
-def _one_line(error: BaseException) -> str:
-    text = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {text[0] if text else ''}"
-
-
 class Checkpoints:
     """The run's checkpoint folder.
 
@@ -61,9 +63,13 @@ class Checkpoints:
       keep: how many of the latest checkpoints to keep (the best by validation MPJPE is kept too).
       asynchronous: write in a background thread while training goes on (`wait()` or `close()`
         blocks until it is on disk).
+      read_only: only read: no save, and the temporary folders of a save in progress (another
+        process's) stay. Otherwise the caller is the run's one writer and leftover temporary
+        folders of its earlier saves are removed.
     """
 
-    def __init__(self, workdir: str | os.PathLike, keep: int = 3, asynchronous: bool = True):
+    def __init__(self, workdir: str | os.PathLike, keep: int = 3, asynchronous: bool = True,
+                 read_only: bool = False):
         if keep < 1:
             raise ValueError(f"keep must be at least 1 checkpoint, got {keep}")
         preservation = policies.AnyPreservationPolicy([
@@ -72,7 +78,8 @@ class Checkpoints:
                            keep_checkpoints_without_metrics=False),
         ])
         options = ocp.CheckpointManagerOptions(
-            preservation_policy=preservation, cleanup_tmp_directories=True,
+            preservation_policy=preservation, read_only=read_only, create=not read_only,
+            cleanup_tmp_directories=not read_only,
             # best_fn only makes orbax write each step's metrics, which the policy reads back on
             # resume; which steps stay is the preservation policy's decision.
             best_fn=lambda metrics: metrics[BEST_METRIC], best_mode="min",
@@ -115,9 +122,12 @@ class Checkpoints:
             restored = self._manager.restore(step, args=ocp.args.Composite(
                 state=state_args, input=ocp.args.JsonRestore()))
         except Exception as e:  # noqa: BLE001 - orbax and tensorstore raise many kinds
-            raise CheckpointError(f"checkpoint {path} is corrupt or does not fit this run "
-                                  f"({_one_line(e)}); delete that folder to resume from an "
-                                  "earlier checkpoint") from e
+            # orbax's and tensorstore's messages run to many lines of internals (--debug shows
+            # them); what the user needs is which folder, and what to do.
+            raise CheckpointError(f"checkpoint {path} cannot be read: it is corrupt or was not "
+                                  "written for this config; delete that folder to resume from "
+                                  "an earlier checkpoint (--debug shows the reader's error)"
+                                  ) from e
         return restored.state, dict(restored.input)
 
     def wait(self) -> None:
@@ -156,7 +166,7 @@ def restore_step(workdir: str | os.PathLike, step: int | None = None
                  ) -> tuple[ml_collections.ConfigDict, dict[str, Any], int]:
     """`restore`, and the step it restored (the latest when `step` is None)."""
     config = run_dir.load_config(workdir)
-    checkpoints = Checkpoints(workdir, asynchronous=False)
+    checkpoints = Checkpoints(workdir, asynchronous=False, read_only=True)
     try:
         step = checkpoints.latest_step() if step is None else step
         if step is None:
@@ -169,3 +179,23 @@ def restore_step(workdir: str | os.PathLike, step: int | None = None
         raise CheckpointError(f"checkpoint {step} of {workdir} lacks {missing}; it was not written "
                               "by voxelkp_jax's trainer")
     return config, {k: state[k] for k in VARIABLE_COLLECTIONS}, step
+
+
+def check_fits(variables: dict[str, Any], expected: dict[str, Any], where: str) -> None:
+    """Raises CheckpointError naming each parameter whose shape in `variables` (restored) differs
+    from `expected` (the same tree of arrays or `jax.ShapeDtypeStruct`s, as the run's config
+    builds the model), or that only one of them has. `where`: the checkpoint, for the message."""
+    def shapes(tree):
+        flat = jax.tree_util.tree_flatten_with_path(tree)[0]
+        return {"/".join(str(getattr(k, "key", k)) for k in path): tuple(np.shape(leaf))
+                for path, leaf in flat}
+
+    have, want = shapes(variables), shapes(expected)
+    differing = sorted(k for k in have.keys() | want.keys() if have.get(k) != want.get(k))
+    if differing:
+        shown = "; ".join(f"{k} {have.get(k, 'absent')} in the checkpoint, "
+                          f"{want.get(k, 'absent')} by the config" for k in differing[:6])
+        more = f" and {len(differing) - 6} more" if len(differing) > 6 else ""
+        raise CheckpointError(f"{where} does not fit its config.json: {shown}{more}; the "
+                              "config.json was changed after training (restore the one the "
+                              "run was trained with)")

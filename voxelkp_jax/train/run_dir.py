@@ -2,13 +2,20 @@
 run is rebuilt (docs/design.md, Training).
 
 Rerunning a command on the same folder resumes it, so the config it is given must be the stored one:
-a different config is refused with the keys that differ.
+a different config is refused with the keys that differ. One trainer at a time holds
+WORKDIR/.train.lock (`trainer_lock`); readers (eval, predict, export) take no lock and may run
+beside it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import datetime
+import fcntl
 import json
 import os
+import socket
+from collections.abc import Iterator
 from pathlib import Path
 
 import ml_collections
@@ -16,10 +23,43 @@ import ml_collections
 from voxelkp_jax.atomic import write_text_atomic
 
 CONFIG_FILE = "config.json"
+TRAINER_LOCK = ".train.lock"
 
 
 class RunDirError(ValueError):
-    """The run folder cannot be used: not a folder, not writable, or holds another config."""
+    """The run folder cannot be used: not a folder, not writable, holds another config, or another
+    process holds its lock."""
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | os.PathLike, refusal: str,
+                   error: type[Exception] = RunDirError) -> Iterator[None]:
+    """Holds an exclusive lock on the file `path` (created if missing) for the block; the operating
+    system drops it when the process dies, so a killed holder never blocks a rerun. The holder's
+    pid, host and start time are written into the file; if another process holds the lock,
+    raises `error` `"{refusal} (held by pid P on HOST since TIME)"` at once instead of
+    waiting."""
+    # "a+": opening must not erase the holder's line before the lock says whose file it is.
+    with open(path, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "by a process that is just starting"
+            raise error(f"{refusal} (held {holder})") from None
+        lock.seek(0)
+        lock.truncate()
+        started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+        lock.write(f"by pid {os.getpid()} on {socket.gethostname()} since {started}\n")
+        lock.flush()
+        yield
+
+
+def trainer_lock(root: Path) -> contextlib.AbstractContextManager[None]:
+    """`exclusive_lock` on ROOT/.train.lock: one trainer per run folder."""
+    return exclusive_lock(root / TRAINER_LOCK,
+                          f"{root} is being trained by another process; wait for it to finish "
+                          "(eval and predict may run meanwhile) or give another --workdir")
 
 
 def config_values(config: ml_collections.ConfigDict) -> dict:
@@ -44,8 +84,15 @@ def differing_keys(a: dict, b: dict) -> list[str]:
 
 
 def prepare(workdir: str | os.PathLike, config: ml_collections.ConfigDict) -> Path:
-    """Creates `workdir` (or checks the existing one) and stores `config` as config.json; if one is
-    already there it must equal `config`. Returns the folder's absolute path."""
+    """`check` and `store_config`: for callers with nothing to do in between."""
+    root = check(workdir, config)
+    store_config(root, config)
+    return root
+
+
+def check(workdir: str | os.PathLike, config: ml_collections.ConfigDict) -> Path:
+    """Creates `workdir` (or checks the existing one); a config.json already there must equal
+    `config`. Writes no file. Returns the folder's absolute path."""
     root = Path(workdir).expanduser().resolve()
     if root.exists() and not root.is_dir():
         raise RunDirError(f"--workdir {root} is a file; give a folder (new or of an earlier run)")
@@ -56,21 +103,30 @@ def prepare(workdir: str | os.PathLike, config: ml_collections.ConfigDict) -> Pa
                           "you can write to") from e
     if not os.access(root, os.W_OK | os.X_OK):
         raise RunDirError(f"--workdir {root} is not writable; choose a folder you can write to")
-    values = config_values(config)
-    stored_path = root / CONFIG_FILE
-    if stored_path.exists():
-        stored = read_config_values(root)
-        differing = differing_keys(stored, values)
-        if differing:
-            shown = ", ".join(f"{k} ({_flatten(stored).get(k, 'absent')!r} stored, "
-                              f"{_flatten(values).get(k, 'absent')!r} given)"
-                              for k in differing[:8])
-            more = f" and {len(differing) - 8} more" if len(differing) > 8 else ""
-            raise RunDirError(f"{stored_path} holds a different config: {shown}{more}; resume "
-                              "with the stored config or use a new --workdir")
-    else:
-        write_text_atomic(stored_path, json.dumps(values, indent=1, sort_keys=True) + "\n")
+    if (root / CONFIG_FILE).exists():
+        _check_stored(root, config_values(config))
     return root
+
+
+def _check_stored(root: Path, values: dict) -> None:
+    stored = read_config_values(root)
+    differing = differing_keys(stored, values)
+    if differing:
+        shown = ", ".join(f"{k} ({_flatten(stored).get(k, 'absent')!r} stored, "
+                          f"{_flatten(values).get(k, 'absent')!r} given)" for k in differing[:8])
+        more = f" and {len(differing) - 8} more" if len(differing) > 8 else ""
+        raise RunDirError(f"{root / CONFIG_FILE} holds a different config: {shown}{more}; resume "
+                          "with the stored config or use a new --workdir")
+
+
+def store_config(root: Path, config: ml_collections.ConfigDict) -> None:
+    """Writes `config` as ROOT/config.json, or checks the one there (a trainer that held the lock
+    meanwhile may have written it) as `check` does."""
+    values = config_values(config)
+    if (root / CONFIG_FILE).exists():
+        _check_stored(root, values)
+    else:
+        write_text_atomic(root / CONFIG_FILE, json.dumps(values, indent=1, sort_keys=True) + "\n")
 
 
 def read_config_values(workdir: str | os.PathLike) -> dict:
