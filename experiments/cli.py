@@ -83,9 +83,14 @@ def run_absl(main: Callable[[list[str]], object]) -> None:
 
     def parse_flags(argv: list[str]) -> list[str]:
         try:
-            return flags.FLAGS(argv)
+            argv = flags.FLAGS(argv)
         except run_config.FLAG_ERRORS as e:
             fail(f"{run_config.flag_error_text(e)}; see --helpfull")
+        try:
+            run_config.check_config_flag(flags.FLAGS)
+        except ValueError as e:
+            fail(str(e))
+        return argv
 
     run(lambda argv: app.run(main, [sys.argv[0], *argv], flags_parser=parse_flags))
 

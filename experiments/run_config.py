@@ -1,19 +1,24 @@
 """How every command takes the run config: `--config=FILE` and `--config.SECTION.KEY=VALUE`.
 
 FILE is a config module, `experiments/configs/NAME.py` (its `get_config()`, optionally
-`NAME.py:ARG` for `get_config(ARG)`), or a run's `WORKDIR/config.json`: its values over the base
-config's (`experiments/configs/default.py`), so each setting keeps its type and overrides parse as
-for a config module. The config is locked either way: an unknown key is an error, not a new
-setting. The absl commands define the flag with `define_config_flag`; the argparse ones take it
-through `cli.ArgumentParser(config=...)`, which calls `load_config`.
+`NAME.py:ARG` for `get_config(ARG)`), or a run's `WORKDIR/config.json`: its values poured into the
+base config (`experiments/configs/default.py`), so each setting keeps its type and overrides parse
+as for a config module; the file must hold every setting (a run is rebuilt from it alone, so a
+missing one is an error, not a default). The config is locked either way: an unknown key is an
+error, not a new setting. Every config is then checked whole (`experiments.config_checks`), so a
+value out of range is refused before the command does anything. The absl commands define the flag
+with `define_config_flag` (and `cli.run_absl` checks it); the argparse ones take it through
+`cli.ArgumentParser(config=...)`, which calls `load_config`.
 """
 
 from __future__ import annotations
 
+import difflib
 import importlib.util
 import json
 import os
 import re
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -21,6 +26,7 @@ import ml_collections
 from absl import flags
 from ml_collections import config_flags
 
+from experiments import config_checks
 from experiments.configs import default
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
@@ -28,6 +34,11 @@ DEFAULT_CONFIG = CONFIGS / "default.py"
 HELP = ("the run config: experiments/configs/NAME.py (its get_config()) or a run's "
         "WORKDIR/config.json; change one setting with --config.SECTION.KEY=VALUE")
 OVERRIDE = re.compile(r"^--?(no)?config\.")
+
+
+class ConfigFileError(ValueError):
+    """A bad config.json or an unknown `--config.KEY`: the message names the file or the key
+    itself (absl's `flag --config=FILE: ` prefix is left off)."""
 
 
 def _unknown_keys(config: ml_collections.ConfigDict, values: dict, prefix: str = "") -> list[str]:
@@ -40,24 +51,41 @@ def _unknown_keys(config: ml_collections.ConfigDict, values: dict, prefix: str =
     return unknown
 
 
+def _missing_keys(config: ml_collections.ConfigDict, values: dict, prefix: str = "") -> list[str]:
+    missing = []
+    for key, value in config.items():
+        if key not in values:
+            missing.append(f"{prefix}{key}")
+        elif isinstance(value, ml_collections.ConfigDict) and isinstance(values[key], dict):
+            missing += _missing_keys(value, values[key], f"{prefix}{key}.")
+    return missing
+
+
 def from_json(path: str | os.PathLike) -> ml_collections.ConfigDict:
     """The locked config whose resolved values `path` (a run's config.json) holds."""
     try:
         values = json.loads(Path(path).read_text())
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path} is not JSON ({e}); give a run's config.json") from None
+        raise ConfigFileError(f"{path} is not JSON ({e}); give a run's config.json") from None
     if not isinstance(values, dict):
-        raise ValueError(f"{path} holds a JSON {type(values).__name__}, not a run's config "
-                         "object")
+        raise ConfigFileError(f"{path} holds a JSON {type(values).__name__}, not a run's "
+                              "config object")
     config = default.get_config()
     unknown = _unknown_keys(config, values)
     if unknown:
-        raise ValueError(f"{path}: {', '.join(unknown[:5])} are not settings of this version's "
-                         "config; remove them from the file")
+        raise ConfigFileError(f"{path}: {', '.join(unknown[:5])} are not settings of this "
+                              "version's config; remove them from the file")
     try:
         config.update(values)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{path}: a value has the wrong type ({e})") from None
+        raise ConfigFileError(f"{path}: a value has the wrong type ({e})") from None
+    missing = _missing_keys(config, values)
+    if missing:
+        more = f" and {len(missing) - 8} more" if len(missing) > 8 else ""
+        raise ConfigFileError(f"{path} lacks the settings {', '.join(missing[:8])}{more}; a run "
+                              "is rebuilt from its config.json alone, so add them with the "
+                              "values the run used (experiments/configs/default.py has the "
+                              "defaults)")
     return config
 
 
@@ -79,8 +107,32 @@ def from_module(path: str) -> ml_collections.ConfigDict:
     return config
 
 
+def unknown_setting(config: ml_collections.ConfigDict, overrides: Sequence[str]) -> str | None:
+    """What is wrong with the first `--config.KEY=VALUE` of `overrides` whose KEY `config` lacks
+    (with the nearest setting's name where one is close), or None if all exist."""
+    for override in overrides:
+        key = OVERRIDE.sub("", override).split("=", 1)[0]
+        section, parts = config, key.split(".")
+        for depth, part in enumerate(parts):
+            if not isinstance(section, ml_collections.ConfigDict) or part not in section:
+                known = [str(k) for k in section.keys()] if isinstance(
+                    section, ml_collections.ConfigDict) else []
+                close = difflib.get_close_matches(part, known, n=1)
+                at = ".".join(parts[:depth] + close)
+                hint = (f"did you mean config.{at}?" if close else
+                        f"see {os.path.relpath(DEFAULT_CONFIG)} for the settings")
+                return f"unknown setting config.{key}; {hint}"
+            section = section[part]
+    return None
+
+
 class RunConfigParser(flags.ArgumentParser):
-    """The `--config` flag's parser: a config module or a run's config.json."""
+    """The `--config` flag's parser: a config module or a run's config.json. `sys_argv`: the
+    command line its overrides come from (None: this process's), checked here for unknown
+    settings so the error names the whole key."""
+
+    def __init__(self, sys_argv: Sequence[str] | None = None):
+        self.sys_argv = sys_argv
 
     def flag_type(self) -> str:
         return "config object"
@@ -92,7 +144,12 @@ class RunConfigParser(flags.ArgumentParser):
         if not Path(file).is_file():
             raise ValueError("no such file; give experiments/configs/NAME.py or a run's "
                              "WORKDIR/config.json")
-        return from_json(file) if file.endswith(".json") else from_module(str(argument))
+        config = from_json(file) if file.endswith(".json") else from_module(str(argument))
+        argv = sys.argv if self.sys_argv is None else self.sys_argv
+        unknown = unknown_setting(config, split_overrides(argv[1:])[0])
+        if unknown:
+            raise ConfigFileError(unknown)
+        return config
 
 
 def define_config_flag(default_path: str | os.PathLike | None = None,
@@ -103,7 +160,7 @@ def define_config_flag(default_path: str | os.PathLike | None = None,
     holder = config_flags.DEFINE_config_file(
         "config", None, HELP, flag_values=flag_values, lock_config=True,
         sys_argv=None if sys_argv is None else list(sys_argv))
-    flag_values["config"].parser = RunConfigParser()
+    flag_values["config"].parser = RunConfigParser(sys_argv)
     if default_path is not None:
         flag_values.set_default("config", str(default_path))
     return holder
@@ -115,6 +172,8 @@ def flag_error_text(error: Exception) -> str:
     # text is the message.
     while error.args and isinstance(error.args[0], BaseException):
         error = error.args[0]
+    if isinstance(error.__cause__ or error.__context__, ConfigFileError):
+        return str(error.__cause__ or error.__context__)
     text = str(error.args[0]) if isinstance(error, KeyError) and error.args else str(error)
     return " ".join(text.split())
 
@@ -133,7 +192,14 @@ def load_config(path: str | os.PathLike, overrides: Sequence[str] = (),
         flag_values(argv)
     except FLAG_ERRORS as e:
         raise ValueError(flag_error_text(e)) from None
-    return holder.value
+    return config_checks.check(holder.value)
+
+
+def check_config_flag(flag_values: flags.FlagValues = flags.FLAGS) -> None:
+    """After an absl command parsed its flags: `config_checks.check` of its `--config` (a
+    ConfigError naming every setting out of range)."""
+    if "config" in flag_values and isinstance(flag_values["config"].parser, RunConfigParser):
+        config_checks.check(flag_values["config"].value)
 
 
 def split_overrides(argv: Sequence[str]) -> tuple[list[str], list[str]]:

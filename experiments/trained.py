@@ -5,7 +5,9 @@
 The config is the run's `config.json`, and like every command these take `--config.SECTION.KEY=
 VALUE` overrides (`experiments.run_config`), but only of settings that leave the trained network
 as it is (`CHANGEABLE`): scoring (`eval`), decoding (`decode`), the data (`input`) and the
-capacities (`model.capacities`, `data.max_voxels`).
+capacities (`model.capacities`, `data.max_voxels`). The config is checked whole, and the
+checkpoint against it (every parameter's shape as the config builds the model), before anything
+runs: a config.json edited after training is refused with the parameters that differ.
 """
 
 from __future__ import annotations
@@ -17,11 +19,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import ml_collections
 
 from experiments import inputs, run_config
+from voxelkp_jax.data.batch import voxelize_points
 from voxelkp_jax.predictor import Predictor
+from voxelkp_jax.sparse.voxelize import POINT_CHANNELS
 from voxelkp_jax.train import restore_step
+from voxelkp_jax.train.checkpoint import check_fits
 from voxelkp_jax.train.run_dir import CONFIG_FILE
 
 CHANGEABLE = ("eval.", "decode.", "input.", "model.capacities.", "data.max_voxels")
@@ -54,7 +61,20 @@ def load(workdir: str | os.PathLike, step: int | None = None,
             raise ValueError(f"{override.split('=', 1)[0]} would change the trained network; "
                              f"after training only {', '.join(k.rstrip('.') for k in CHANGEABLE)}"
                              " settings may change")
-    _, variables, step = restore_step(workdir, step)
     config = run_config.load_config(Path(workdir) / CONFIG_FILE, overrides)
+    _, variables, step = restore_step(workdir, step)
     predictor = Predictor(inputs.batch_config(config), config.model, config.decode)
+    check_fits(variables, model_variables(predictor), f"checkpoint {step} of {workdir}")
     return TrainedRun(Path(workdir), step, config, variables, predictor)
+
+
+def model_variables(predictor: Predictor) -> dict[str, Any]:
+    """The shapes of the variables of `predictor`'s model (`jax.ShapeDtypeStruct`s; traced,
+    nothing computed)."""
+    def init(points, mask):
+        voxels, _ = voxelize_points(points[None], mask[None], predictor.batch_config)
+        return predictor.model.init(jax.random.key(0), voxels)
+
+    capacity = predictor.point_capacity
+    return jax.eval_shape(init, jax.ShapeDtypeStruct((capacity, POINT_CHANNELS), jnp.float32),
+                          jax.ShapeDtypeStruct((capacity,), jnp.bool_))

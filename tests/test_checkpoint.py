@@ -84,11 +84,12 @@ def test_a_corrupt_checkpoint_gives_a_clear_error(tmp_path):
         if path.is_file():
             path.write_bytes(b"garbage")
     with Checkpoints(tmp_path) as checkpoints:
-        with pytest.raises(CheckpointError, match="checkpoint .*3 is corrupt") as error:
+        with pytest.raises(CheckpointError, match=r"checkpoint .*/checkpoints/3 cannot be read: "
+                                                  r"it is corrupt .*; delete that folder") as error:
             checkpoints.restore(3, _state(0))
         with pytest.raises(CheckpointError, match="no checkpoint of step 9"):
             checkpoints.restore(9)
-    assert "\n" not in str(error.value)
+    assert "\n" not in str(error.value) and " object at 0x" not in str(error.value)
 
 
 def test_restore_returns_the_config_and_variables(tmp_path):

@@ -61,12 +61,15 @@ def test_a_module_and_its_overrides(tmp_path):
     ('{"train": {"num_steps": "many"}}', [], "wrong type"),
     ("[1, 2]", [], "holds a JSON list"),
     ("{", [], "is not JSON"),
-    ("{}", ["--config.train.num_stpes=4"], 'Did you mean "num_steps"'),
-    ("{}", ["--config.train.num_steps=x"], "flag --config.train.num_steps=x"),
+    (None, ["--config.train.num_stpes=4"], r"unknown setting config.train.num_stpes; did you "
+                                           r"mean config.train.num_steps\?"),
+    (None, ["--config.train.num_steps=x"], "flag --config.train.num_steps=x"),
+    (None, ["--config.zzz=1"], "^unknown setting config.zzz; see experiments/configs/default.py"),
 ])
 def test_bad_files_and_overrides_are_one_clear_error(tmp_path, contents, overrides, message):
     path = tmp_path / "config.json"
-    path.write_text(contents)
+    full = run_dir.config_values(run_config.default.get_config())
+    path.write_text(json.dumps(full) if contents is None else contents)
     with pytest.raises(ValueError, match=message):
         run_config.load_config(path, overrides)
 
@@ -79,10 +82,14 @@ def test_missing_and_non_module_files(tmp_path):
         run_config.load_config(tmp_path / "empty.py")
 
 
-def test_an_empty_json_is_the_base_config(tmp_path):
+def test_a_config_json_lacking_settings_is_refused_with_their_names(tmp_path):
     path = tmp_path / "config.json"
-    path.write_text(json.dumps({}))
-    assert run_config.load_config(path).input.train_frames == 2000
+    values = run_dir.config_values(run_config.default.get_config())
+    del values["model"]["head_channels"], values["eval"]
+    path.write_text(json.dumps(values))
+    with pytest.raises(ValueError, match=r"config.json lacks the settings eval, "
+                                         r"model.head_channels; a run is rebuilt"):
+        run_config.load_config(path)
 
 
 # Each command with the arguments it needs besides the config.
@@ -99,7 +106,7 @@ def test_every_command_takes_the_config_and_its_overrides(tmp_path, monkeypatch,
             cli.run(command.main, [*config, *argv, "--config.input.train_frame=1"])
         err = capsys.readouterr().err
         assert exit_info.value.code == 2 and err.count("\n") == 1, err
-        assert 'Did you mean "train_frames"' in err and "Traceback" not in err
+        assert "did you mean config.input.train_frames?" in err and "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir()] == ["run"]  # nothing written
 
 

@@ -158,7 +158,7 @@ def test_a_misspelt_key_fails_before_anything_trains(tmp_path):
 
 @pytest.mark.parametrize("overrides, message", [
     ({"model.ssk": "maybe"}, "--config.model.ssk=maybe: ('Non-boolean argument"),
-    ({"model.stage_channels": 8}, "model.stage_channels=8 does not fit the config"),
+    ({"model.stage_channels": 8}, "model.stage_channels must be 4 integers (got (8,))"),
     ({"model": {"capacities": {"conv7": 10}}}, "model.capacities.conv7 is not a setting"),
 ])
 def test_overrides_the_config_cannot_take_are_refused(tmp_path, overrides, message):
