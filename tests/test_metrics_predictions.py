@@ -45,7 +45,7 @@ def test_visibility_threshold_recomputes_codes():
 
 
 def test_file_names_are_safe():
-    assert prediction_filename("seg/1 2") == "seg_1_2.json"
+    assert prediction_filename("seg/1 2") == "seg%2F1%202.json"
 
 
 def _write_raw(tmp_path, change):

@@ -6,21 +6,27 @@ the same way: `score_frames` is the one loop from frames and their predictions t
 `voxelkp_jax.metrics` stays free of the data and model packages: this module is where frame
 records (data) meet `Poses` (metrics). Only human boxes are ground truth; boxes without a visible
 keypoint only absorb predictions (docs/design.md, Metrics).
+
+A run's folder keeps its results under `EVAL_DIR`: the trainer's final scores (`write_scores`) and
+predictions (`PREDICTIONS_DIR`) there, `experiments.eval`'s in folders of their own below it.
+Result folders are written whole (`atomic_folder`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
-from collections.abc import Callable, Iterable
+import shutil
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import ml_collections
 import numpy as np
 
-from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.atomic import unique_sibling, write_text_atomic
 from voxelkp_jax.data.frame import HUMAN, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
 from voxelkp_jax.markdown import markdown_table
@@ -28,6 +34,10 @@ from voxelkp_jax.metrics import FramePrediction, KeypointMetrics, Poses
 
 if TYPE_CHECKING:  # the bridge reads Detections without importing JAX
     from voxelkp_jax.model.decode import Detections
+
+EVAL_DIR = "eval"  # in a run's folder
+PREDICTIONS_DIR = "predictions"  # in a result folder
+SCORES_FILE, SCORES_MARKDOWN = "scores.json", "scores.md"  # in a result folder (`write_scores`)
 
 
 def ground_truth_poses(frame: FrameRecord) -> Poses:
@@ -168,10 +178,34 @@ def write_scores(folder: str | os.PathLike, results: dict[str, dict],
                      "table": table_rows(result["metrics"])}
               for name, result in results.items()}
     markdown = scores_markdown(results, step)
-    write_text_atomic(folder / "scores.json",
+    write_text_atomic(folder / SCORES_FILE,
                       json.dumps(json_safe(record), indent=1, allow_nan=False))
-    write_text_atomic(folder / "scores.md", markdown)
+    write_text_atomic(folder / SCORES_MARKDOWN, markdown)
     return markdown
+
+
+@contextlib.contextmanager
+def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
+    """Yields a new empty hidden folder beside `path` to write a result into; when the block
+    succeeds, it takes the place of `path` (an earlier folder there is renamed aside first and
+    removed after), and on an exception it is removed. So `path` is either the earlier result or
+    the complete new one, never half-written, and nothing is deleted before the new one is
+    complete (a crash between the two renames leaves the earlier one as `.<name>.<hex>.old`)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(unique_sibling(path, "tmp"))
+    tmp.mkdir()
+    try:
+        yield tmp
+        old = Path(unique_sibling(path, "old"))
+        if path.exists():
+            os.rename(path, old)
+        os.rename(tmp, path)
+        if old.exists():
+            shutil.rmtree(old)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
 
 
 def json_safe(value):

@@ -33,8 +33,10 @@ from voxelkp_jax.metrics.matching import (
     pair_objects,
 )
 from voxelkp_jax.metrics.predictions import (
+    SUMMARY_FILE,
     FramePrediction,
     PredictionFileError,
+    PredictionFolder,
     prediction_filename,
     prediction_from_dict,
     read_prediction,
@@ -44,12 +46,12 @@ from voxelkp_jax.metrics.predictions import (
 )
 
 __all__ = [
-    "DEFAULT_OKS_THRESHOLDS", "DEFAULT_PCK_THRESHOLDS", "MATCHERS", "PEM_PENALTY",
+    "DEFAULT_OKS_THRESHOLDS", "DEFAULT_PCK_THRESHOLDS", "MATCHERS", "PEM_PENALTY", "SUMMARY_FILE",
     "FramePrediction", "KeypointMetrics", "Matching", "PairedPoses", "Poses", "PredictionFileError",
-    "box_displacement", "box_iou_matcher", "intersection_volume", "iou_3d_matrix", "match",
-    "mean_error_matcher", "mpjpe_terms", "object_keypoint_similarity", "object_scale",
-    "oks_above", "oks_average_precision", "oks_precisions", "pair_objects", "pck_terms",
-    "pem_terms", "position_errors", "prediction_filename", "prediction_from_dict",
+    "PredictionFolder", "box_displacement", "box_iou_matcher", "intersection_volume",
+    "iou_3d_matrix", "match", "mean_error_matcher", "mpjpe_terms", "object_keypoint_similarity",
+    "object_scale", "oks_above", "oks_average_precision", "oks_precisions", "pair_objects",
+    "pck_terms", "pem_terms", "position_errors", "prediction_filename", "prediction_from_dict",
     "read_prediction", "read_prediction_dir", "visibility_from_scores", "weighted_mean",
     "write_prediction",
 ]

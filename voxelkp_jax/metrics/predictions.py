@@ -10,12 +10,15 @@
  "visibility_score": [[p * N], ...]}                   optional, K x N scores in [0, 1]
 ```
 The metrics use the codes; the optional scores let a scorer re-threshold (`visibility_from_scores`).
+
+Every writer of a folder of them (`experiments.eval`, `experiments.predict`, the trainer's
+validation) goes through `PredictionFolder`, so each frame gets its own file.
 """
 
 import dataclasses
 import json
 import os
-import re
+import urllib.parse
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +29,7 @@ from voxelkp_jax.keypoints import NUM_KEYPOINTS
 REQUIRED_KEYS = ("frame_id", "boxes", "scores", "keypoints", "visibility")
 OPTIONAL_KEYS = ("visibility_score",)
 VISIBILITY_THRESHOLD = 0.5
+SUMMARY_FILE = "summary.json"  # what experiments.predict writes beside its prediction files
 
 
 class PredictionFileError(ValueError):
@@ -69,8 +73,47 @@ def visibility_from_scores(scores, threshold: float = VISIBILITY_THRESHOLD) -> n
 
 
 def prediction_filename(frame_id: str) -> str:
-    """A file name for the frame's predictions; the reader goes by the id inside, not the name."""
-    return re.sub(r"[^A-Za-z0-9._-]", "_", frame_id) + ".json"
+    """The file name of the frame's predictions: the id with every character outside
+    `A-Za-z0-9._~-` percent-encoded (its UTF-8 bytes as `%XX`, `%` itself too), so distinct ids
+    give distinct names (`p/q` -> `p%2Fq.json`, `p_q` -> `p_q.json`); the id `summary` (in any
+    case) has its first letter encoded too (`%73ummary.json`), as `SUMMARY_FILE` is no
+    prediction file. The reader goes by the id inside, not the name."""
+    stem = urllib.parse.quote(frame_id, safe="")
+    if f"{stem}.json".casefold() == SUMMARY_FILE:
+        stem = f"%{ord(stem[0]):02X}{stem[1:]}"
+    return f"{stem}.json"
+
+
+class PredictionFolder:
+    """Writes the prediction files of one folder, one per frame (`prediction_filename`).
+
+    A second frame whose file would be an earlier one's is refused in one line naming both
+    frames: the same id twice, or ids that differ only in case, which would share one file on a
+    case-insensitive file system (macOS, Windows) and so on a copy of the folder there.
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self._written: dict[str, tuple[str, str | None]] = {}  # case-folded name -> id, source
+
+    def write(self, prediction: "FramePrediction", source: str | None = None) -> Path:
+        """Writes `prediction` (`write_prediction`) and returns its path; `source`, the input it
+        came from, is named if a later frame clashes with it."""
+        name = prediction_filename(prediction.frame_id)
+        path = self.folder / name
+        if name.casefold() in self._written:
+            first_id, first_source = self._written[name.casefold()]
+            raise PredictionFileError(
+                f"frame {prediction.frame_id!r}{_of(source)} and frame {first_id!r}"
+                f"{_of(first_source)} would share the prediction file {path}; give every frame "
+                "its own id (ids differing only in case count as one)")
+        self._written[name.casefold()] = (prediction.frame_id, source)
+        write_prediction(path, prediction)
+        return path
+
+
+def _of(source: str | None) -> str:
+    return "" if source is None else f" of {source}"
 
 
 def _validated(where: str, raw: dict, num_keypoints: int) -> FramePrediction:
@@ -139,17 +182,23 @@ def read_prediction(path: str | os.PathLike, num_keypoints: int = NUM_KEYPOINTS)
 
 def read_prediction_dir(directory: str | os.PathLike, num_keypoints: int = NUM_KEYPOINTS,
                         known_frame_ids=None) -> dict[str, FramePrediction]:
-    """Reads every `*.json` file of a folder, keyed by frame id.
+    """Reads every `*.json` file of a folder but `SUMMARY_FILE`, keyed by frame id.
 
-    Duplicate frame ids are an error, and so is a frame id outside `known_frame_ids` when that is
-    given.
+    A folder without any is an error (every writer writes a file for each frame, with or without
+    humans), duplicate frame ids are, and so is a frame id outside `known_frame_ids` when that
+    is given.
     """
     directory = Path(directory)
     if not directory.is_dir():
         raise PredictionFileError(f"{directory}: no such prediction folder")
+    files = sorted(p for p in directory.glob("*.json") if p.name != SUMMARY_FILE)
+    if not files:
+        raise PredictionFileError(f"{directory}: holds no prediction files (*.json); give the "
+                                  "folder that experiments.eval, experiments.predict or the "
+                                  "trainer wrote")
     known = None if known_frame_ids is None else set(known_frame_ids)
     predictions, source = {}, {}
-    for path in sorted(directory.glob("*.json")):
+    for path in files:
         prediction = read_prediction(path, num_keypoints)
         if known is not None and prediction.frame_id not in known:
             raise PredictionFileError(f"{path}: frame id {prediction.frame_id!r} is not in the "

@@ -11,7 +11,6 @@ import functools
 import os
 import sys
 import threading
-from pathlib import Path
 from typing import Any
 
 import jax
@@ -24,9 +23,14 @@ from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import detections_to_prediction, keypoint_metrics, score_frames
+from voxelkp_jax.evaluation import (
+    atomic_folder,
+    detections_to_prediction,
+    keypoint_metrics,
+    score_frames,
+)
 from voxelkp_jax.keypoints import PART_GROUPS
-from voxelkp_jax.metrics import FramePrediction, prediction_filename, write_prediction
+from voxelkp_jax.metrics import FramePrediction, PredictionFolder
 from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.predictor import detect
@@ -96,11 +100,14 @@ class Validator:
         """{"frames", "frames_left_out", "frames_without_predictions", "metrics"} for a train
         state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives).
         With `prediction_dir`, each frame's predictions are also written there as a prediction
-        file (`voxelkp_jax.metrics.predictions`)."""
+        file (`voxelkp_jax.metrics.PredictionFolder`); the folder appears whole, replacing an
+        earlier one only when complete (`evaluation.atomic_folder`)."""
         predictions = self.predictions(_variables(state))
         if prediction_dir is not None:
-            for frame_id, prediction in predictions.items():
-                write_prediction(Path(prediction_dir) / prediction_filename(frame_id), prediction)
+            with atomic_folder(prediction_dir) as folder:
+                writer = PredictionFolder(folder)
+                for prediction in predictions.values():
+                    writer.write(prediction)
         return self._score(lambda frame: predictions[frame.frame_id])
 
     def baseline(self, mean_pose) -> dict:
