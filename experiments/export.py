@@ -18,6 +18,10 @@ Masked NaN or infinite points are dropped and counted (out["voxelize/points_nonf
 output keys are listed in `voxelkp_jax.predictor`'s docstring. FILE.json beside it records the
 run, step, point capacity, platforms and output keys. `--config.KEY=VALUE` changes the run's
 settings that leave the trained network as it is (`experiments.trained`): decoding, capacities.
+
+FILE and FILE.json are checked before the checkpoint is restored (`experiments.outputs`): an
+existing one is replaced only with `--overwrite`, and neither may land on the run's own files
+(`--out DIR/config` would replace DIR/config.json), even with it.
 """
 
 from __future__ import annotations
@@ -28,11 +32,12 @@ from pathlib import Path
 
 import jax
 
-from experiments import cli, trained
+from experiments import cli, outputs, trained
 from voxelkp_jax.atomic import atomic_path, write_text_atomic
 from voxelkp_jax.predictor import DETECTION_KEYS
 
 PLATFORMS = ("cpu", "cuda", "rocm", "tpu")
+RECORD_SUFFIX = ".json"
 
 
 def parse_args(argv) -> argparse.Namespace:
@@ -44,12 +49,16 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument("--platforms", nargs="+", choices=PLATFORMS, default=None,
                         help="platforms the file runs on (default: this machine's, "
                              f"{jax.default_backend()})")
+    outputs.add_overwrite_flag(parser, "FILE and FILE.json")
     return parser.parse_args(argv)
 
 
 def main(argv=None) -> dict:
     overrides, argv = trained.split_argv(argv)
     args = parse_args(argv)
+    record_path = f"{args.out}{RECORD_SUFFIX}"
+    for path in (args.out, record_path):
+        outputs.check_output_file(path, args.overwrite)
     run = trained.load(args.workdir, args.step, overrides)
     platforms = tuple(args.platforms) if args.platforms else None
     exported = run.predictor.export(run.variables, platforms)
@@ -62,7 +71,7 @@ def main(argv=None) -> dict:
               "detection_keys": list(DETECTION_KEYS),
               "output_keys": list(exported.out_tree.unflatten(
                   range(exported.out_tree.num_leaves)))}
-    write_text_atomic(f"{args.out}.json", json.dumps(record, indent=1))
+    write_text_atomic(record_path, json.dumps(record, indent=1))
     print(f"wrote {args.out} ({len(data)} bytes): step {run.step}, point capacity "
           f"{run.predictor.point_capacity}, platforms {', '.join(exported.platforms)}")
     return record

@@ -1,7 +1,7 @@
 """Scores predicted humans against frame records with the official Waymo keypoint metrics.
 
     python -m experiments.score --pred DIR [--gt DIR] [--out DIR] [--json PATH]
-        [--config=experiments/configs/NAME.py | --config=WORKDIR/config.json]
+        [--overwrite] [--config=experiments/configs/NAME.py | --config=WORKDIR/config.json]
         [--config.eval.matcher=mean_error|box_iou] [--config.eval.pem_penalty=0.25]
         [--config.eval.iou_threshold=0.5] [--config.eval.pck_thresholds="(0.05,0.1,0.2)"]
         [--visibility-threshold T]
@@ -11,8 +11,10 @@ too. `--gt` is a dataset folder (`index.json` and frame files; default: the conf
 split, `input.data_dir/val`); only human boxes are ground truth, and boxes without a visible
 keypoint only absorb predictions (never false negatives). `--pred` holds one JSON file per frame
 (`voxelkp_jax.metrics.predictions`); a frame without a file counts as a frame without
-predictions. Prints the per-part table (MPJPE, PEM, OKS AP, PCK) as Markdown; `--out DIR`
-writes it as `scores.md` and `scores.json`, `--json PATH` writes the JSON alone.
+predictions, and a folder without any is an error. Prints the per-part table (MPJPE, PEM, OKS AP,
+PCK) as Markdown; `--out DIR` writes it as `scores.md` and `scores.json`, `--json PATH` writes the
+JSON alone. An existing output file is replaced only with `--overwrite`, and none may land in
+`--gt` or `--pred` or on a run's own files (`experiments.outputs`), even with it.
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ import sys
 
 from tqdm import tqdm
 
-from experiments import cli
+from experiments import cli, outputs
 from experiments.inputs import split_folder
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.evaluation import (
+    SCORES_FILE,
+    SCORES_MARKDOWN,
     format_markdown,
     json_safe,
     keypoint_metrics,
@@ -40,6 +44,8 @@ from voxelkp_jax.metrics import (
     PredictionFileError,
     read_prediction_dir,
 )
+
+OUT_FILES = (SCORES_MARKDOWN, SCORES_FILE)  # what --out DIR receives
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -55,6 +61,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--visibility-threshold", type=cli.fraction, default=None,
                         help="recompute visibility codes from the files' visibility_score "
                              "(2 where >= T)")
+    outputs.add_overwrite_flag(parser, "the --out or --json files")
     return parser.parse_args(argv)
 
 
@@ -63,6 +70,9 @@ def main(argv=None) -> dict:
     eval_config = args.config.eval
     metrics = keypoint_metrics(eval_config)
     gt = args.gt or str(split_folder(args.config.input, "val"))
+    out_files = [f"{args.out}/{name}" for name in OUT_FILES] if args.out else []
+    for path in out_files + ([args.json] if args.json else []):
+        outputs.check_output_file(path, args.overwrite, inputs=[gt, args.pred])
     dataset = Dataset(gt)
     predictions = read_prediction_dir(args.pred, NUM_KEYPOINTS, known_frame_ids=dataset.frame_ids)
     if args.visibility_threshold is not None:
@@ -81,8 +91,8 @@ def main(argv=None) -> dict:
     print(markdown, end="")
     text = json.dumps(json_safe(result), indent=1, allow_nan=False)
     if args.out:
-        write_text_atomic(f"{args.out}/scores.md", markdown)
-        write_text_atomic(f"{args.out}/scores.json", text)
+        for path, content in zip(out_files, (markdown, text), strict=True):
+            write_text_atomic(path, content)
     if args.json:
         write_text_atomic(args.json, text)
     return result

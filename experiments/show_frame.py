@@ -2,7 +2,7 @@
 truth green, predictions orange) and 3D close-ups of selected humans.
 
     python -m experiments.show_frame [--data DIR | --config=FILE --split val] --index I \
-        [--pred FILE_OR_DIR] [--humans 0 2] --out PNG
+        [--pred FILE_OR_DIR] [--humans 0 2] --out PNG [--overwrite]
 
 The frame comes from the dataset folder `--data`, or else from a split of the run config
 (`input.data_dir/<split>`; `--config` as for every command: experiments/configs/NAME.py or a run's
@@ -10,13 +10,16 @@ WORKDIR/config.json).
 
 `--pred` is a prediction file (`voxelkp_jax.metrics.predictions` format) or a folder of them; the
 one whose frame id matches the frame is drawn.
+
+An existing PNG is replaced only with `--overwrite`; it may never land in the dataset, on `--pred`
+or on a run's own files (`experiments.outputs`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from experiments import cli
+from experiments import cli, outputs
 from experiments.inputs import SPLITS, split_folder
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.data.frame import Dataset
@@ -59,8 +62,12 @@ def main(argv=None) -> Path:
                         help="half width of the bird's-eye view, metres")
     parser.add_argument("--dpi", type=cli.positive_int, default=100)
     parser.add_argument("--out", required=True, type=cli.output_file, help="PNG file to write")
+    outputs.add_overwrite_flag(parser, "the PNG")
     args = parser.parse_args(argv)
-    dataset = Dataset(args.data or split_folder(args.config.input, args.split))
+    data = args.data or split_folder(args.config.input, args.split)
+    outputs.check_output_file(args.out, args.overwrite,
+                              inputs=[data] + ([args.pred] if args.pred else []))
+    dataset = Dataset(data)
     if args.index >= len(dataset):
         raise ValueError(f"--index {args.index}: the dataset has {len(dataset)} frames; choose a "
                          "position below that")

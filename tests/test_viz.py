@@ -72,8 +72,10 @@ def test_show_frame_command(tmp_path, frame):
                             np.zeros((0, 14), np.int8))
     write_prediction(other, empty)
     with pytest.raises(PredictionFileError, match="another-frame"):
-        show_frame.main(["--data", str(tmp_path / "ds"), "--pred", str(other), "--out", str(out)])
+        show_frame.main(["--data", str(tmp_path / "ds"), "--pred", str(other), "--out", str(out),
+                         "--overwrite"])
     with pytest.raises(ValueError, match="the dataset has 1 frames"):
-        show_frame.main(["--data", str(tmp_path / "ds"), "--index", "5", "--out", str(out)])
+        show_frame.main(["--data", str(tmp_path / "ds"), "--index", "5", "--out", str(out),
+                         "--overwrite"])
     with pytest.raises(FrameFileError, match="no dataset index"):
-        show_frame.main(["--data", str(tmp_path / "missing"), "--out", str(out)])
+        show_frame.main(["--data", str(tmp_path / "missing"), "--out", str(out), "--overwrite"])
