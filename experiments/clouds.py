@@ -5,7 +5,8 @@ Points are in the vehicle frame, metres, one row per point: x, y, z and optional
 elongation ([n, 3..5] floats); missing feature columns are filled with zeros. An `.npz` is a frame
 file when it holds the frame arrays (`voxelkp_jax.data.frame`), else it must hold one array (or one
 named `points`). A `.bin` is raw little-endian float32 rows of 4 (KITTI: x, y, z, reflectance) or
-5 columns. Every problem is a `CloudFileError` naming the file and what to do.
+5 columns. Rows holding NaN or infinite values, or values beyond float32's range, are dropped and
+counted. Every problem is a `CloudFileError` naming the file and what to do.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from voxelkp_jax.sparse.voxelize import POINT_CHANNELS
 SUFFIXES = (".npy", ".npz", ".bin")
 MIN_COLUMNS = 3
 COLUMN_NAMES = ("x", "y", "z", "intensity", "elongation")
+HEADERS = {".npy": np.lib.format.MAGIC_PREFIX, ".npz": (b"PK\x03\x04", b"PK\x05\x06")}
+WRITERS = {".npy": "numpy.save", ".npz": "numpy.savez"}
 
 
 class CloudFileError(ValueError):
@@ -95,6 +98,13 @@ def _read_bin(path: Path, columns: int) -> np.ndarray:
 
 
 def _read_array(path: Path) -> np.ndarray | FrameRecord:
+    with path.open("rb") as file:
+        head = file.read(len(np.lib.format.MAGIC_PREFIX))
+    if not head.startswith(HEADERS[path.suffix]):
+        # numpy would try the file as a pickle, and advise allowing that.
+        raise CloudFileError(f"{path} is not a valid {path.suffix} point cloud (no {path.suffix} "
+                             f"header: not written by {WRITERS[path.suffix]}); write it with "
+                             f"{WRITERS[path.suffix]}")
     try:
         if path.suffix == ".npy":
             return np.load(path, allow_pickle=False)
@@ -104,8 +114,8 @@ def _read_array(path: Path) -> np.ndarray | FrameRecord:
             if "frame_id" not in names and ("points" in names or len(names) == 1):
                 array = data["points" if "points" in names else names[0]]
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
-        raise CloudFileError(f"{path}: unreadable or truncated {path.suffix} file "
-                             f"({' '.join(str(e).split())}); write it again") from e
+        raise CloudFileError(f"{path} is not a valid {path.suffix} point cloud: unreadable or "
+                             f"truncated ({' '.join(str(e).split())}); write it again") from e
     if "frame_id" in names:
         return FrameRecord.load(path)
     if array is None:
@@ -117,7 +127,8 @@ def _read_array(path: Path) -> np.ndarray | FrameRecord:
 def _checked(path: Path, points: np.ndarray) -> tuple[np.ndarray, int, tuple[str, ...]]:
     """(finite rows of points [n, 3..5] widened to [k, 5] float32, rows dropped for NaN or
     infinite values, feature columns filled with zeros); a wrong dtype or shape, an empty cloud
-    or one without a finite row raises."""
+    or one without a finite row raises. A float64 value beyond float32's range counts as
+    infinite: it is one in float32."""
     if not np.issubdtype(points.dtype, np.floating):
         raise CloudFileError(f"{path}: points have dtype {points.dtype}; store them as float32 "
                              "(x, y, z in metres)")
@@ -126,10 +137,12 @@ def _checked(path: Path, points: np.ndarray) -> tuple[np.ndarray, int, tuple[str
                              f"({', '.join(COLUMN_NAMES)})")
     if len(points) == 0:
         raise CloudFileError(f"{path}: the cloud is empty; give at least one point")
+    with np.errstate(over="ignore"):
+        points = points.astype(np.float32)
     finite = np.all(np.isfinite(points), axis=1)
     if not finite.any():
         raise CloudFileError(f"{path}: every one of its {len(points)} rows holds NaN or "
-                             "infinite values")
+                             "infinite values (or values beyond float32's range)")
     widened = np.zeros((int(finite.sum()), POINT_CHANNELS), np.float32)
     widened[:, :points.shape[1]] = points[finite]
     return widened, int(np.sum(~finite)), COLUMN_NAMES[points.shape[1]:]

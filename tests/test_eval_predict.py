@@ -113,7 +113,7 @@ def _bad_inputs(folder: Path, val_points: np.ndarray) -> dict[str, tuple[Path, s
     cases = {"missing": (folder / "nope.npy", "no such file or folder")}
     truncated = folder / "truncated.npy"
     truncated.write_bytes(good.read_bytes()[:200])
-    cases["truncated npy"] = (truncated, "unreadable or truncated .npy")
+    cases["truncated npy"] = (truncated, "not a valid .npy point cloud: unreadable or truncated")
     bin_file = folder / "odd.bin"
     bin_file.write_bytes(np.zeros(10, np.float32).tobytes()[:38])
     cases["truncated bin"] = (bin_file, "not a whole number of float32 rows")
