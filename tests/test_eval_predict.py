@@ -29,16 +29,18 @@ def val_frame(trained_run):
 def test_eval_writes_what_score_reads(trained_run, tmp_path):
     workdir = tmp_path / "run"
     shutil.copytree(trained_run, workdir)
-    stale = workdir / "eval" / "predictions" / "old.json"
-    stale.parent.mkdir(parents=True)
-    stale.write_text("{}")
+    trainers = workdir / "eval" / "predictions" / "old.json"  # the trainer's results stay
+    trainers.parent.mkdir(parents=True)
+    trainers.write_text("{}")
     results = eval_command.main(["--workdir", str(workdir)])
+    assert trainers.read_text() == "{}"
+    folder = workdir / "eval" / "step_2" / "val"
     result = results["model"]
     val = Path(load_config(workdir).input.data_dir) / "val"
     assert result["frames"] == len(Dataset(val)) == 2
     assert result["dropped"]["points_given"] > result["dropped"]["points_kept"] > 0
 
-    scores = json.loads((workdir / "eval" / "scores.json").read_text())
+    scores = json.loads((folder / "scores.json").read_text())
     written = scores["model"]
     assert written["step"] == 2 and written["table"][-1]["part"] == "ALL"
     # The baseline, on the same frames, matches humans the untrained model misses.
@@ -46,13 +48,13 @@ def test_eval_writes_what_score_reads(trained_run, tmp_path):
     assert baseline["frames"] == 2 and baseline["step"] == 2
     assert baseline["metrics"]["COUNT/MATCHED"] == results["baseline"]["metrics"]["COUNT/MATCHED"]
     assert 0 < baseline["metrics"]["COUNT/MATCHED"] <= written["metrics"]["COUNT/FALSE_NEGATIVES"]
-    assert re.search(r"^\| ALL +\|", (workdir / "eval" / "scores.md").read_text(), re.M)
-    predictions = read_prediction_dir(workdir / "eval" / "predictions")
-    assert sorted(predictions) == sorted(Dataset(val).frame_ids)  # the stale file is gone
+    assert re.search(r"^\| ALL +\|", (folder / "scores.md").read_text(), re.M)
+    predictions = read_prediction_dir(folder / "predictions")
+    assert sorted(predictions) == sorted(Dataset(val).frame_ids)
     # The untrained heads match nobody: every predicted human is a false positive.
     assert result["metrics"]["COUNT/FALSE_POSITIVES"] == sum(map(len, predictions.values())) > 0
 
-    rescored = score.main(["--gt", str(val), "--pred", str(workdir / "eval" / "predictions"),
+    rescored = score.main(["--gt", str(val), "--pred", str(folder / "predictions"),
                            f"--config={workdir / 'config.json'}"])
     assert json_safe(rescored["metrics"]) == json_safe(result["metrics"])  # NaN as None
 
@@ -190,7 +192,8 @@ def test_eval_runs_on_a_converted_waymo_segment(trained_run, tmp_path):
     results = eval_command.main(["--workdir", str(workdir), "--data", str(converted),
                                  "--config.eval.matcher=box_iou", "--no-baseline"])
     assert list(results) == ["model"]
-    assert list(json.loads((workdir / "eval" / "scores.json").read_text())) == ["model"]
+    folder = workdir / "eval" / "step_2" / "converted"
+    assert list(json.loads((folder / "scores.json").read_text())) == ["model"]
     result = results["model"]
     frames = Dataset(converted)
     assert result["frames"] == len(frames) == 2 and result["metrics"]["MATCHER"] == "box_iou"
@@ -200,4 +203,4 @@ def test_eval_runs_on_a_converted_waymo_segment(trained_run, tmp_path):
                "points_over_voxel_limit", "points_in_dropped_voxels")
     assert dropped["points_given"] == dropped["points_kept"] + sum(dropped[k] for k in reasons)
     assert dropped["points_out_of_range"] > 0 and dropped["points_kept"] > 0
-    assert sorted(read_prediction_dir(workdir / "eval" / "predictions")) == frames.frame_ids
+    assert sorted(read_prediction_dir(folder / "predictions")) == frames.frame_ids
