@@ -172,7 +172,7 @@ RULES: dict[str, Rule] = {
     "eval.every": _at_least(0),
     "eval.frames": _at_least(0),
     "eval.matcher": _one_of(MATCHERS),
-    "eval.pem_penalty": _POSITIVE,
+    "eval.pem_penalty": _NON_NEGATIVE,
     "eval.iou_threshold": _range(0.0, 1.0, low_open=True),
     "eval.pck_thresholds": _each(_POSITIVE),
     "loss.gaussian_overlap": _range(0.0, 1.0, low_open=True, high_open=True),
