@@ -146,7 +146,7 @@ def main(argv=None) -> dict:
     cli.output_folder(str(Path(args.workdir) / EVAL_DIR))  # writable, before the restore
     run = trained.load(args.workdir, args.step, overrides)
     if args.data is None:
-        dataset = inputs.open_splits(run.config.input)["val"]
+        dataset = inputs.open_split(run.config.input, "val", make_missing=False)
     else:
         dataset = Dataset(args.data)
     if len(dataset) == 0:
@@ -156,7 +156,7 @@ def main(argv=None) -> dict:
     check_name(args.workdir, name, data)
     # Fitted first: a training split that is not at hand fails before the model runs.
     mean_pose = None if args.no_baseline else fit_mean_pose(
-        inputs.open_splits(run.config.input)["train"])
+        inputs.open_split(run.config.input, "train", make_missing=False))
     folder = result_folder(args.workdir, run.step, name)
     with atomic_folder(folder) as partial:
         results = {"model": evaluate(run, dataset, partial / PREDICTIONS_DIR)}

@@ -27,7 +27,7 @@ from experiments import inputs, run_config
 from voxelkp_jax.data.batch import voxelize_points
 from voxelkp_jax.predictor import Predictor
 from voxelkp_jax.sparse.voxelize import POINT_CHANNELS
-from voxelkp_jax.train import restore_step
+from voxelkp_jax.train import restore_step, run_dir
 from voxelkp_jax.train.checkpoint import check_fits
 from voxelkp_jax.train.run_dir import CONFIG_FILE
 
@@ -61,6 +61,7 @@ def load(workdir: str | os.PathLike, step: int | None = None,
             raise ValueError(f"{override.split('=', 1)[0]} would change the trained network; "
                              f"after training only {', '.join(k.rstrip('.') for k in CHANGEABLE)}"
                              " settings may change")
+    run_dir.read_config_values(workdir)  # a folder without a run is named as such
     config = run_config.load_config(Path(workdir) / CONFIG_FILE, overrides)
     _, variables, step = restore_step(workdir, step)
     predictor = Predictor(inputs.batch_config(config), config.model, config.decode)

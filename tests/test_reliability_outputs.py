@@ -288,3 +288,11 @@ def test_a_garbage_npy_is_named_without_numpys_advice(tmp_path):
         assert str(error.value).startswith(f"{tmp_path / name} is not a valid {suffix} point "
                                            f"cloud (no {suffix} header")
         assert "pickle" not in str(error.value)
+
+
+def test_eval_refuses_a_missing_split_instead_of_generating_it(workdir, tmp_path, capsys):
+    absent = tmp_path / "absent"
+    line = fails_in_one_line(capsys, eval_command.main, [
+        "--workdir", str(workdir), f"--config.input.data_dir={absent}"])
+    assert "make_synthetic" in line, line
+    assert not absent.exists()
