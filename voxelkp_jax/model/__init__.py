@@ -11,7 +11,8 @@ from voxelkp_jax.model.decode import (
     decode_boxes,
     decode_keypoints,
 )
-from voxelkp_jax.model.heads import Heads, Neck
+from voxelkp_jax.model.heads import Heads
+from voxelkp_jax.model.neck import Neck
 from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
 from voxelkp_jax.model.voxelkp import (
     ATTENTION_KINDS,

@@ -24,7 +24,8 @@ import jax.numpy as jnp
 import ml_collections
 
 from voxelkp_jax import sparse
-from voxelkp_jax.model.heads import Heads, Neck
+from voxelkp_jax.model.heads import Heads
+from voxelkp_jax.model.neck import Neck
 from voxelkp_jax.model.predictions import Predictions
 from voxelkp_jax.nn.bev import BEV_MODES, BEVFusion
 from voxelkp_jax.nn.blocks import SubMBN
