@@ -38,9 +38,9 @@ from experiments.memory import peak_memory
 from voxelkp_jax import sparse  # noqa: E402
 from voxelkp_jax.atomic import write_text_atomic  # noqa: E402
 from voxelkp_jax.data.batch import Batcher  # noqa: E402
-from voxelkp_jax.data.sources.synthetic import generate_frame  # noqa: E402
 from voxelkp_jax.model.predictions import HeadGrid  # noqa: E402
 from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites  # noqa: E402
+from voxelkp_jax.synthetic import generate_frame  # noqa: E402
 from voxelkp_jax.train.optim import make_optimizer  # noqa: E402
 from voxelkp_jax.train.step import make_train_step  # noqa: E402
 

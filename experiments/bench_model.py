@@ -4,7 +4,7 @@
     python -m experiments.bench_model --config=experiments/configs/synthetic_demo.py \
         --config.model.attention=stratified
 
-The input is a procedural Waymo-like frame (`voxelkp_jax.data.sources.synthetic.generate_frame`,
+The input is a procedural Waymo-like frame (`voxelkp_jax.synthetic.generate_frame`,
 about 160k points at full range), voxelized with the config's `data` settings and repeated `--batch`
 times. Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs
 in train mode (batch statistics updated). Times are medians over `--repeats` runs after compilation.
@@ -31,9 +31,9 @@ from experiments.model_flops import flops_by_component, useful_flops
 from experiments.reporting import timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.sources.synthetic import generate_frame
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.model import STAGE_NAMES, build_model
+from voxelkp_jax.synthetic import generate_frame
 
 _CONFIG = run_config.define_config_flag(run_config.CONFIGS / "voxelkp_waymo.py")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")

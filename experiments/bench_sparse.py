@@ -5,7 +5,7 @@
 
 Frames (voxelized at 0.1 m on the Waymo range, so neighbour counts come from scanned surfaces, not
 from uniform random voxels):
-- "scan": one procedural LiDAR sweep (`voxelkp_jax.data.sources.synthetic.generate_frame`: 64
+- "scan": one procedural LiDAR sweep (`voxelkp_jax.synthetic.generate_frame`: 64
   beams, ground, buildings, vehicles, people; about 140k points, 82k voxels, 4.5 active pairs per
   3x3x3 site).
 - "dense street": the same built-up street (walls, trees, parked cars) swept from `DENSE_SWEEPS`
@@ -40,12 +40,12 @@ from experiments.matmul_peak import matmul_peak_flops
 from experiments.reporting import Timing, timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.sources.synthetic import generate_frame
-from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.sources.synthetic.lidar import LidarConfig
 from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.sparse.neighbors import kernel_map, output_shape, strided_output_sites
+from voxelkp_jax.synthetic import generate_frame
+from voxelkp_jax.synthetic.config import SyntheticConfig
+from voxelkp_jax.synthetic.lidar import LidarConfig
 
 WAYMO = dict(point_range=WAYMO_POINT_RANGE, voxel_size=WAYMO_VOXEL_SIZE, max_points_per_voxel=5)
 MAX_VOXELS = 150_000

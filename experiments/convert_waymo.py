@@ -32,7 +32,7 @@ from experiments import cli
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, check_dataset_target, write_dataset
-from voxelkp_jax.data.sources.waymo import (
+from voxelkp_jax.data.waymo import (
     ALL_LASERS,
     COMPONENTS,
     EGO_MOTION_COMPONENTS,

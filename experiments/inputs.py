@@ -29,9 +29,9 @@ from voxelkp_jax.data.frame import (
     write_dataset,
 )
 from voxelkp_jax.data.pipeline import InputIterator
-from voxelkp_jax.data.sources.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
-from voxelkp_jax.data.sources.synthetic.given_poses import check_poses
 from voxelkp_jax.data.transforms import AugmentConfig, filters, training_transform
+from voxelkp_jax.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
+from voxelkp_jax.synthetic.given_poses import check_poses
 
 DATASET_KINDS = ("synthetic", "folder")
 SPLITS = ("train", "val")
@@ -71,7 +71,7 @@ def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, work
     for name, value, low in (("frames", frames, 1), ("seed", seed, 0), ("workers", workers, 1)):
         check_integer(name, value, low)
     check_dataset_target(out, overwrite)  # before the workers start, not after the first frame
-    info = {"source": "synthetic", "generator": "voxelkp_jax.data.sources.synthetic",
+    info = {"source": "synthetic", "generator": "voxelkp_jax.synthetic",
             "version": voxelkp_jax.__version__, "seed": seed, "frames": frames,
             "frame_seed": "seed * 2**32 + index", "config": config.to_dict()}
     if poses is not None:

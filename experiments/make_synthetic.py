@@ -27,8 +27,8 @@ import numpy as np
 from experiments import cli, inputs
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.data.frame import Dataset
-from voxelkp_jax.data.sources.synthetic.given_poses import check_poses
 from voxelkp_jax.markdown import markdown_table
+from voxelkp_jax.synthetic.given_poses import check_poses
 
 
 def load_poses(path: str | None) -> np.ndarray | None:

@@ -21,16 +21,16 @@ from experiments import cli
 from experiments.inputs import synthetic_config
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.sources.synthetic import SyntheticConfig, generate_synthetic_frame
-from voxelkp_jax.data.sources.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
-from voxelkp_jax.data.sources.synthetic.faithfulness import (
+from voxelkp_jax.markdown import markdown_table
+from voxelkp_jax.synthetic import SyntheticConfig, generate_synthetic_frame
+from voxelkp_jax.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
+from voxelkp_jax.synthetic.faithfulness import (
     WAYMO,
     distance_table,
     falloff_exponent,
     human_rows,
     voxel_stats,
 )
-from voxelkp_jax.markdown import markdown_table
 
 
 def measure(frames: int, seed: int, config: SyntheticConfig, pose_samples: int = 200) -> dict:

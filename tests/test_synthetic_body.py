@@ -4,20 +4,20 @@ stature, tight boxes."""
 import numpy as np
 import pytest
 
-from voxelkp_jax.data.sources.synthetic import SyntheticConfig
-from voxelkp_jax.data.sources.synthetic.body import (
+from voxelkp_jax.keypoints import NAMES
+from voxelkp_jax.synthetic import SyntheticConfig
+from voxelkp_jax.synthetic.body import (
     BodyShape,
     Pose,
     keypoint_array,
     skeleton,
     two_link,
 )
-from voxelkp_jax.data.sources.synthetic.crowd import make_person, sample_shape
-from voxelkp_jax.data.sources.synthetic.labels import in_box, tight_box
-from voxelkp_jax.data.sources.synthetic.poses import POSE_KINDS, sample_pose
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_x, rot_z
-from voxelkp_jax.data.sources.synthetic.solids import body_primitives
-from voxelkp_jax.keypoints import NAMES
+from voxelkp_jax.synthetic.crowd import make_person, sample_shape
+from voxelkp_jax.synthetic.labels import in_box, tight_box
+from voxelkp_jax.synthetic.poses import POSE_KINDS, sample_pose
+from voxelkp_jax.synthetic.primitives import Primitives, rot_x, rot_z
+from voxelkp_jax.synthetic.solids import body_primitives
 
 LIMBS = {"thigh": ("hip", "knee"), "shank": ("knee", "ankle"), "upper_arm": ("shoulder", "elbow"),
          "forearm": ("elbow", "wrist")}

@@ -10,26 +10,26 @@ import pytest
 from experiments import inputs, make_synthetic
 from experiments.configs import default
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, Dataset
-from voxelkp_jax.data.sources.synthetic import (
+from voxelkp_jax.keypoints import PART_GROUPS, VIS_MISSING, VIS_OCCLUDED, VIS_VISIBLE
+from voxelkp_jax.synthetic import (
     LidarConfig,
     SyntheticConfig,
     dataset_frame_seed,
     generate_frame,
     generate_synthetic_frame,
 )
-from voxelkp_jax.data.sources.synthetic.body import BodyShape
-from voxelkp_jax.data.sources.synthetic.crowd import make_person
-from voxelkp_jax.data.sources.synthetic.faithfulness import (
+from voxelkp_jax.synthetic.body import BodyShape
+from voxelkp_jax.synthetic.crowd import make_person
+from voxelkp_jax.synthetic.faithfulness import (
     WAYMO,
     falloff_exponent,
     human_rows,
     voxel_stats,
 )
-from voxelkp_jax.data.sources.synthetic.labels import in_box, keypoint_visibility
-from voxelkp_jax.data.sources.synthetic.lidar import scan
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives
-from voxelkp_jax.data.sources.synthetic.raycast import GROUND, Ground
-from voxelkp_jax.keypoints import PART_GROUPS, VIS_MISSING, VIS_OCCLUDED, VIS_VISIBLE
+from voxelkp_jax.synthetic.labels import in_box, keypoint_visibility
+from voxelkp_jax.synthetic.lidar import scan
+from voxelkp_jax.synthetic.primitives import Primitives
+from voxelkp_jax.synthetic.raycast import GROUND, Ground
 
 COARSE = SyntheticConfig(lidar=LidarConfig(num_azimuths=600))
 

@@ -7,20 +7,20 @@ import pytest
 
 from experiments import make_synthetic
 from voxelkp_jax.data.frame import HUMAN, Dataset
-from voxelkp_jax.data.sources.synthetic import (
+from voxelkp_jax.keypoints import NAMES
+from voxelkp_jax.synthetic import (
     LidarConfig,
     SyntheticConfig,
     generate_synthetic_frame,
 )
-from voxelkp_jax.data.sources.synthetic.body import BodyShape, Pose, keypoint_array, skeleton
-from voxelkp_jax.data.sources.synthetic.crowd import GIVEN, make_person
-from voxelkp_jax.data.sources.synthetic.diversity import sample_repertoire
-from voxelkp_jax.data.sources.synthetic.given_poses import check_poses, given_skeleton
-from voxelkp_jax.data.sources.synthetic.lidar import scan
-from voxelkp_jax.data.sources.synthetic.primitives import CAPSULE, ELLIPSOID, rot_z
-from voxelkp_jax.data.sources.synthetic.raycast import Ground
-from voxelkp_jax.data.sources.synthetic.solids import body_primitives
-from voxelkp_jax.keypoints import NAMES
+from voxelkp_jax.synthetic.body import BodyShape, Pose, keypoint_array, skeleton
+from voxelkp_jax.synthetic.crowd import GIVEN, make_person
+from voxelkp_jax.synthetic.diversity import sample_repertoire
+from voxelkp_jax.synthetic.given_poses import check_poses, given_skeleton
+from voxelkp_jax.synthetic.lidar import scan
+from voxelkp_jax.synthetic.primitives import CAPSULE, ELLIPSOID, rot_z
+from voxelkp_jax.synthetic.raycast import Ground
+from voxelkp_jax.synthetic.solids import body_primitives
 
 COARSE = SyntheticConfig(num_humans=(5, 7), lidar=LidarConfig(num_azimuths=600))
 LIMBS = ((1, 3), (3, 5), (2, 4), (4, 6), (7, 9), (9, 11), (8, 10), (10, 12))

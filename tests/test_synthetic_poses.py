@@ -5,18 +5,18 @@ import numpy as np
 import pytest
 
 from experiments import synthetic_report
-from voxelkp_jax.data.sources.synthetic import SyntheticConfig
-from voxelkp_jax.data.sources.synthetic.body import BodyShape, keypoint_array, skeleton
-from voxelkp_jax.data.sources.synthetic.diversity import (
+from voxelkp_jax.keypoints import NAMES
+from voxelkp_jax.synthetic import SyntheticConfig
+from voxelkp_jax.synthetic.body import BodyShape, keypoint_array, skeleton
+from voxelkp_jax.synthetic.diversity import (
     angle_percentiles,
     limb_angles,
     repertoire_summary,
     sample_repertoire,
 )
-from voxelkp_jax.data.sources.synthetic.gaits import run_pose
-from voxelkp_jax.data.sources.synthetic.poses import POSE_KINDS
-from voxelkp_jax.data.sources.synthetic.primitives import rot_x, rot_z
-from voxelkp_jax.keypoints import NAMES
+from voxelkp_jax.synthetic.gaits import run_pose
+from voxelkp_jax.synthetic.poses import POSE_KINDS
+from voxelkp_jax.synthetic.primitives import rot_x, rot_z
 
 K = {name: k for k, name in enumerate(NAMES)}
 

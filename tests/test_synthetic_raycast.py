@@ -6,9 +6,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from voxelkp_jax.data.sources.synthetic import LidarConfig
-from voxelkp_jax.data.sources.synthetic.lidar import culled_pairs, scan
-from voxelkp_jax.data.sources.synthetic.primitives import (
+from voxelkp_jax.synthetic import LidarConfig
+from voxelkp_jax.synthetic.lidar import culled_pairs, scan
+from voxelkp_jax.synthetic.primitives import (
     BOX,
     CAPSULE,
     CYLINDER,
@@ -18,7 +18,7 @@ from voxelkp_jax.data.sources.synthetic.primitives import (
     rot_x,
     rot_z,
 )
-from voxelkp_jax.data.sources.synthetic.raycast import (
+from voxelkp_jax.synthetic.raycast import (
     GROUND,
     NO_HIT,
     Ground,

@@ -5,8 +5,8 @@ import pytest
 
 from experiments import show_frame
 from voxelkp_jax.data.frame import FrameFileError, write_dataset
-from voxelkp_jax.data.sources.synthetic import LidarConfig, SyntheticConfig, generate_frame
 from voxelkp_jax.metrics.predictions import FramePrediction, PredictionFileError, write_prediction
+from voxelkp_jax.synthetic import LidarConfig, SyntheticConfig, generate_frame
 from voxelkp_jax.viz import PREDICTION_COLOUR, Skeletons, frame_figure, save_png
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -12,12 +12,12 @@ from scipy.spatial.transform import Rotation
 
 from experiments import cli, convert_waymo
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, Dataset
-from voxelkp_jax.data.sources.waymo.range_image import (
+from voxelkp_jax.data.waymo.range_image import (
     beam_inclinations,
     range_image_to_points,
     rotate_by_euler,
 )
-from voxelkp_jax.data.sources.waymo.reader import WaymoFileError, WaymoSegment, list_segments
+from voxelkp_jax.data.waymo.reader import WaymoFileError, WaymoSegment, list_segments
 from waymo_v2_segment import (
     BOXES,
     HKP,

@@ -10,7 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from scipy.spatial.transform import Rotation
 
-from voxelkp_jax.data.sources.waymo.range_image import beam_inclinations
+from voxelkp_jax.data.waymo.range_image import beam_inclinations
 
 SEG = "segment-123_with_camera_labels"
 STRING, INT64, INT8, INT32 = pa.string(), pa.int64(), pa.int8(), pa.int32()

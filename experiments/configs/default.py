@@ -12,10 +12,10 @@ import dataclasses
 
 import ml_collections
 
-from voxelkp_jax.data.sources.synthetic import SyntheticConfig
 from voxelkp_jax.data.transforms import AugmentConfig
 from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.metrics import DEFAULT_PCK_THRESHOLDS, PEM_PENALTY
+from voxelkp_jax.synthetic import SyntheticConfig
 
 
 def data_config() -> ml_collections.ConfigDict:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives
-from voxelkp_jax.data.sources.synthetic.raycast import Ground, nearest_hits
 from voxelkp_jax.keypoints import VIS_OCCLUDED, VIS_VISIBLE
+from voxelkp_jax.synthetic.primitives import Primitives
+from voxelkp_jax.synthetic.raycast import Ground, nearest_hits
 
 
 def heading_axes(heading: float) -> np.ndarray:

@@ -7,14 +7,14 @@ import dataclasses
 import numpy as np
 
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, FrameRecord
-from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.sources.synthetic.crowd import place_people
-from voxelkp_jax.data.sources.synthetic.given_poses import check_poses
-from voxelkp_jax.data.sources.synthetic.labels import count_points_in_boxes, keypoint_visibility
-from voxelkp_jax.data.sources.synthetic.lidar import Scan, scan
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives
-from voxelkp_jax.data.sources.synthetic.scene import build_street
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, VIS_MISSING
+from voxelkp_jax.synthetic.config import SyntheticConfig
+from voxelkp_jax.synthetic.crowd import place_people
+from voxelkp_jax.synthetic.given_poses import check_poses
+from voxelkp_jax.synthetic.labels import count_points_in_boxes, keypoint_visibility
+from voxelkp_jax.synthetic.lidar import Scan, scan
+from voxelkp_jax.synthetic.primitives import Primitives
+from voxelkp_jax.synthetic.scene import build_street
 
 
 @dataclasses.dataclass(frozen=True)

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import SIDES, SOLE_RADIUS, BodyShape, unit
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_y
+from voxelkp_jax.synthetic.body import SIDES, SOLE_RADIUS, BodyShape, unit
+from voxelkp_jax.synthetic.primitives import Primitives, rot_y
 
 
 def trunk_rotation(joints: dict[str, np.ndarray]) -> np.ndarray:

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import SIDES, BodyShape, add_hands, foot_points
-from voxelkp_jax.data.sources.synthetic.primitives import rot_z
 from voxelkp_jax.keypoints import NAMES, NUM_KEYPOINTS
+from voxelkp_jax.synthetic.body import SIDES, BodyShape, add_hands, foot_points
+from voxelkp_jax.synthetic.primitives import rot_z
 
 _SLOT = {name: k for k, name in enumerate(NAMES)}
 _LIMBS = (("hip", "knee", "thigh"), ("knee", "ankle", "shank"),

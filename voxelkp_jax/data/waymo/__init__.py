@@ -5,15 +5,15 @@ points; `range_rows`: the large `lidar` files read frame by frame; `reader`: `Wa
 joins boxes, keypoints and points into frame records.
 """
 
-from voxelkp_jax.data.sources.waymo.files import (
+from voxelkp_jax.data.waymo.files import (
     COMPONENTS,
     EGO_MOTION_COMPONENTS,
     WaymoFileError,
     list_segments,
     missing_files,
 )
-from voxelkp_jax.data.sources.waymo.range_image import beam_inclinations, range_image_to_points
-from voxelkp_jax.data.sources.waymo.reader import (
+from voxelkp_jax.data.waymo.range_image import beam_inclinations, range_image_to_points
+from voxelkp_jax.data.waymo.reader import (
     ALL_LASERS,
     LASER_NAMES,
     RETURNS,

@@ -12,11 +12,11 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.sources.synthetic.footprints import Footprints
-from voxelkp_jax.data.sources.synthetic.labels import tight_box
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_z
-from voxelkp_jax.data.sources.synthetic.raycast import Ground
+from voxelkp_jax.synthetic.config import SyntheticConfig
+from voxelkp_jax.synthetic.footprints import Footprints
+from voxelkp_jax.synthetic.labels import tight_box
+from voxelkp_jax.synthetic.primitives import Primitives, rot_z
+from voxelkp_jax.synthetic.raycast import Ground
 
 EXTENT = 85.0  # half length of the modelled street, beyond the 75 m sensor range
 EGO_FOOTPRINT = (1.4, 0.0, 5.2, 2.3, 0.0)  # the ego vehicle, around the sensor

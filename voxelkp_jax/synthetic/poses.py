@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import BodyShape
-from voxelkp_jax.data.sources.synthetic.gaits import jumping, running, walking
-from voxelkp_jax.data.sources.synthetic.gestures import (
+from voxelkp_jax.synthetic.body import BodyShape
+from voxelkp_jax.synthetic.gaits import jumping, running, walking
+from voxelkp_jax.synthetic.gestures import (
     arms_folded,
     carrying,
     hands_in_pockets,
@@ -21,9 +21,9 @@ from voxelkp_jax.data.sources.synthetic.gestures import (
     standing,
     waving,
 )
-from voxelkp_jax.data.sources.synthetic.pose_parts import PosedProps
-from voxelkp_jax.data.sources.synthetic.postures import bending, crouching, playing, sitting
-from voxelkp_jax.data.sources.synthetic.wheels import cycling, pushing
+from voxelkp_jax.synthetic.pose_parts import PosedProps
+from voxelkp_jax.synthetic.postures import bending, crouching, playing, sitting
+from voxelkp_jax.synthetic.wheels import cycling, pushing
 
 SAMPLERS = {"standing": standing, "walking": walking, "running": running, "cycling": cycling,
             "crouching": crouching, "sitting": sitting, "arms_folded": arms_folded,

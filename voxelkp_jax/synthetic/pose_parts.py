@@ -11,8 +11,8 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import SOLE_RADIUS, BodyShape, Pose, skeleton
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_y, rot_z
+from voxelkp_jax.synthetic.body import SOLE_RADIUS, BodyShape, Pose, skeleton
+from voxelkp_jax.synthetic.primitives import Primitives, rot_y, rot_z
 
 ARM_FIELDS = ("shoulder_flex", "shoulder_abduction", "elbow_flex", "wrist_targets", "elbow_hints")
 

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import BodyShape, Pose
-from voxelkp_jax.data.sources.synthetic.gaits import run_pose
-from voxelkp_jax.data.sources.synthetic.pose_parts import (
+from voxelkp_jax.synthetic.body import BodyShape, Pose
+from voxelkp_jax.synthetic.gaits import run_pose
+from voxelkp_jax.synthetic.pose_parts import (
     PosedProps,
     pair,
     standing_stance,
     with_arm,
 )
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives
+from voxelkp_jax.synthetic.primitives import Primitives
 
 
 def crouching(shape: BodyShape, rng: np.random.Generator) -> PosedProps:

@@ -9,10 +9,10 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import BodyShape, Pose
-from voxelkp_jax.data.sources.synthetic.gaits import swinging_arms, walking_stance
-from voxelkp_jax.data.sources.synthetic.pose_parts import PosedProps, floor_height, with_arm
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives
+from voxelkp_jax.synthetic.body import BodyShape, Pose
+from voxelkp_jax.synthetic.gaits import swinging_arms, walking_stance
+from voxelkp_jax.synthetic.pose_parts import PosedProps, floor_height, with_arm
+from voxelkp_jax.synthetic.primitives import Primitives
 
 _SEAT_TUBE = np.deg2rad(17)  # from vertical: a 73-degree seat tube
 

@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.primitives import (
+from voxelkp_jax.synthetic.primitives import (
     BOX,
     CAPSULE,
     CYLINDER,

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import keypoint_array, skeleton
-from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.sources.synthetic.crowd import sample_shape
-from voxelkp_jax.data.sources.synthetic.poses import CHILD_KINDS, sample_pose
 from voxelkp_jax.keypoints import NAMES, NUM_KEYPOINTS
+from voxelkp_jax.synthetic.body import keypoint_array, skeleton
+from voxelkp_jax.synthetic.config import SyntheticConfig
+from voxelkp_jax.synthetic.crowd import sample_shape
+from voxelkp_jax.synthetic.poses import CHILD_KINDS, sample_pose
 
 _K = {name: k for k, name in enumerate(NAMES)}
 ANGLES = ("elbow_flexion", "knee_flexion", "arm_elevation", "trunk_lean")

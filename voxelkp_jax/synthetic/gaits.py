@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import BodyShape, Pose
-from voxelkp_jax.data.sources.synthetic.pose_parts import PosedProps, keyframed, pair
+from voxelkp_jax.synthetic.body import BodyShape, Pose
+from voxelkp_jax.synthetic.pose_parts import PosedProps, keyframed, pair
 
 
 def _walk_leg(phase: float, hip_amp: float, knee_swing: float):

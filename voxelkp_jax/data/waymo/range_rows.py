@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from voxelkp_jax.data.sources.waymo import files
-from voxelkp_jax.data.sources.waymo.files import WaymoFileError
+from voxelkp_jax.data.waymo import files
+from voxelkp_jax.data.waymo.files import WaymoFileError
 
 
 class RangeImageRows:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from voxelkp_jax.data.sources.synthetic.lidar import LidarConfig
+from voxelkp_jax.synthetic.lidar import LidarConfig
 
 DEFAULT_POSE_WEIGHTS = (("standing", 0.12), ("walking", 0.26), ("running", 0.08), ("cycling", 0.1),
                         ("crouching", 0.04), ("sitting", 0.08), ("arms_folded", 0.03),

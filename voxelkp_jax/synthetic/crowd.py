@@ -6,14 +6,14 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import BodyShape, keypoint_array, skeleton
-from voxelkp_jax.data.sources.synthetic.config import SyntheticConfig
-from voxelkp_jax.data.sources.synthetic.given_poses import given_skeleton
-from voxelkp_jax.data.sources.synthetic.labels import tight_box
-from voxelkp_jax.data.sources.synthetic.poses import CHILD_KINDS, POSE_KINDS, sample_pose
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives, rot_z
-from voxelkp_jax.data.sources.synthetic.scene import Street
-from voxelkp_jax.data.sources.synthetic.solids import body_primitives
+from voxelkp_jax.synthetic.body import BodyShape, keypoint_array, skeleton
+from voxelkp_jax.synthetic.config import SyntheticConfig
+from voxelkp_jax.synthetic.given_poses import given_skeleton
+from voxelkp_jax.synthetic.labels import tight_box
+from voxelkp_jax.synthetic.poses import CHILD_KINDS, POSE_KINDS, sample_pose
+from voxelkp_jax.synthetic.primitives import Primitives, rot_z
+from voxelkp_jax.synthetic.scene import Street
+from voxelkp_jax.synthetic.solids import body_primitives
 
 _BAGS = ("none", "backpack", "shoulder_bag", "hand_bag")
 _MOVING = ("walking", "running", "cycling", "pushing")

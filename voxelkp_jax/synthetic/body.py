@@ -14,8 +14,8 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.primitives import rot_x, rot_y, rot_z
 from voxelkp_jax.keypoints import NAMES
+from voxelkp_jax.synthetic.primitives import rot_x, rot_y, rot_z
 
 ADULT_STATURE = 1.75
 SIDES = {"left": 1.0, "right": -1.0}

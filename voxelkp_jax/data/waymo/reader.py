@@ -23,15 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from voxelkp_jax.data.frame import HUMAN, OTHER, SIGN, VEHICLE, FrameRecord
-from voxelkp_jax.data.sources.waymo import files
-from voxelkp_jax.data.sources.waymo.files import WaymoFileError, list_segments, missing_files
-from voxelkp_jax.data.sources.waymo.range_image import (
+from voxelkp_jax.data.waymo import files
+from voxelkp_jax.data.waymo.files import WaymoFileError, list_segments, missing_files
+from voxelkp_jax.data.waymo.range_image import (
     MAX_POINT_DISTANCE_M,
     beam_inclinations,
     pixels_with_return,
     range_image_to_points,
 )
-from voxelkp_jax.data.sources.waymo.range_rows import RangeImageRows
+from voxelkp_jax.data.waymo.range_rows import RangeImageRows
 from voxelkp_jax.keypoints import (
     NUM_KEYPOINTS,
     SLOT_OF_WAYMO_TYPE,

@@ -15,9 +15,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from voxelkp_jax.data.frame import HUMAN
-from voxelkp_jax.data.sources.synthetic.generate import SyntheticFrame
 from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.keypoints import PART_GROUPS, VIS_VISIBLE
+from voxelkp_jax.synthetic.generate import SyntheticFrame
 
 WAYMO = {
     "points_per_human": 384.0,

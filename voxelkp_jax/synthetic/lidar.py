@@ -12,8 +12,8 @@ import dataclasses
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.primitives import BACKGROUND, Primitives
-from voxelkp_jax.data.sources.synthetic.raycast import (
+from voxelkp_jax.synthetic.primitives import BACKGROUND, Primitives
+from voxelkp_jax.synthetic.raycast import (
     GROUND,
     Ground,
     Hits,

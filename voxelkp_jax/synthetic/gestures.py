@@ -9,16 +9,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from voxelkp_jax.data.sources.synthetic.body import SIDES, BodyShape, Pose, skeleton
-from voxelkp_jax.data.sources.synthetic.gaits import swinging_arms, walking_stance
-from voxelkp_jax.data.sources.synthetic.pose_parts import (
+from voxelkp_jax.synthetic.body import SIDES, BodyShape, Pose, skeleton
+from voxelkp_jax.synthetic.gaits import swinging_arms, walking_stance
+from voxelkp_jax.synthetic.pose_parts import (
     PosedProps,
     hanging_arms,
     on_trunk,
     standing_stance,
     with_arm,
 )
-from voxelkp_jax.data.sources.synthetic.primitives import Primitives
+from voxelkp_jax.synthetic.primitives import Primitives
 
 _SIGNS = tuple(SIDES.values())
 
