@@ -43,7 +43,7 @@ def model_config() -> ml_collections.ConfigDict:
         stage_down_kernels=(5, 3, 3, 3),              # stride 2, padding kernel // 2
         block_layout="released",          # "released", "paper", or "ssk,ssk;ssk,ssk;ssk,attn,..;.."
         ssk=True,                         # [ablation] SSK blocks; False: plain residual blocks
-        squeeze_ratio=0.25,               # SSK Z / C: paper 0.25, released code 1/8
+        squeeze_ratio=0.25,               # SSK Z / C: paper 0.25, released code 1/8 (below)
         attention="box",                  # [ablation] "box", "stratified" or "none"
         attention_heads=4,
         box_size=(6, 6, 6),               # voxels of the stage per box axis (z, y, x)
@@ -73,7 +73,24 @@ def model_config() -> ml_collections.ConfigDict:
                         bev=20_000, neck=30_000),
         bn_momentum=0.99,                 # Flax sense; PyTorch momentum 0.01
         bn_epsilon=1e-3,                  # (the drivers share BN statistics across devices)
+        # The batch norms of the SK squeeze, the hybrid branch, the neck's SubM and the heads,
+        # which the release builds with PyTorch's defaults (RELEASED_MODEL); the paper names none.
+        plain_bn_momentum=0.99,
+        plain_bn_epsilon=1e-3,
+        block_conv_bias=False,            # bias in the residual / SSK blocks' SubM convs
+        hybrid_bias=False,                # bias in the hybrid branch's Linears
     ))
+
+
+# What the authors' released model (voxelkp_checkpoint.pth, experiments.import_released) differs
+# in from the paper's reading (docs/design.md, Network: paper and release).
+RELEASED_MODEL = dict(
+    squeeze_ratio=1 / 8,                  # SparseSKConv(ratio=8): C // 8
+    block_conv_bias=True,                 # SparseBasicBlock(bias=None) -> bias=True
+    hybrid_bias=True,                     # MLPResidual's nn.Linear(planes, planes)
+    plain_bn_momentum=0.9,                # nn.BatchNorm1d's momentum 0.1
+    plain_bn_epsilon=1e-5,                # and eps
+)
 
 
 def train_config() -> ml_collections.ConfigDict:

@@ -29,7 +29,7 @@ from voxelkp_jax.model.neck import Neck
 from voxelkp_jax.model.predictions import Predictions
 from voxelkp_jax.nn.bev import BEV_MODES, BEVFusion
 from voxelkp_jax.nn.blocks import SubMBN
-from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.nn.norm import MaskedBatchNorm, norm_by_name
 from voxelkp_jax.nn.stage import Stage
 from voxelkp_jax.sparse import SparseVoxels
 
@@ -57,6 +57,13 @@ class VoxelKP(nn.Module):
     direction_classifier: add the "dir" head (OPTIONAL_HEAD_WIDTHS), SECOND's classifier of the
       heading's half turn, which decoding uses to choose between the regressed heading and its
       reverse. Not in the released model.
+    block_conv_bias, hybrid_bias: biases the release keeps before a BN (docs/design.md,
+      Network: paper and release): in the residual and SSK blocks' SubM convs, and in the hybrid
+      branch's Linears.
+    bn_momentum, bn_epsilon: the backbone's batch norms (OpenPCDet's norm_fn), in Flax's sense.
+    plain_bn_momentum, plain_bn_epsilon: the batch norms the release builds with PyTorch's
+      defaults (eps 1e-5, momentum 0.1): the SK squeeze, the hybrid branch, the neck's SubM and
+      the heads.
     bn_axis_name: the mapped axis (pmap / shard_map) whose replicas share batch statistics.
     """
 
@@ -81,8 +88,12 @@ class VoxelKP(nn.Module):
     neck_channels: int = 384
     head_channels: int = 384
     direction_classifier: bool = False
+    block_conv_bias: bool = False
+    hybrid_bias: bool = False
     bn_momentum: float = 0.99
     bn_epsilon: float = 1e-3
+    plain_bn_momentum: float = 0.99
+    plain_bn_epsilon: float = 1e-3
     bn_axis_name: str | None = None
 
     @property
@@ -99,16 +110,19 @@ class VoxelKP(nn.Module):
                              f"{voxels.spatial_shape}")
         norm = functools.partial(MaskedBatchNorm, momentum=self.bn_momentum,
                                  epsilon=self.bn_epsilon, axis_name=self.bn_axis_name)
+        plain_norm = functools.partial(MaskedBatchNorm, momentum=self.plain_bn_momentum,
+                                       epsilon=self.plain_bn_epsilon, axis_name=self.bn_axis_name)
+        bias = self.block_conv_bias
         caps = self.capacities
         overflow = {}
 
         neighbors = sparse.neighbor_table(voxels, 3)
         x = SubMBN(self.stem_channels, norm=norm, name="conv_input")(voxels, neighbors, train=train)
-        x, _ = Stage(self.stem_channels, ("res",) * self.stem_blocks, norm=norm, name="conv1")(
-            x, train=train, neighbors3=neighbors)
+        x, _ = Stage(self.stem_channels, ("res",) * self.stem_blocks, norm=norm, conv_bias=bias,
+                     name="conv1")(x, train=train, neighbors3=neighbors)
         x, overflow["conv2"] = Stage(self.conv2_channels, ("res",) * self.stem_blocks,
                                      down_kernel=5, out_capacity=caps["conv2"], norm=norm,
-                                     name="conv2")(x, train=train)
+                                     conv_bias=bias, name="conv2")(x, train=train)
         outputs = []
         for name, channels, kernel, blocks in zip(STAGE_NAMES, self.stage_channels,
                                                   self.stage_down_kernels, self.stage_blocks,
@@ -118,16 +132,18 @@ class VoxelKP(nn.Module):
                 hybrid=self.hybrid, hybrid_layers=self.hybrid_layers,
                 squeeze_ratio=self.squeeze_ratio, attention_heads=self.attention_heads,
                 box_size=tuple(self.box_size), window_size=tuple(self.stratified_window),
-                pool_stride=self.stratified_pool_stride, norm=norm, name=name)(x, train=train)
+                pool_stride=self.stratified_pool_stride, norm=norm, conv_bias=bias,
+                hybrid_bias=self.hybrid_bias, plain_norm=plain_norm, name=name)(x, train=train)
             outputs.append(x)
 
         fused, overflow["bev"] = BEVFusion(self.bev, self.bev_channels,
                                            tuple(self.height_weights), caps["bev"], norm=norm,
                                            name="bev")(outputs[-NUM_FUSED:], train=train)
-        x, overflow["neck"], neighbors = Neck(self.neck_channels, caps["neck"], norm=norm,
+        x, overflow["neck"], neighbors = Neck(self.neck_channels, caps["neck"],
+                                              norm=norm_by_name(norm, subm_bn=plain_norm),
                                               name="neck")(fused, train=train)
         heads = Heads(self.head_channels, extra=("dir",) if self.direction_classifier else (),
-                      norm=norm, name="heads")(x, neighbors, train=train)
+                      norm=plain_norm, name="heads")(x, neighbors, train=train)
         return Predictions(heads=heads, coords=x.coords, mask=x.mask,
                            overflow={k: jnp.asarray(v, jnp.int32) for k, v in overflow.items()},
                            spatial_shape=x.spatial_shape, batch_size=x.batch_size)
@@ -138,7 +154,8 @@ MODEL_KEYS = frozenset({
     "block_layout", "ssk", "squeeze_ratio", "attention", "attention_heads", "box_size",
     "stratified_window", "stratified_pool_stride", "hybrid", "hybrid_layers", "bev",
     "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
-    "head_channels", "direction_classifier", "capacities", "bn_momentum", "bn_epsilon"})
+    "head_channels", "direction_classifier", "capacities", "block_conv_bias", "hybrid_bias",
+    "bn_momentum", "bn_epsilon", "plain_bn_momentum", "plain_bn_epsilon"})
 CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
 
 
@@ -218,7 +235,11 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
         neck_channels=neck_channels,
         head_channels=head_channels,
         direction_classifier=config.direction_classifier,
+        block_conv_bias=config.block_conv_bias,
+        hybrid_bias=config.hybrid_bias,
         bn_momentum=config.bn_momentum,
         bn_epsilon=config.bn_epsilon,
+        plain_bn_momentum=config.plain_bn_momentum,
+        plain_bn_epsilon=config.plain_bn_epsilon,
         bn_axis_name=bn_axis_name,
     )

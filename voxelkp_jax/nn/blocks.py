@@ -14,32 +14,38 @@ from voxelkp_jax.sparse import SparseVoxels
 
 
 class SubMBN(nn.Module):
-    """SubM conv (no bias), masked BN, optional ReLU."""
+    """SubM conv (bias only with `use_bias`), masked BN, optional ReLU."""
 
     features: int
     kernel_size: int = 3
     relu: bool = True
     norm: NormFactory = MaskedBatchNorm
+    use_bias: bool = False
 
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors: jax.Array | None, *, train: bool
                  ) -> SparseVoxels:
-        y = SubMConv(self.features, self.kernel_size, name="conv")(x, neighbors)
+        y = SubMConv(self.features, self.kernel_size, use_bias=self.use_bias, name="conv")(
+            x, neighbors)
         out = self.norm(name="bn")(y.features, y.mask, train=train)
         return y.replace(features=nn.relu(out) if self.relu else out)
 
 
 class ResidualBlock(nn.Module):
-    """SubM3-BN-ReLU-SubM3-BN, add identity, ReLU (spconv's SparseBasicBlock)."""
+    """SubM3-BN-ReLU-SubM3-BN, add identity, ReLU (spconv's SparseBasicBlock; `conv_bias`: its
+    convs carry a bias, as the released SparseBasicBlock's do although BN follows)."""
 
     norm: NormFactory = MaskedBatchNorm
+    conv_bias: bool = False
 
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors3: jax.Array, *, train: bool) -> SparseVoxels:
         """x: [cap, C] -> [cap, C]; neighbors3: the stage's 3x3x3 `neighbor_table`."""
         channels = x.num_channels
-        y = SubMBN(channels, norm=self.norm, name="conv1")(x, neighbors3, train=train)
-        y = SubMBN(channels, relu=False, norm=self.norm, name="conv2")(y, neighbors3, train=train)
+        y = SubMBN(channels, norm=self.norm, use_bias=self.conv_bias, name="conv1")(
+            x, neighbors3, train=train)
+        y = SubMBN(channels, relu=False, norm=self.norm, use_bias=self.conv_bias, name="conv2")(
+            y, neighbors3, train=train)
         return y.replace(features=jnp.where(x.mask[:, None], nn.relu(y.features + x.features), 0))
 
 
@@ -58,6 +64,7 @@ class SelectiveKernelConv(nn.Module):
 
     squeeze_ratio: float
     norm: NormFactory = MaskedBatchNorm
+    squeeze_norm: NormFactory | None = None  # the squeeze's BN (None: `norm`)
 
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors3: jax.Array, neighbors5: jax.Array, *,
@@ -71,7 +78,8 @@ class SelectiveKernelConv(nn.Module):
         batch = jnp.where(x.mask, x.coords[:, 0], x.batch_size)
         has_voxels = jax.ops.segment_sum(x.mask.astype(jnp.int32), batch, x.batch_size) > 0
         z = nn.Dense(squeezed, use_bias=False, name="squeeze")(pooled)
-        z = nn.relu(self.norm(name="squeeze_bn")(z, has_voxels, train=train))
+        z = nn.relu((self.squeeze_norm or self.norm)(name="squeeze_bn")(z, has_voxels,
+                                                                         train=train))
         logits = jnp.stack([nn.Dense(channels, use_bias=False, name=f"expand{k}")(z)
                             for k in (3, 5)], axis=1)
         weights = jax.nn.softmax(logits, axis=1)                                  # [B, 2, C]
@@ -82,18 +90,24 @@ class SelectiveKernelConv(nn.Module):
 
 
 class SSKBlock(nn.Module):
-    """SubM3-BN-ReLU, selective kernel conv, SubM3-BN, add identity, ReLU."""
+    """SubM3-BN-ReLU, selective kernel conv, SubM3-BN, add identity, ReLU (`conv_bias` and
+    `squeeze_norm` as in ResidualBlock and SelectiveKernelConv; the SK branches have no bias)."""
 
     squeeze_ratio: float
     norm: NormFactory = MaskedBatchNorm
+    conv_bias: bool = False
+    squeeze_norm: NormFactory | None = None
 
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors3: jax.Array, neighbors5: jax.Array, *,
                  train: bool) -> SparseVoxels:
         """x: [cap, C] -> [cap, C]; neighbors3 / neighbors5: the stage's 3^3 and 5^3 tables."""
         channels = x.num_channels
-        y = SubMBN(channels, norm=self.norm, name="conv1")(x, neighbors3, train=train)
-        y = SelectiveKernelConv(self.squeeze_ratio, norm=self.norm, name="sk")(
+        y = SubMBN(channels, norm=self.norm, use_bias=self.conv_bias, name="conv1")(
+            x, neighbors3, train=train)
+        y = SelectiveKernelConv(self.squeeze_ratio, norm=self.norm,
+                                squeeze_norm=self.squeeze_norm, name="sk")(
             y, neighbors3, neighbors5, train=train)
-        y = SubMBN(channels, relu=False, norm=self.norm, name="conv2")(y, neighbors3, train=train)
+        y = SubMBN(channels, relu=False, norm=self.norm, use_bias=self.conv_bias, name="conv2")(
+            y, neighbors3, train=train)
         return y.replace(features=jnp.where(x.mask[:, None], nn.relu(y.features + x.features), 0))

@@ -18,6 +18,15 @@ BN_EPSILON = 1e-3
 NormFactory = Callable[..., nn.Module]
 
 
+def norm_by_name(default: NormFactory, **by_name: NormFactory) -> NormFactory:
+    """A NormFactory building `by_name[name]` for the layers of those names and `default` for the
+    rest: for a module with one `norm` whose layers the release builds with different settings
+    (the neck: its strided conv's BN is the backbone's, its SubM's PyTorch's default)."""
+    def make(*args, name: str | None = None, **kwargs) -> nn.Module:
+        return by_name.get(name, default)(*args, name=name, **kwargs)
+    return make
+
+
 def masked_moments(features: jax.Array, mask: jax.Array, axis_name: str | None = None
                    ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Mean and (biased) variance over the valid rows of every replica of `axis_name`.

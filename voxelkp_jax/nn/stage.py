@@ -39,6 +39,10 @@ class Stage(nn.Module):
       squeeze_ratio: SSK squeeze Z / C.
       attention_heads, box_size: attention heads and box extent in voxels of this stage.
       window_size, pool_stride: stratified attention's wider window and pooled cell edge.
+      conv_bias: the blocks' SubM convs (not the SK branches) carry a bias, as released.
+      hybrid_bias: the MLP branch's Linears carry a bias, as released.
+      plain_norm: the norm of the SK squeeze and the MLP branch, which the release builds with
+        PyTorch's BatchNorm1d defaults rather than the backbone's (None: `norm`).
     """
 
     features: int
@@ -53,6 +57,9 @@ class Stage(nn.Module):
     window_size: Sequence[int] = (12, 12, 12)
     pool_stride: int = 2
     norm: NormFactory = MaskedBatchNorm
+    conv_bias: bool = False
+    hybrid_bias: bool = False
+    plain_norm: NormFactory | None = None
 
     @nn.compact
     def __call__(self, x: SparseVoxels, *, train: bool, neighbors3: jax.Array | None = None
@@ -91,11 +98,13 @@ class Stage(nn.Module):
         scanned = nn.scan(BlockGroup, variable_axes={"params": 0, "batch_stats": 0,
                                                      "intermediates": 0},
                           split_rngs={"params": True}, in_axes=nn.broadcast, length=repeats)
+        plain_norm = self.plain_norm or self.norm
         y, _ = scanned(unit, train, self.squeeze_ratio, self.attention_heads, self.norm,
-                       name="blocks")(x, (neighbors3, neighbors5, boxes, strata))
+                       self.conv_bias, plain_norm, name="blocks")(
+            x, (neighbors3, neighbors5, boxes, strata))
         if self.hybrid:
-            branch = PerVoxelMLP(self.hybrid_layers, norm=self.norm, name="mlp_branch")(
-                x, train=train)
+            branch = PerVoxelMLP(self.hybrid_layers, norm=plain_norm, use_bias=self.hybrid_bias,
+                                 name="mlp_branch")(x, train=train)
             y = y.replace(features=jnp.where(y.mask[:, None], y.features + branch.features, 0))
         self.sow("intermediates", "output", y)
         return y, overflow
@@ -117,6 +126,8 @@ class BlockGroup(nn.Module):
     squeeze_ratio: float
     attention_heads: int
     norm: NormFactory
+    conv_bias: bool
+    squeeze_norm: NormFactory
 
     @nn.compact
     def __call__(self, x: SparseVoxels, shared) -> tuple[SparseVoxels, None]:
@@ -124,9 +135,11 @@ class BlockGroup(nn.Module):
         for i, kind in enumerate(self.unit):
             name = f"block{i}_{kind}"
             if kind == "res":
-                x = ResidualBlock(norm=self.norm, name=name)(x, neighbors3, train=self.train)
+                x = ResidualBlock(norm=self.norm, conv_bias=self.conv_bias, name=name)(
+                    x, neighbors3, train=self.train)
             elif kind == "ssk":
-                x = SSKBlock(self.squeeze_ratio, norm=self.norm, name=name)(
+                x = SSKBlock(self.squeeze_ratio, norm=self.norm, conv_bias=self.conv_bias,
+                             squeeze_norm=self.squeeze_norm, name=name)(
                     x, neighbors3, neighbors5, train=self.train)
             else:
                 x = AttentionBlock(self.attention_heads, stratified=kind == "stratified",
