@@ -32,17 +32,13 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments import bench_model, bench_sparse, cli, inputs  # noqa: E402
+from experiments import bench_model, bench_sparse, cli  # noqa: E402
 from experiments.configs import synthetic_demo, voxelkp_waymo  # noqa: E402
 from experiments.memory import peak_memory
-from voxelkp_jax import sparse  # noqa: E402
+from voxelkp_jax import build, sparse  # noqa: E402
 from voxelkp_jax.atomic import write_text_atomic  # noqa: E402
-from voxelkp_jax.data.batch import Batcher  # noqa: E402
-from voxelkp_jax.model.predictions import HeadGrid  # noqa: E402
 from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites  # noqa: E402
 from voxelkp_jax.synthetic import generate_frame  # noqa: E402
-from voxelkp_jax.train.optim import make_optimizer  # noqa: E402
-from voxelkp_jax.train.step import make_train_step  # noqa: E402
 
 ORACLE_TOLERANCE = 1e-4  # max |sparse - dense| over max |dense|, f32 at highest precision
 # (name, kernel, stride, padding, dilation); stride None is a submanifold conv
@@ -107,14 +103,10 @@ def oracle_check(quick: bool) -> list[dict]:
 def train_step_timing(config, *, batch_size: int, repeats: int, seed: int) -> dict:
     """The jit training driver on `batch_size` procedural frames per local device: the first
     step's seconds (compile included) and the median of `repeats` further steps on that batch."""
-    batcher = Batcher(inputs.batch_config(config))
+    batcher = build.batcher(config)
     frames = batch_size * jax.local_device_count()
     batch = batcher([generate_frame(seed + i) for i in range(frames)], np.random.default_rng(seed))
-    driver = make_train_step("jit", model_config=config.model,
-                             optimizer=make_optimizer(config.train),
-                             grid=HeadGrid.from_voxelization(config.data.point_range,
-                                                             config.data.voxel_size),
-                             loss_config=config.loss, batch_size=batch_size)
+    driver = build.train_driver(config, kind="jit", batch_size=batch_size)
     state, placed = driver.init_state(batch, jax.random.key(0)), driver.place_batch(batch)
     runs = []
     for _ in range(1 + repeats):

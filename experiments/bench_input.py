@@ -25,8 +25,8 @@ import numpy as np
 from absl import flags
 
 from experiments import cli, inputs, run_config
+from voxelkp_jax import build
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import training_transform
@@ -89,7 +89,7 @@ def benchmark(config, frames: int, batches: int) -> dict:
                             inputs.synthetic_config(config.input),
                             workers=config.input.generator_workers)
         source = Dataset(folder)
-        batcher = Batcher(inputs.batch_config(config))
+        batcher = build.batcher(config)
         return {f"{name} ({threads} thread{'s' * (threads > 1)})":
                 measure(make, config, source, batcher, threads, batches)
                 for name, make in (("InputIterator", project_pipeline), ("Grain", grain_pipeline))

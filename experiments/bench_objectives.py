@@ -26,12 +26,14 @@ from absl import flags
 
 from experiments import cli, run_config
 from experiments.reporting import timed
+from voxelkp_jax import build
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import distance_iou, iou3d, iou_bev_matrix
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.model.decode import decode
-from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
+from voxelkp_jax.model.grid import HeadGrid, head_stride
+from voxelkp_jax.model.predictions import HEAD_WIDTHS, Predictions
 from voxelkp_jax.train.losses import total_loss
 from voxelkp_jax.train.targets import assign_targets
 
@@ -45,10 +47,11 @@ _SEED = flags.DEFINE_integer("seed", 0, "random input seed", lower_bound=0)
 
 
 def head_grid_shape(config) -> tuple[int, int]:
-    """(H, W) of the head grid of `config.data`."""
+    """(H, W) of the head grid of `config.model`'s network on the voxels of `config.data`."""
     x0, y0, _, x1, y1, _ = config.data.point_range
     vx, vy, _ = config.data.voxel_size
-    return (round((y1 - y0) / vy) // HEAD_STRIDE, round((x1 - x0) / vx) // HEAD_STRIDE)
+    stride = head_stride(config.model)
+    return (round((y1 - y0) / vy) // stride, round((x1 - x0) / vx) // stride)
 
 
 def random_predictions(config, batch: int, objects: int, seed: int) -> Predictions:
@@ -87,7 +90,7 @@ def random_boxes(rng: np.random.Generator, shape: tuple[int, ...]) -> jax.Array:
 
 
 def bench_decode(config, predictions: Predictions, repeats: int) -> dict:
-    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
+    grid = build.head_grid(config)
     decode_config = config.decode
     timing = timed(lambda p: decode(p, grid, decode_config), predictions, repeats=repeats)
     return {"decode_compile_s": timing.compile_s, "decode_compile_cpu_s": timing.compile_cpu_s,
@@ -137,7 +140,7 @@ def humans_at_rows(predictions: Predictions, grid: HeadGrid, objects: int, seed:
 def bench_objectives(config, predictions: Predictions, objects: int, repeats: int,
                      seed: int) -> dict:
     """Target assignment, the total loss, and the loss's value and gradient in the head outputs."""
-    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
+    grid = build.head_grid(config)
     humans = humans_at_rows(predictions, grid, objects, seed)
     options = dict(min_overlap=config.loss.gaussian_overlap,
                    min_radius=config.loss.gaussian_min_radius)

@@ -29,12 +29,9 @@ from absl import flags
 
 from experiments import cli, inputs, run_config
 from experiments.memory import available_memory, compiled_memory, peak_memory
+from voxelkp_jax import build
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
-from voxelkp_jax.model.predictions import HeadGrid
-from voxelkp_jax.train.optim import make_optimizer
-from voxelkp_jax.train.step import make_train_step
 
 _CONFIG = run_config.define_config_flag(run_config.CONFIGS / "synthetic_demo.py")
 _STEPS = flags.DEFINE_integer("steps", 5, "timed train steps (and input batches)")
@@ -42,16 +39,12 @@ _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON f
 
 
 def benchmark(config, steps: int) -> dict:
-    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
-    driver = make_train_step(config.train.driver, model_config=config.model,
-                             optimizer=make_optimizer(config.train), grid=grid,
-                             loss_config=config.loss, batch_size=config.train.batch_size)
+    driver = build.train_driver(config)
     with tempfile.TemporaryDirectory() as folder:
         inputs.make_dataset(folder, driver.frames_per_step * (steps + 1), config.input.train_seed,
                             inputs.synthetic_config(config.input),
                             workers=config.input.generator_workers)
-        batcher = Batcher(inputs.batch_config(config))
-        with inputs.train_iterator(config, Dataset(folder), batcher,
+        with inputs.train_iterator(config, Dataset(folder), build.batcher(config),
                                    batch_size=driver.frames_per_step, process_index=0,
                                    process_count=1) as batches:
             host_batches = [next(batches)]  # compiles the voxelizer

@@ -1,10 +1,9 @@
 """The input side of a run, built from its config: the data splits (procedural ones are made on
-first use and cached, or by `experiments.make_synthetic`), the batcher and the training and
-validation iterators.
+first use and cached, or by `experiments.make_synthetic`) and the training iterator (the batcher is
+`voxelkp_jax.build.batcher`).
 
-The dataclasses of the data package are built here from the one run config: `BatchConfig` from
-`config.data` and `config.input`, `AugmentConfig` from `config.input.augment`, `SyntheticConfig`
-(with its `LidarConfig`) from `config.input.synthetic`.
+The dataclasses of the data package are built here from the one run config: `AugmentConfig` from
+`config.input.augment`, `SyntheticConfig` (with its `LidarConfig`) from `config.input.synthetic`.
 """
 
 from __future__ import annotations
@@ -20,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 import voxelkp_jax
-from voxelkp_jax.data.batch import BatchConfig, Batcher
+from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import (
     INDEX_FILE,
     Dataset,
@@ -35,15 +34,6 @@ from voxelkp_jax.synthetic.given_poses import check_poses
 
 DATASET_KINDS = ("synthetic", "folder")
 SPLITS = ("train", "val")
-
-
-def batch_config(config: ml_collections.ConfigDict) -> BatchConfig:
-    data = config.data
-    return BatchConfig(point_range=tuple(data.point_range), voxel_size=tuple(data.voxel_size),
-                       max_points_per_voxel=data.max_points_per_voxel,
-                       point_features=data.point_features,
-                       max_voxels=data.max_voxels, point_capacity=config.input.point_capacity,
-                       max_objects=config.input.max_objects)
 
 
 def augment_config(input_config: ml_collections.ConfigDict) -> AugmentConfig | None:

@@ -39,17 +39,14 @@ from jax.experimental import multihost_utils
 from tqdm import tqdm
 
 from experiments import cli, inputs, run_config
+from voxelkp_jax import build
 from voxelkp_jax.baseline import fit_mean_pose
-from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.evaluation import write_scores
-from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.train import run_dir, validation
 from voxelkp_jax.train.checkpoint import Checkpoints
 from voxelkp_jax.train.drops import DropWatch
 from voxelkp_jax.train.metric_log import MetricLog
-from voxelkp_jax.train.optim import make_optimizer
 from voxelkp_jax.train.state import create_train_state
-from voxelkp_jax.train.step import make_train_step
 
 _CONFIG = run_config.define_config_flag()
 _WORKDIR = flags.DEFINE_string("workdir", None, "the run's folder (created, or resumed)")
@@ -127,16 +124,13 @@ def train(config, workdir: str) -> dict:
 def _train(config, root) -> dict:
     main_process = jax.process_index() == 0
     splits = open_data(config)
-    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
-    driver = make_train_step(config.train.driver, model_config=config.model,
-                             optimizer=make_optimizer(config.train), grid=grid,
-                             loss_config=config.loss, batch_size=config.train.batch_size)
-    batcher = Batcher(inputs.batch_config(config))
+    driver = build.train_driver(config)
+    batcher = build.batcher(config)
     train_batches = inputs.train_iterator(
         config, splits["train"], batcher,
         batch_size=driver.frames_per_step // jax.process_count(),
         process_index=jax.process_index(), process_count=jax.process_count())
-    validator = validation.Validator(config, grid, splits["val"], batcher)
+    validator = validation.Validator(config, build.head_grid(config), splits["val"], batcher)
     run_dir.store_config(root, config)  # the run starts: nothing cheap is left to fail
     checkpoints = Checkpoints(root, keep=config.train.keep_checkpoints)
     state, start = resume(checkpoints, driver, train_batches.make_batch(0, 0), config,

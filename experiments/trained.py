@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 import ml_collections
 
-from experiments import inputs, run_config
+from experiments import run_config
+from voxelkp_jax import build
 from voxelkp_jax.data.batch import voxelize_points
 from voxelkp_jax.predictor import Predictor
 from voxelkp_jax.sparse.voxelize import POINT_CHANNELS
@@ -64,7 +65,7 @@ def load(workdir: str | os.PathLike, step: int | None = None,
     run_dir.read_config_values(workdir)  # a folder without a run is named as such
     config = run_config.load_config(Path(workdir) / CONFIG_FILE, overrides)
     _, variables, step = restore_step(workdir, step)
-    predictor = Predictor(inputs.batch_config(config), config.model, config.decode)
+    predictor = build.predictor(config)
     check_fits(variables, model_variables(predictor), f"checkpoint {step} of {workdir}")
     return TrainedRun(Path(workdir), step, config, variables, predictor)
 

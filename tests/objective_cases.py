@@ -5,7 +5,8 @@ import dataclasses
 import numpy as np
 
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
-from voxelkp_jax.model.predictions import HEAD_WIDTHS, HeadGrid, Predictions
+from voxelkp_jax.model.grid import HeadGrid
+from voxelkp_jax.model.predictions import HEAD_WIDTHS, Predictions
 
 GRID = HeadGrid(origin=(-4.8, -4.8), cell_size=(0.8, 0.8))
 SHAPE = (12, 12)  # (H, W) head cells: 9.6 m square

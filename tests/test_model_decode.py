@@ -19,9 +19,10 @@ from voxelkp_jax.model.decode import (
     heatmap_peaks,
     with_direction,
 )
-from voxelkp_jax.model.predictions import HEAD_WIDTHS, HeadGrid, Predictions
+from voxelkp_jax.model.grid import HeadGrid
+from voxelkp_jax.model.predictions import HEAD_WIDTHS, Predictions
 
-GRID = HeadGrid.from_voxelization((-25.6, -12.8, -2.0, 25.6, 12.8, 4.0), (0.1, 0.2, 0.1))
+GRID = HeadGrid.from_voxelization((-25.6, -12.8, -2.0, 25.6, 12.8, 4.0), (0.1, 0.2, 0.1), 8)
 
 
 def _random_heads(rng, shape):
@@ -80,7 +81,7 @@ def _decode(predictions, **changes):
     return jax.jit(lambda p: decode(p, DEMO_GRID, config))(predictions)
 
 
-DEMO_GRID = HeadGrid.from_voxelization((-25.6, -25.6, -2.0, 25.6, 25.6, 4.0), (0.1, 0.1, 0.1))
+DEMO_GRID = HeadGrid.from_voxelization((-25.6, -25.6, -2.0, 25.6, 25.6, 4.0), (0.1, 0.1, 0.1), 8)
 # Rows: (sample, iy, ix, heatmap logit, iou head, valid); every row is a 0.6 x 0.8 x 1.7 m human
 # at the cell's centre offset by 0.25 cells, heading 0.3.
 ROWS = [

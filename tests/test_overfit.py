@@ -7,8 +7,8 @@ import pytest
 
 from experiments.configs import synthetic_demo
 from tiny_scenes import make_scene
+from voxelkp_jax import build
 from voxelkp_jax.data.batch import BatchConfig, Batcher
-from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.train.losses import total_loss
 from voxelkp_jax.train.targets import targets_for_batch
@@ -40,7 +40,7 @@ def test_tiny_model_overfits_one_batch():
                                   max_objects=4))
     frames = [make_scene(seed, with_vehicle=False, num_background=0) for seed in (0, 1)]
     batch = batcher(frames, np.random.default_rng(0))
-    grid = HeadGrid.from_voxelization(data.point_range, data.voxel_size)
+    grid = build.head_grid(config)
     model = build_model(config.model, batch_size=len(frames))
     variables = jax.jit(model.init)(jax.random.key(0), batch.sparse_voxels())
     optimizer = optax.adam(3e-3)

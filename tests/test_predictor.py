@@ -13,12 +13,12 @@ import ml_collections
 import numpy as np
 import pytest
 
-from experiments import inputs, trained
-from voxelkp_jax.data.batch import BatchConfig, Batcher
+from experiments import trained
+from voxelkp_jax import build
+from voxelkp_jax.data.batch import BatchConfig
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.transforms import filters
 from voxelkp_jax.metrics import read_prediction, write_prediction
-from voxelkp_jax.model.predictions import HeadGrid
 from voxelkp_jax.predictor import DETECTION_KEYS, Predictor, dropped_counts
 from voxelkp_jax.train.run_dir import load_config
 from voxelkp_jax.train.validation import Validator
@@ -120,8 +120,7 @@ def test_validation_predicts_what_the_predictor_does(trained_run):
     config = ml_collections.ConfigDict(run.config.to_dict())
     config.train.batch_size, config.eval.frames = 1, 0
     val = Dataset(Path(config.input.data_dir) / "val")
-    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
-    validator = Validator(config, grid, val, Batcher(inputs.batch_config(config)))
+    validator = Validator(config, build.head_grid(config), val, build.batcher(config))
     validated = validator.predictions(run.variables)
     assert sorted(validated) == sorted(val.frame_ids)
     for frame in val:

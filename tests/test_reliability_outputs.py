@@ -125,17 +125,14 @@ def test_frame_ids_that_shared_a_file_name_get_one_file_each(trained_run, tmp_pa
 
 
 def test_validation_writes_one_file_per_frame_and_the_folder_whole(trained_run, tmp_path):
-    from experiments import inputs
-    from voxelkp_jax.data.batch import Batcher
-    from voxelkp_jax.model.predictions import HeadGrid
+    from voxelkp_jax import build
     from voxelkp_jax.train.validation import Validator
 
     config = load_config(trained_run)
     frames = [dataclasses.replace(frame, frame_id=frame_id)
               for frame, frame_id in zip(val_split(trained_run), ("p/q", "p_q"), strict=True)]
     source = write_dataset(tmp_path / "ids", frames)
-    grid = HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
-    validator = Validator(config, grid, source, Batcher(inputs.batch_config(config)))
+    validator = Validator(config, build.head_grid(config), source, build.batcher(config))
     validator.predictions = lambda variables: {  # the network is predictor's to test
         frame.frame_id: _prediction(frame.frame_id) for frame in frames}
     folder = tmp_path / "eval" / "predictions"

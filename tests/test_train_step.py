@@ -11,9 +11,9 @@ from pathlib import Path
 import jax
 import pytest
 
-from train_cases import batch_of_scenes, grid, tiny_config
-from voxelkp_jax.train.optim import make_optimizer
-from voxelkp_jax.train.step import DRIVERS, make_train_step
+from train_cases import batch_of_scenes, tiny_config
+from voxelkp_jax import build
+from voxelkp_jax.train.step import DRIVERS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,9 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def make_driver(kind="jit", batch_size=2, devices=None, **model_overrides):
     config = tiny_config()
     config.model.update(model_overrides)
-    return make_train_step(kind, model_config=config.model,
-                           optimizer=make_optimizer(config.train), grid=grid(config),
-                           loss_config=config.loss, batch_size=batch_size, devices=devices)
+    return build.train_driver(config, kind=kind, batch_size=batch_size, devices=devices)
 
 
 def run_drivers_check(tmp_path) -> dict:

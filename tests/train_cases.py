@@ -6,7 +6,6 @@ import numpy as np
 from experiments.configs import default
 from tiny_scenes import make_scene
 from voxelkp_jax.data.batch import Batch, BatchConfig, Batcher
-from voxelkp_jax.model.predictions import HeadGrid
 
 # 25.6 m square at 0.2 m x 0.2 m x 0.1 m: sparse shape (61, 128, 128), head grid 16 x 16 cells of
 # 1.6 m. The z extents halve as on Waymo (61, 31, 16, 8, 4, 2), as the height collapse needs.
@@ -34,10 +33,6 @@ def tiny_config():
     # continuous in the gradient, which lets the drivers' parameters be compared.
     config.train.adam_epsilon = 1e-3
     return config
-
-
-def grid(config) -> HeadGrid:
-    return HeadGrid.from_voxelization(config.data.point_range, config.data.voxel_size)
 
 
 def batch_of_scenes(seeds) -> Batch:

@@ -25,9 +25,9 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 import numpy as np  # noqa: E402
 
 from experiments.memory import compiled_memory  # noqa: E402
-from train_cases import batch_of_scenes, grid, tiny_config  # noqa: E402
-from voxelkp_jax.train.optim import make_optimizer  # noqa: E402
-from voxelkp_jax.train.step import DRIVERS, make_train_step  # noqa: E402
+from train_cases import batch_of_scenes, tiny_config  # noqa: E402
+from voxelkp_jax import build  # noqa: E402
+from voxelkp_jax.train.step import DRIVERS  # noqa: E402
 
 NUM_DEVICES = 4
 NUM_STEPS = 3
@@ -44,15 +44,12 @@ def max_abs_difference(a, b) -> float:
 
 def main(out_path: str) -> None:
     config = tiny_config()
-    optimizer = make_optimizer(config.train)
     batches = [batch_of_scenes(range(NUM_DEVICES * i, NUM_DEVICES * (i + 1)))
                for i in range(NUM_STEPS)]
     devices = jax.devices()[:NUM_DEVICES]
 
     def driver(kind, devices, batch_size):
-        return make_train_step(kind, model_config=config.model, optimizer=optimizer,
-                               grid=grid(config), loss_config=config.loss,
-                               batch_size=batch_size, devices=devices)
+        return build.train_driver(config, kind=kind, batch_size=batch_size, devices=devices)
 
     reference = driver("jit", devices[:1], NUM_DEVICES)
     initial = host_copy(reference.host_state(reference.init_state(batches[0], jax.random.key(0))))

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import inputs
-from voxelkp_jax.data.batch import Batcher
+from voxelkp_jax import build
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.train import run_dir
 from voxelkp_jax.train.checkpoint import Checkpoints
@@ -43,7 +43,7 @@ def make_run(workdir: Path, data_dir: Path) -> Path:
     config = tiny_config(data_dir)
     root = run_dir.prepare(workdir, config)
     splits = inputs.open_splits(config.input)
-    batcher = Batcher(inputs.batch_config(config))
+    batcher = build.batcher(config)
     example = batcher([splits["train"][0]], np.random.default_rng(0))
     state = create_train_state(build_model(config.model, batch_size=1),
                                make_optimizer(config.train), example, jax.random.key(0))

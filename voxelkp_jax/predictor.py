@@ -3,7 +3,7 @@
 Decoding).
 
     config, variables = voxelkp_jax.train.restore(workdir)
-    predictor = Predictor(batch_config, config.model, config.decode)   # experiments.trained
+    predictor = voxelkp_jax.build.predictor(config)   # Predictor(batch_config, model, decode)
     cloud = predictor.prepare(points)             # host: drops NaN rows, crops, pads
     output = predictor(variables, cloud.points, cloud.mask)
     prediction = predictor.to_prediction(output, frame_id)
@@ -34,7 +34,7 @@ from voxelkp_jax.data.batch import BatchConfig, select_points, voxelize_points
 from voxelkp_jax.evaluation import detections_to_prediction
 from voxelkp_jax.metrics import FramePrediction
 from voxelkp_jax.model.decode import Detections, decode
-from voxelkp_jax.model.predictions import HeadGrid
+from voxelkp_jax.model.grid import HeadGrid, head_grid
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.sparse import SparseVoxels, VoxelizeStats
 from voxelkp_jax.sparse.voxelize import POINT_CHANNELS
@@ -75,7 +75,7 @@ class Predictor:
     """Points of one frame -> its humans, compiled once for the config's capacities.
 
     Args:
-      batch_config: voxelization and `point_capacity` (`experiments.inputs.batch_config`).
+      batch_config: voxelization and `point_capacity` (`voxelkp_jax.build.batch_config`).
       model_config: the `model` config section; decode_config: the `decode` section.
       seed: draws which points stay when more than `point_capacity` lie in range.
     Attributes:
@@ -86,7 +86,7 @@ class Predictor:
                  decode_config: ml_collections.ConfigDict, seed: int = 0):
         self.batch_config, self.decode_config, self.seed = batch_config, decode_config, seed
         self.model = build_model(model_config, batch_size=1)
-        self.grid = HeadGrid.from_voxelization(batch_config.point_range, batch_config.voxel_size)
+        self.grid = head_grid(batch_config.point_range, batch_config.voxel_size, model_config)
         self.point_capacity = batch_config.point_capacity
         self.traces = 0
         self._jitted = jax.jit(self._traced_apply)

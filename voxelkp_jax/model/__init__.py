@@ -2,6 +2,7 @@
 
     model = build_model(config.model, batch_size=B)   # VoxelKP for B frames per application
     predictions = model.apply(variables, voxels)      # Predictions on the head grid
+    grid = head_grid(config.data.point_range, config.data.voxel_size, config.model)
     detections = decode(predictions, grid, config.decode)   # Detections, humans per sample
 """
 
@@ -11,9 +12,10 @@ from voxelkp_jax.model.decode import (
     decode_boxes,
     decode_keypoints,
 )
+from voxelkp_jax.model.grid import HeadGrid, head_grid, head_stride
 from voxelkp_jax.model.heads import Heads
 from voxelkp_jax.model.neck import Neck
-from voxelkp_jax.model.predictions import HEAD_STRIDE, HEAD_WIDTHS, HeadGrid, Predictions
+from voxelkp_jax.model.predictions import HEAD_WIDTHS, Predictions
 from voxelkp_jax.model.voxelkp import (
     ATTENTION_KINDS,
     BLOCK_LAYOUTS,
@@ -24,7 +26,7 @@ from voxelkp_jax.model.voxelkp import (
 )
 
 __all__ = [
-    "ATTENTION_KINDS", "BLOCK_LAYOUTS", "HEAD_STRIDE", "HEAD_WIDTHS", "Detections", "HeadGrid",
+    "ATTENTION_KINDS", "BLOCK_LAYOUTS", "HEAD_WIDTHS", "Detections", "HeadGrid",
     "Heads", "Neck", "Predictions", "STAGE_NAMES", "VoxelKP", "build_model", "decode",
-    "decode_boxes", "decode_keypoints", "stage_blocks",
+    "decode_boxes", "decode_keypoints", "head_grid", "head_stride", "stage_blocks",
 ]

@@ -15,7 +15,8 @@ import jax.numpy as jnp
 
 from voxelkp_jax import sparse
 from voxelkp_jax.boxes import rotated_nms
-from voxelkp_jax.model.predictions import DIRECTION_OFFSET, HeadGrid, Predictions
+from voxelkp_jax.model.grid import HeadGrid
+from voxelkp_jax.model.predictions import DIRECTION_OFFSET, Predictions
 
 # Below this squared norm (cos, sin) has no direction; the heading is taken as 0 with zero gradient
 # instead of atan2's NaN gradient at the origin.

@@ -1,5 +1,5 @@
-"""What the model hands to training and decoding: `Predictions`, the per-voxel head outputs, and
-`HeadGrid`, where the head grid's cells lie in the vehicle frame.
+"""What the model hands to training and decoding: `Predictions`, the per-voxel head outputs on the
+head grid (`voxelkp_jax.model.grid.HeadGrid` says where its cells lie in the vehicle frame).
 
 The head encodings (docs/design.md, "Heads"): a voxel at head-grid index (ix, iy) predicts the box
 centre and each keypoint as x = origin_x + (ix + loc_x) * cell_x (same for y), absolute z in metres,
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 
 import jax
 
@@ -61,29 +60,3 @@ class Predictions:
 
 jax.tree_util.register_dataclass(Predictions, data_fields=["heads", "coords", "mask", "overflow"],
                                  meta_fields=["spatial_shape", "batch_size"])
-
-
-# The heads sit on the conv4 grid: conv2, conv3 and conv4 each halve the resolution.
-HEAD_STRIDE = 8
-
-
-@dataclasses.dataclass(frozen=True)
-class HeadGrid:
-    """Head cell (ix, iy) spans [origin + i * cell_size, origin + (i + 1) * cell_size) in x and y.
-
-    Attributes:
-      origin: (x0, y0) metres, the point range's minimum corner.
-      cell_size: (cx, cy) metres per head cell, the voxel size times HEAD_STRIDE.
-    """
-
-    origin: tuple[float, float]
-    cell_size: tuple[float, float]
-
-    @classmethod
-    def from_voxelization(cls, point_range: Sequence[float], voxel_size: Sequence[float]
-                          ) -> HeadGrid:
-        """The head grid of a model fed voxels of `voxel_size` over `point_range` (x0, y0, z0,
-        x1, y1, z1)."""
-        return cls(origin=(float(point_range[0]), float(point_range[1])),
-                   cell_size=(float(voxel_size[0]) * HEAD_STRIDE,
-                              float(voxel_size[1]) * HEAD_STRIDE))

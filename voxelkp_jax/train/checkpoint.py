@@ -149,7 +149,7 @@ def restore(workdir: str | os.PathLike, step: int | None = None
     """A trained model of a run folder, without its optimizer state.
 
         config, variables = voxelkp_jax.train.restore(workdir)
-        model = build_model(config.model)
+        model = build_model(config.model, batch_size=1)
         predictions = jax.jit(model.apply)(variables, voxels)
 
     Args:

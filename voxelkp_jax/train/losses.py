@@ -44,7 +44,8 @@ import optax
 from voxelkp_jax.boxes import axis_aligned_distance_iou, distance_iou, iou3d
 from voxelkp_jax.keypoints import BONES, NUM_KEYPOINTS
 from voxelkp_jax.model.decode import decode_boxes, decode_keypoints, direction_bin
-from voxelkp_jax.model.predictions import HeadGrid, Predictions
+from voxelkp_jax.model.grid import HeadGrid
+from voxelkp_jax.model.predictions import Predictions
 from voxelkp_jax.train.targets import REGRESSED_HEADS, Targets, bev_coords
 
 SKELETON_LOSSES = ("huber", "batch_mean")

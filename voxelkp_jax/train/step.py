@@ -8,6 +8,7 @@ computes what one device given the whole batch computes.
 
     driver = make_train_step(config.train.driver, model_config=config.model, optimizer=optimizer,
                              grid=grid, loss_config=config.loss, batch_size=config.train.batch_size)
+    # or, all from the run config: voxelkp_jax.build.train_driver(config)
     state = driver.init_state(example_batch, jax.random.key(config.train.seed))
     state, metrics = driver.step(state, driver.place_batch(batch))    # metrics: global scalars
     checkpointable = driver.host_state(state)
@@ -26,7 +27,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from voxelkp_jax.data.batch import Batch
-from voxelkp_jax.model.predictions import HeadGrid
+from voxelkp_jax.model.grid import HeadGrid
 from voxelkp_jax.model.voxelkp import VoxelKP, build_model
 from voxelkp_jax.train.losses import total_loss
 from voxelkp_jax.train.optim import current_hyperparams

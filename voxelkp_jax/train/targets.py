@@ -28,7 +28,8 @@ import numpy as np
 
 from voxelkp_jax.data.batch import Batch
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
-from voxelkp_jax.model.predictions import HeadGrid, Predictions
+from voxelkp_jax.model.grid import HeadGrid
+from voxelkp_jax.model.predictions import Predictions
 
 MIN_OVERLAP = 0.1   # CenterNet gaussian_radius overlap
 MIN_RADIUS = 2      # cells, after flooring

@@ -31,7 +31,7 @@ from voxelkp_jax.evaluation import (
 )
 from voxelkp_jax.keypoints import PART_GROUPS
 from voxelkp_jax.metrics import FramePrediction, PredictionFolder
-from voxelkp_jax.model.predictions import HeadGrid
+from voxelkp_jax.model.grid import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.predictor import detect
 
