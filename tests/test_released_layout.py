@@ -7,9 +7,9 @@ import math
 import jax
 import numpy as np
 import pytest
-from released_model import fixture, model_shapes
 
 from experiments.configs import default
+from released_model import fixture, model_shapes
 from voxelkp_jax.model import released_weights
 
 HEADS = "heads"
