@@ -34,11 +34,12 @@ USER_ERRORS = (OSError, ValueError)
 
 
 def command_name() -> str:
-    """The running command's short name, e.g. `convert_waymo` for `python -m
-    experiments.convert_waymo`."""
+    """The running command's short name, its module under `experiments`: `convert_waymo` for
+    `python -m experiments.convert_waymo`, `bench.sparse` for `python -m
+    experiments.bench.sparse`."""
     spec = getattr(sys.modules["__main__"], "__spec__", None)
     name = spec.name if spec is not None else Path(sys.argv[0]).stem
-    return name.rsplit(".", 1)[-1]
+    return name.removeprefix("experiments.")
 
 
 def describe(error: BaseException) -> str:

@@ -1,11 +1,11 @@
-"""experiments.bench_gpu runs end to end on a CPU (--quick) before any GPU time is spent on it."""
+"""experiments.bench.gpu runs end to end on a CPU (--quick) before any GPU time is spent on it."""
 
 import json
 
 import jax.numpy as jnp
 import pytest
 
-from experiments import bench_gpu
+from experiments.bench import gpu as bench_gpu
 from voxelkp_jax.sparse.testing import random_voxels
 
 

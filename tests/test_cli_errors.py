@@ -13,8 +13,6 @@ import pytest
 from absl import flags
 
 from experiments import (
-    bench_model,
-    bench_sparse,
     cli,
     convert_waymo,
     make_synthetic,
@@ -22,6 +20,7 @@ from experiments import (
     show_frame,
     synthetic_report,
 )
+from experiments.bench import model as bench_model, sparse as bench_sparse
 from waymo_v2_segment import SEG, write_segment
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,9 +65,9 @@ def places(tmp_path_factory):
     ("show_frame", ["--data", "ds", "--out", "f.png", "--dpi", "0"], "argument --dpi"),
     ("score", ["--gt", "ds", "--pred", "pred", "--out", "a_file/scores"], "a_file is a file"),
     ("synthetic_report", ["--frames", "0"], "argument --frames"),
-    ("bench_sparse", ["--repeats", "0"], "argument --repeats"),
-    ("bench_model", ["--batch", "0"], "flag --batch=0"),
-    ("bench_objectives", ["--objects", "0"], "flag --objects=0"),
+    ("bench.sparse", ["--repeats", "0"], "argument --repeats"),
+    ("bench.model", ["--batch", "0"], "flag --batch=0"),
+    ("bench.objectives", ["--objects", "0"], "flag --objects=0"),
 ])
 def test_command_prints_one_line(places, name, argv, expected):
     done = _run_command(name, argv, places)

@@ -1,12 +1,12 @@
-"""experiments.model_flops counts active work: conv pairs against a brute-force count from the tap
-equations, Dense rows that hold input."""
+"""experiments.bench.model_flops counts active work: conv pairs against a brute-force count from
+the tap equations, Dense rows that hold input."""
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.model_flops import flops_by_component, useful_flops
+from experiments.bench.model_flops import flops_by_component, useful_flops
 from voxelkp_jax.nn.conv import SparseConv, SubMConv
 from voxelkp_jax.sparse.testing import random_voxels
 

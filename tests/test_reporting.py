@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 import pytest
 
-from experiments.reporting import timed
+from experiments.bench.reporting import timed
 from voxelkp_jax.markdown import markdown_table
 
 

@@ -24,7 +24,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import numpy as np  # noqa: E402
 
-from experiments.memory import compiled_memory  # noqa: E402
+from experiments.bench.memory import compiled_memory  # noqa: E402
 from train_cases import batch_of_scenes, tiny_config  # noqa: E402
 from voxelkp_jax import build  # noqa: E402
 from voxelkp_jax.train.step import DRIVERS  # noqa: E402

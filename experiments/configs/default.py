@@ -3,7 +3,7 @@ Network). Other configs start
 here and change only what differs. The returned config is locked: a misspelt key raises instead of
 being silently added, on the command line (`--config.model.atention=box`) and in code.
 
-Every command without `--config` uses it, e.g. `python -m experiments.bench_model` (the paper's
+Every command without `--config` uses it, e.g. `python -m experiments.bench.model` (the paper's
 model; docs/performance.md). As a training run it is `voxelkp_waymo.py` (that file's docstring has
 the command and the paper's expected result).
 """
@@ -66,7 +66,7 @@ def model_config() -> ml_collections.ConfigDict:
         # Rows per frame kept after each strided conv, the fused BEV and the neck's dilating conv;
         # the model compiles these times the frames of one application (`build_model`'s
         # batch_size). A procedural full-range frame (150k points, 59k voxels) needs conv2 156k,
-        # conv3 97k, conv4 25k, conv5 7.7k, conv6 1.8k, neck 15k (`experiments.bench_model` prints
+        # conv3 97k, conv4 25k, conv5 7.7k, conv6 1.8k, neck 15k (`experiments.bench.model` prints
         # these counts); the sizes below leave room for the denser real frames (~91k voxels,
         # docs/design.md, Voxelization).
         capacities=dict(conv2=250_000, conv3=150_000, conv4=45_000, conv5=16_000, conv6=5_000,
@@ -110,6 +110,11 @@ def train_config() -> ml_collections.ConfigDict:
         adam_epsilon=1e-8,                # PyTorch's and optax's default, as the released code
         weight_decay=0.01,                # decoupled (AdamW), scaled by the learning rate
         grad_clip_norm=10.0,              # global gradient norm clip
+        # What the backward recomputes instead of keeping (voxelkp_jax.nn.remat): "none",
+        # "blocks" (each block, branch and head) or "stages"; docs/performance.md, Training memory
+        remat="blocks",
+        compute_dtype="float32",          # the network's arithmetic: "float32" or "bfloat16"
+                                          # (parameters, optimizer, BN statistics, losses: float32)
     ))
 
 

@@ -1,7 +1,7 @@
 """Input pipeline benchmark: seconds per training batch of the project's `InputIterator` and of the
 same pipeline built on Grain, with their determinism and resume checked on the way.
 
-    python -m experiments.bench_input --config=experiments/configs/synthetic_demo.py \
+    python -m experiments.bench.input --config=experiments/configs/synthetic_demo.py \
         [--frames 16] [--batches 8] [--json PATH]
 
 Both read the same procedural frames (written once to a temporary folder with the config's
@@ -10,7 +10,7 @@ generator), apply the training transform (filters and augmentation) and batch wi
 voxelizer), with 1 and 2 reading threads. "deterministic": two fresh pipelines yield the same
 batches; "resumes": a pipeline restored from the state saved after batch k yields batch k + 1 as
 the uninterrupted one does. A train step slower than the input's time per batch means training is
-not input-bound (compare `experiments.bench_train`).
+not input-bound (compare `experiments.bench.train`).
 """
 
 from __future__ import annotations

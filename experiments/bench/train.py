@@ -2,7 +2,7 @@
 gradients, optimizer update) and the input pipeline's seconds per batch, so a reader sees whether
 training is input-bound.
 
-    python -m experiments.bench_train --config=experiments/configs/synthetic_demo.py \
+    python -m experiments.bench.train --config=experiments/configs/synthetic_demo.py \
         [--steps 5] [--json PATH] [--config.train.driver=pmap]
 
 The batches are procedural frames made with the config's generator and written to a temporary
@@ -28,7 +28,7 @@ import numpy as np
 from absl import flags
 
 from experiments import cli, inputs, run_config
-from experiments.memory import available_memory, compiled_memory, peak_memory
+from experiments.bench.memory import available_memory, compiled_memory, peak_memory
 from voxelkp_jax import build
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset

@@ -1,16 +1,16 @@
 """Everything one short GPU session should measure, written to one JSON file.
 
     pip install -e '.[cuda]'        # the CUDA build of jaxlib (README, "Speed" for the version)
-    python -m experiments.bench_gpu [--out bench_gpu.json] [--quick]
+    python -m experiments.bench.gpu [--out bench_gpu.json] [--quick]
 
 In order, each part's results written as soon as it ends (so a session cut short keeps them):
 1. `oracle`: subm_conv (3x3x3, 5x5x5, dilated) and sparse_conv (k3 s2, k5 s2) forward and
    gradients on the device against `lax.conv_general_dilated` on the zero-filled dense grid
    (`voxelkp_jax.sparse.testing`), at highest matmul precision so that only the sparse index logic
    is compared; the error at the default precision (TF32 on recent GPUs) is reported beside it.
-2. `sparse`: `experiments.bench_sparse` on its two frames at 64 and 128 channels (no scaling
+2. `sparse`: `experiments.bench.sparse` on its two frames at 64 and 128 channels (no scaling
    rows).
-3. `model`: `experiments.bench_model` on the paper config at batch 2 (forward, forward+backward,
+3. `model`: `experiments.bench.model` on the paper config at batch 2 (forward, forward+backward,
    peak device memory, useful FLOP).
 4. `train_step`: `voxelkp_jax.train.step`'s jit driver on the paper config, 2 procedural frames per
    device: compile (with the first step) and the median step.
@@ -32,9 +32,13 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments import bench_model, bench_sparse, cli  # noqa: E402
+from experiments import cli  # noqa: E402
+from experiments.bench import (
+    model as bench_model,  # noqa: E402
+    sparse as bench_sparse,  # noqa: E402
+)
+from experiments.bench.memory import peak_memory  # noqa: E402
 from experiments.configs import synthetic_demo, voxelkp_waymo  # noqa: E402
-from experiments.memory import peak_memory
 from voxelkp_jax import build, sparse  # noqa: E402
 from voxelkp_jax.atomic import write_text_atomic  # noqa: E402
 from voxelkp_jax.sparse.testing import dense_conv, random_voxels, read_sites  # noqa: E402

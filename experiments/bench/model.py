@@ -1,7 +1,7 @@
 """Model benchmark: parameters per component, compile and step times, peak memory, active voxels.
 
-    python -m experiments.bench_model --config=experiments/configs/voxelkp_waymo.py [--json PATH]
-    python -m experiments.bench_model --config=experiments/configs/synthetic_demo.py \
+    python -m experiments.bench.model --config=experiments/configs/voxelkp_waymo.py [--json PATH]
+    python -m experiments.bench.model --config=experiments/configs/synthetic_demo.py \
         --config.model.attention=stratified
 
 The input is a procedural Waymo-like frame (`voxelkp_jax.synthetic.generate_frame`,
@@ -9,10 +9,10 @@ about 160k points at full range), voxelized with the config's `data` settings an
 times. Forward is eval mode; forward+backward is the gradient of a scalar over all head outputs
 in train mode (batch statistics updated). Times are medians over `--repeats` runs after compilation.
 
-Useful FLOP (`experiments.model_flops`): per component and in total, counted from the forward's
-active work on this frame (sparse conv pairs, non-empty Dense rows), with its time at the measured
-dense f32 matmul rate (`experiments.matmul_peak`) and the fraction of that rate the measured
-forward reaches.
+Useful FLOP (`experiments.bench.model_flops`): per component and in total, counted from the
+forward's active work on this frame (sparse conv pairs, non-empty Dense rows), with its time at the
+measured dense f32 matmul rate (`experiments.bench.matmul_peak`) and the fraction of that rate the
+measured forward reaches.
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ import numpy as np
 from absl import flags
 
 from experiments import cli, run_config
-from experiments.matmul_peak import matmul_peak_flops
-from experiments.memory import peak_memory
-from experiments.model_flops import flops_by_component, useful_flops
-from experiments.reporting import timed
+from experiments.bench.matmul_peak import matmul_peak_flops
+from experiments.bench.memory import peak_memory
+from experiments.bench.model_flops import flops_by_component, useful_flops
+from experiments.bench.reporting import timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.markdown import markdown_table

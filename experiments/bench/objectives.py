@@ -1,8 +1,8 @@
 """Benchmark of what runs around the model: target assignment, the losses, decoding and the box
 IoU ops (losses' and NMS's).
 
-    python -m experiments.bench_objectives --config=experiments/configs/voxelkp_waymo.py
-    python -m experiments.bench_objectives --config=experiments/configs/synthetic_demo.py
+    python -m experiments.bench.objectives --config=experiments/configs/voxelkp_waymo.py
+    python -m experiments.bench.objectives --config=experiments/configs/synthetic_demo.py
 
 The input is a `Predictions` of the config's head-grid size, not the model's output: per sample
 `config.model.capacities["neck"]` rows (paper 30k, demo 4.5k), half of them valid, on random
@@ -10,8 +10,8 @@ cells, with random head outputs whose heatmap puts `--objects` rows per sample a
 threshold and the rest below; the ground truth is `--objects` humans per sample centred near those
 rows' cells (so each has a positive). Shapes are static, so only NMS's work depends on the input: it
 computes IoU rows for the boxes it keeps (about `--objects` per sample). Times are medians over
-`--repeats` runs after compilation (`experiments.reporting.timed`); the model's own forward is
-in `experiments.bench_model`.
+`--repeats` runs after compilation (`experiments.bench.reporting.timed`); the model's own forward is
+in `experiments.bench.model`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 from absl import flags
 
 from experiments import cli, run_config
-from experiments.reporting import timed
+from experiments.bench.reporting import timed
 from voxelkp_jax import build
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import distance_iou, iou3d, iou_bev_matrix

@@ -1,6 +1,6 @@
 """Sparse-operator benchmark on ray-cast Waymo-like frames, one easy and one dense.
 
-    python -m experiments.bench_sparse [--quick] [--json PATH] [--seed 4] [--repeats 5]
+    python -m experiments.bench.sparse [--quick] [--json PATH] [--seed 4] [--repeats 5]
         [--max-voxels N]
 
 Frames (voxelized at 0.1 m on the Waymo range, so neighbour counts come from scanned surfaces, not
@@ -19,8 +19,8 @@ Reported per op: active pairs per output site, compile time, median run time ove
 (wall clock) and the process CPU time of that run (steadier on a shared machine), voxels per
 second, GFLOP/s counting only active (output, input, tap) pairs (forward+backward counts three
 times the forward), and the useful-work bound: those FLOP at the measured dense f32 matmul rate
-(`experiments.matmul_peak`), with its fraction of the measured time. The scaling rows use the scan's
-`n` voxels nearest the sensor (25k, 50k) and two frames' union capped at 150k.
+(`experiments.bench.matmul_peak`), with its fraction of the measured time. The scaling rows use
+the scan's `n` voxels nearest the sensor (25k, 50k) and two frames' union capped at 150k.
 `--quick` measures the 3x3x3 64-channel ops on both frames (a few minutes); `--max-voxels` keeps
 only each frame's nearest N voxels (a smoke test).
 """
@@ -36,8 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import cli
-from experiments.matmul_peak import matmul_peak_flops
-from experiments.reporting import Timing, timed
+from experiments.bench.matmul_peak import matmul_peak_flops
+from experiments.bench.reporting import Timing, timed
 from voxelkp_jax import sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
