@@ -151,3 +151,12 @@ def test_heading_shares_count_matched_humans_near_the_truth_and_near_its_reverse
     assert _counts(result) == (4, 0, 1)
     assert result["HEADING/WITHIN 30"] == pytest.approx(2 / 4)
     assert result["HEADING/REVERSED 30"] == pytest.approx(1 / 4)
+
+
+def test_front_share_counts_matched_humans_less_than_a_quarter_turn_off():
+    metrics = KeypointMetrics()
+    truth = [human(4.0 * i, 0, heading=0.5) for i in range(4)]
+    errors = np.deg2rad([10.0, 80.0, 100.0, -170.0])
+    metrics.update(poses(*truth), poses(*(human(4.0 * i, 0, heading=0.5 + e)
+                                          for i, e in enumerate(errors))))
+    assert metrics.result()["HEADING/FRONT"] == pytest.approx(2 / 4)

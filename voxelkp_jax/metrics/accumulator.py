@@ -7,7 +7,8 @@ objects (OKS) of all frames. Keys follow upstream's naming: `MPJPE/ALL`, `PEM/HE
 and `MATCHER`, the name of the matcher that produced them. Beside the official metrics, the heading
 of the matched boxes: `HEADING/WITHIN 30` and `HEADING/REVERSED 30`, the shares of matched humans
 whose predicted box heading lies within 30 degrees of the true heading and of its reverse (a model
-that has the body's axis but not its front scores about the same on both).
+that has the body's axis but not its front scores about the same on both), and `HEADING/FRONT`,
+the share whose heading is less than 90 degrees off (front told from back; a coin toss gives 0.5).
 
 Two deliberate departures from upstream's Keras means, both documented in the README: an empty
 denominator gives NaN, not 0; and "AP" is the mean over thresholds of the precisions over all
@@ -79,7 +80,7 @@ class KeypointMetrics:
         self._pck_hits = np.zeros((groups, len(self.pck_thresholds)))
         self._oks_above = np.zeros((groups, len(self.oks_thresholds)))
         self._counts = {"FRAMES": 0, "MATCHED": 0, "FALSE_NEGATIVES": 0, "FALSE_POSITIVES": 0}
-        self._headings = {"WITHIN 30": 0, "REVERSED 30": 0}
+        self._headings = {"WITHIN 30": 0, "REVERSED 30": 0, "FRONT": 0}
 
     @property
     def num_keypoints(self) -> int:
@@ -109,6 +110,7 @@ class KeypointMetrics:
         error = heading_error(pairs.pr.boxes[matched, 6], pairs.gt.boxes[matched, 6])
         self._headings["WITHIN 30"] += int(np.sum(error <= HEADING_TOLERANCE))
         self._headings["REVERSED 30"] += int(np.sum(error >= np.pi - HEADING_TOLERANCE))
+        self._headings["FRONT"] += int(np.sum(error < np.pi / 2))
         return pairs
 
     def _add_group(self, g: int, slots: np.ndarray, pairs: PairedPoses) -> None:
@@ -135,7 +137,7 @@ class KeypointMetrics:
         """All metrics so far, keyed as upstream names them.
 
         For every part group G: `MPJPE/G`, `PEM/G` (metres), `OKS/G AP`, `OKS/G P @ t`, `PCK/G @ t`;
-        then `HEADING/WITHIN 30`, `HEADING/REVERSED 30` (shares of the matched humans),
+        then `HEADING/WITHIN 30`, `HEADING/REVERSED 30`, `HEADING/FRONT` (shares of the matched humans),
         `COUNT/FRAMES`, `COUNT/MATCHED`, `COUNT/FALSE_NEGATIVES`, `COUNT/FALSE_POSITIVES` and
         `MATCHER`. A metric with nothing to average is NaN.
         """
