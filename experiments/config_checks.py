@@ -28,9 +28,10 @@ from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics.matching import MATCHERS
 from voxelkp_jax.model.voxelkp import ATTENTION_KINDS, STAGE_NAMES, stage_blocks
 from voxelkp_jax.nn.bev import BEV_MODES
+from voxelkp_jax.nn.remat import REMAT_KINDS
 from voxelkp_jax.sparse.voxelize import POINT_FEATURES
 from voxelkp_jax.train.losses import DIOU_KINDS, SKELETON_LOSSES
-from voxelkp_jax.train.step import DRIVERS
+from voxelkp_jax.train.step import COMPUTE_DTYPES, DRIVERS
 
 Rule = Callable[[object], str | None]  # a value -> what is wrong with it, or None
 
@@ -149,6 +150,8 @@ RULES: dict[str, Rule] = {
     "train.adam_epsilon": _POSITIVE,
     "train.weight_decay": _NON_NEGATIVE,
     "train.grad_clip_norm": _POSITIVE,
+    "train.remat": _one_of(REMAT_KINDS),
+    "train.compute_dtype": _one_of(COMPUTE_DTYPES),
     "train.log_every": _at_least(1),
     "train.checkpoint_every": _at_least(1),
     "train.keep_checkpoints": _at_least(1),

@@ -51,13 +51,15 @@ def train_driver(config: ml_collections.ConfigDict, *, kind: str | None = None,
                  batch_size: int | None = None,
                  devices: Sequence[jax.Device] | None = None) -> TrainDriver:
     """The training step of `config.train.driver` (or `kind`) for `config.train.batch_size` (or
-    `batch_size`) frames per device, with the optimizer of `config.train`, the loss of
-    `config.loss` and the network of `config.model`; devices: the mesh (default all)."""
+    `batch_size`) frames per device, with the optimizer, rematerialisation and compute dtype of
+    `config.train`, the loss of `config.loss` and the network of `config.model`; devices: the
+    mesh (default all)."""
     return make_train_step(config.train.driver if kind is None else kind,
                            model_config=config.model, optimizer=make_optimizer(config.train),
                            grid=head_grid(config), loss_config=config.loss,
                            batch_size=config.train.batch_size if batch_size is None
-                           else batch_size, devices=devices)
+                           else batch_size, devices=devices, remat=config.train.remat,
+                           compute_dtype=config.train.compute_dtype)
 
 
 def predictor(config: ml_collections.ConfigDict, seed: int = 0) -> Predictor:

@@ -13,8 +13,10 @@ In order, each part's results written as soon as it ends (so a session cut short
 3. `model`: `experiments.bench.model` on the paper config at batch 2 (forward, forward+backward,
    peak device memory, useful FLOP).
 4. `train_step`: `voxelkp_jax.train.step`'s jit driver on the paper config, 2 procedural frames per
-   device: compile (with the first step) and the median step.
-Estimated at 5 minutes on one GPU, mostly compiles (not yet run on one); the parts most worth
+   device: the memory XLA assigns it and its compile, the first step and the median step.
+5. `train_settings`: the same for each `TRAIN_SETTINGS` (train.remat x train.compute_dtype), what
+   each costs in step time and saves in memory.
+Estimated at 10 minutes on one GPU, mostly compiles (not yet run on one); the parts most worth
 having come first, so a session cut short loses the least. `--quick` shrinks every part (1,500
 voxels, a small model without attention: its forward, and a train step on one frame) to check the
 script end to end on a CPU: a few minutes on 2 busy cores, most of it compiling.
@@ -37,7 +39,7 @@ from experiments.bench import (
     model as bench_model,  # noqa: E402
     sparse as bench_sparse,  # noqa: E402
 )
-from experiments.bench.memory import peak_memory  # noqa: E402
+from experiments.bench.memory import compiled_memory, peak_memory  # noqa: E402
 from experiments.configs import synthetic_demo, voxelkp_waymo  # noqa: E402
 from voxelkp_jax import build, sparse  # noqa: E402
 from voxelkp_jax.atomic import write_text_atomic  # noqa: E402
@@ -105,13 +107,17 @@ def oracle_check(quick: bool) -> list[dict]:
 
 
 def train_step_timing(config, *, batch_size: int, repeats: int, seed: int) -> dict:
-    """The jit training driver on `batch_size` procedural frames per local device: the first
-    step's seconds (compile included) and the median of `repeats` further steps on that batch."""
+    """The jit training driver on `batch_size` procedural frames per local device: the memory
+    XLA assigns the step and its ahead-of-time compile, the first step's seconds and the median
+    of `repeats` further steps on that batch."""
     batcher = build.batcher(config)
     frames = batch_size * jax.local_device_count()
     batch = batcher([generate_frame(seed + i) for i in range(frames)], np.random.default_rng(seed))
     driver = build.train_driver(config, kind="jit", batch_size=batch_size)
     state, placed = driver.init_state(batch, jax.random.key(0)), driver.place_batch(batch)
+    start = time.perf_counter()
+    memory = compiled_memory(driver.compile(state, placed))
+    compile_s = time.perf_counter() - start
     runs = []
     for _ in range(1 + repeats):
         start = time.perf_counter()
@@ -120,9 +126,28 @@ def train_step_timing(config, *, batch_size: int, repeats: int, seed: int) -> di
         runs.append(time.perf_counter() - start)
     finite = all(bool(np.all(np.isfinite(np.asarray(v)))) for v in jax.tree.leaves(metrics))
     peak_bytes, peak_source = peak_memory()
-    return dict(batch_per_device=batch_size, devices=jax.local_device_count(), first_step_s=runs[0],
+    return dict(batch_per_device=batch_size, devices=jax.local_device_count(),
+                remat=config.train.remat, compute_dtype=config.train.compute_dtype,
+                compiled_memory_bytes=memory, compile_s=compile_s, first_step_s=runs[0],
                 step_s=float(np.median(runs[1:])), metrics_finite=finite,
                 peak_memory_bytes=peak_bytes, peak_memory_source=peak_source)
+
+
+# (train.remat, train.compute_dtype) of the `train_settings` part, after the default config's
+# `train_step`: what each costs in step time and saves in memory on the device
+TRAIN_SETTINGS = (("none", "float32"), ("stages", "float32"), ("blocks", "bfloat16"),
+                  ("stages", "bfloat16"))
+
+
+def train_settings_timing(repeats: int, seed: int) -> list[dict]:
+    """`train_step_timing` on the paper config at 2 frames a device for each of TRAIN_SETTINGS
+    (the process's peak memory is the largest so far, so compare their compiled memory)."""
+    rows = []
+    for remat, dtype in TRAIN_SETTINGS:
+        config = voxelkp_waymo.get_config()
+        config.train.remat, config.train.compute_dtype = remat, dtype
+        rows.append(train_step_timing(config, batch_size=2, repeats=repeats, seed=seed))
+    return rows
 
 
 def quick_model_config():
@@ -164,6 +189,7 @@ def run(out_path: str, quick: bool) -> dict:
                                                     repeats=3, seed=0, backward=True))
         part("train_step", lambda: train_step_timing(voxelkp_waymo.get_config(), batch_size=2,
                                                      repeats=3, seed=0))
+        part("train_settings", lambda: train_settings_timing(repeats=3, seed=0))
     result["oracle_passed"] = all(case["passed"] for case in result["oracle"])
     write_text_atomic(out_path, json.dumps(result, indent=2))
     return result

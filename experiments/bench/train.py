@@ -14,11 +14,14 @@ dataset folder, then read, transformed and batched by the training iterator
 The step is compiled ahead of time first, so the memory it needs is known (XLA's buffer
 assignment: arguments, outputs and temporaries) before it runs. When that is more than the device
 (or, on CPU, the host) has available, the steps are not run and the table says so: the compile
-time and the memory needed are still measured.
+time and the memory needed are still measured. `--settings` also compiles the step, without
+running it, for every `train.remat` x `train.compute_dtype` and reports each one's memory and
+compile time (docs/performance.md, Training memory).
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import tempfile
 import time
@@ -32,13 +35,36 @@ from experiments.bench.memory import available_memory, compiled_memory, peak_mem
 from voxelkp_jax import build
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
+from voxelkp_jax.nn.remat import REMAT_KINDS
+from voxelkp_jax.train.state import create_train_state
+from voxelkp_jax.train.step import COMPUTE_DTYPES
 
 _CONFIG = run_config.define_config_flag(run_config.CONFIGS / "synthetic_demo.py")
 _STEPS = flags.DEFINE_integer("steps", 5, "timed train steps (and input batches)")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
+_SETTINGS = flags.DEFINE_bool("settings", False, "also compile (not run) the step for every "
+                              "train.remat x train.compute_dtype: memory and compile time")
 
 
-def benchmark(config, steps: int) -> dict:
+def settings_memory(config, batch) -> list[dict]:
+    """XLA's buffer assignment (`compiled_memory`) and the compile seconds of the step on
+    `batch` for every REMAT_KINDS x COMPUTE_DTYPES setting, compiled for an abstract state (no
+    parameters allocated) and not run."""
+    rows = []
+    for remat, dtype in itertools.product(REMAT_KINDS, COMPUTE_DTYPES):
+        variant = config.copy_and_resolve_references()
+        variant.train.remat, variant.train.compute_dtype = remat, dtype
+        driver = build.train_driver(variant)
+        state = jax.eval_shape(lambda d=driver: create_train_state(
+            d.model, d.optimizer, jax.tree.map(lambda x: x[:1], batch), jax.random.key(0)))
+        start = time.perf_counter()
+        memory = compiled_memory(driver.compile(state, driver.place_batch(batch)))
+        rows.append(dict(remat=remat, compute_dtype=dtype, compile_s=time.perf_counter() - start,
+                         compiled_memory_bytes=memory))
+    return rows
+
+
+def benchmark(config, steps: int, settings: bool = False) -> dict:
     driver = build.train_driver(config)
     with tempfile.TemporaryDirectory() as folder:
         inputs.make_dataset(folder, driver.frames_per_step * (steps + 1), config.input.train_seed,
@@ -63,7 +89,10 @@ def benchmark(config, steps: int) -> dict:
               "driver": config.train.driver, "frames_per_step": driver.frames_per_step,
               "init_s": init_s, "compile_s": compile_s, "compiled_memory_bytes": needed,
               "available_memory_bytes": available, "available_memory_source": available_source,
-              "fits": needed["needed"] <= available, "input_s_per_batch": input_s}
+              "fits": needed["needed"] <= available, "input_s_per_batch": input_s,
+              "remat": config.train.remat, "compute_dtype": config.train.compute_dtype}
+    if settings:
+        result["settings"] = settings_memory(config, host_batches[0])
     if not result["fits"]:
         return result
     times, metrics = [], None
@@ -83,7 +112,7 @@ def benchmark(config, steps: int) -> dict:
 
 def main(argv):
     del argv
-    r = benchmark(_CONFIG.value, _STEPS.value)
+    r = benchmark(_CONFIG.value, _STEPS.value, _SETTINGS.value)
     gib = 2 ** 30
     rows = [("init (jitted, compile included)", f"{r['init_s']:.1f} s"),
             ("compile of the step", f"{r['compile_s']:.1f} s"),
@@ -99,8 +128,15 @@ def main(argv):
                  (f"peak memory ({r['peak_memory_source']})",
                   f"{r['peak_memory_bytes'] / gib:.2f} GiB")]
     print(f"device {r['device']} x {r['devices']}, driver {r['driver']}, {r['frames_per_step']} "
-          "frames a step\n\n| measurement | value |\n|---|---|\n"
+          f"frames a step, remat {r['remat']}, {r['compute_dtype']}\n\n"
+          "| measurement | value |\n|---|---|\n"
           + "".join(f"| {name} | {value} |\n" for name, value in rows))
+    if "settings" in r:
+        print("| remat | compute dtype | needed | temporaries | compile |\n|---|---|---|---|---|\n"
+              + "".join(f"| {s['remat']} | {s['compute_dtype']} | "
+                        f"{s['compiled_memory_bytes']['needed'] / gib:.2f} GiB | "
+                        f"{s['compiled_memory_bytes']['temp'] / gib:.2f} GiB | "
+                        f"{s['compile_s']:.1f} s |\n" for s in r["settings"]))
     if r["fits"]:
         print("input-bound" if r["input_bound"] else "not input-bound", "; drops and overflow of "
               "the last batch:", {k: v for k, v in r["overflow"].items() if v})

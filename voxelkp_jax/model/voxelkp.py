@@ -30,6 +30,7 @@ from voxelkp_jax.model.predictions import Predictions
 from voxelkp_jax.nn.bev import BEV_MODES, BEVFusion
 from voxelkp_jax.nn.blocks import SubMBN
 from voxelkp_jax.nn.norm import MaskedBatchNorm, norm_by_name
+from voxelkp_jax.nn.remat import REMAT_KINDS, checkpointed
 from voxelkp_jax.nn.stage import Stage
 from voxelkp_jax.sparse import SparseVoxels
 
@@ -65,6 +66,8 @@ class VoxelKP(nn.Module):
       defaults (eps 1e-5, momentum 0.1): the SK squeeze, the hybrid branch, the neck's SubM and
       the heads.
     bn_axis_name: the mapped axis (pmap / shard_map) whose replicas share batch statistics.
+    remat: what the backward pass recomputes instead of keeping, one of REMAT_KINDS
+      (`voxelkp_jax.nn.remat`); parameters and values are those of "none".
     """
 
     stage_blocks: Sequence[Sequence[str]]
@@ -95,6 +98,7 @@ class VoxelKP(nn.Module):
     plain_bn_momentum: float = 0.99
     plain_bn_epsilon: float = 1e-3
     bn_axis_name: str | None = None
+    remat: str = "none"
 
     @property
     def bev_channels(self) -> int:
@@ -113,37 +117,48 @@ class VoxelKP(nn.Module):
         plain_norm = functools.partial(MaskedBatchNorm, momentum=self.plain_bn_momentum,
                                        epsilon=self.plain_bn_epsilon, axis_name=self.bn_axis_name)
         bias = self.block_conv_bias
+        if self.remat not in REMAT_KINDS:
+            raise ValueError(f"remat must be one of {REMAT_KINDS}, got {self.remat!r}")
+        # "blocks" reaches into the stages; both settings rematerialise the parts after them
+        by_stage, by_block, by_part = (self.remat == "stages", self.remat == "blocks",
+                                       self.remat != "none")
         caps = self.capacities
         overflow = {}
 
         neighbors = sparse.neighbor_table(voxels, 3)
         x = SubMBN(self.stem_channels, norm=norm, name="conv_input")(voxels, neighbors, train=train)
-        x, _ = Stage(self.stem_channels, ("res",) * self.stem_blocks, norm=norm, conv_bias=bias,
-                     name="conv1")(x, train=train, neighbors3=neighbors)
-        x, overflow["conv2"] = Stage(self.conv2_channels, ("res",) * self.stem_blocks,
-                                     down_kernel=5, out_capacity=caps["conv2"], norm=norm,
-                                     conv_bias=bias, name="conv2")(x, train=train)
+        x, _ = checkpointed(by_stage, Stage(self.stem_channels, ("res",) * self.stem_blocks,
+                                            norm=norm, conv_bias=bias, remat_blocks=by_block,
+                                            name="conv1"), x, train=train, neighbors3=neighbors)
+        x, overflow["conv2"] = checkpointed(
+            by_stage, Stage(self.conv2_channels, ("res",) * self.stem_blocks, down_kernel=5,
+                            out_capacity=caps["conv2"], norm=norm, conv_bias=bias,
+                            remat_blocks=by_block, name="conv2"), x, train=train)
         outputs = []
         for name, channels, kernel, blocks in zip(STAGE_NAMES, self.stage_channels,
                                                   self.stage_down_kernels, self.stage_blocks,
                                                   strict=True):
-            x, overflow[name] = Stage(
+            x, overflow[name] = checkpointed(by_stage, Stage(
                 channels, tuple(blocks), down_kernel=kernel, out_capacity=caps[name],
                 hybrid=self.hybrid, hybrid_layers=self.hybrid_layers,
                 squeeze_ratio=self.squeeze_ratio, attention_heads=self.attention_heads,
                 box_size=tuple(self.box_size), window_size=tuple(self.stratified_window),
                 pool_stride=self.stratified_pool_stride, norm=norm, conv_bias=bias,
-                hybrid_bias=self.hybrid_bias, plain_norm=plain_norm, name=name)(x, train=train)
+                hybrid_bias=self.hybrid_bias, plain_norm=plain_norm, remat_blocks=by_block,
+                name=name), x, train=train)
             outputs.append(x)
 
-        fused, overflow["bev"] = BEVFusion(self.bev, self.bev_channels,
-                                           tuple(self.height_weights), caps["bev"], norm=norm,
-                                           name="bev")(outputs[-NUM_FUSED:], train=train)
-        x, overflow["neck"], neighbors = Neck(self.neck_channels, caps["neck"],
-                                              norm=norm_by_name(norm, subm_bn=plain_norm),
-                                              name="neck")(fused, train=train)
-        heads = Heads(self.head_channels, extra=("dir",) if self.direction_classifier else (),
-                      norm=plain_norm, name="heads")(x, neighbors, train=train)
+        fused, overflow["bev"] = checkpointed(
+            by_part, BEVFusion(self.bev, self.bev_channels, tuple(self.height_weights),
+                               caps["bev"], norm=norm, name="bev"),
+            outputs[-NUM_FUSED:], train=train)
+        x, overflow["neck"], neighbors = checkpointed(
+            by_part, Neck(self.neck_channels, caps["neck"],
+                          norm=norm_by_name(norm, subm_bn=plain_norm), name="neck"),
+            fused, train=train)
+        heads = checkpointed(
+            by_part, Heads(self.head_channels, extra=("dir",) if self.direction_classifier else (),
+                           norm=plain_norm, name="heads"), x, neighbors, train=train)
         return Predictions(heads=heads, coords=x.coords, mask=x.mask,
                            overflow={k: jnp.asarray(v, jnp.int32) for k, v in overflow.items()},
                            spatial_shape=x.spatial_shape, batch_size=x.batch_size)
@@ -184,7 +199,7 @@ def stage_blocks(layout: str, *, ssk: bool, attention: str) -> tuple[tuple[str, 
 
 
 def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
-                bn_axis_name: str | None = None) -> VoxelKP:
+                bn_axis_name: str | None = None, remat: str = "none") -> VoxelKP:
     """VoxelKP from `config.model`; unknown or missing keys and invalid choices raise ValueError.
 
     batch_size: frames in one application of the model (the per-device batch under pmap and
@@ -193,6 +208,8 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
     frame's voxels instead of dropping the last frames' rows.
     bn_axis_name: the mapped axis whose replicas share batch statistics (None: this application's
     rows only).
+    remat: what the backward pass recomputes (`train.remat`, REMAT_KINDS); any setting gives the
+    same parameters and values.
     """
     if batch_size < 1:
         raise ValueError(f"build_model needs batch_size >= 1 (frames per application), got "
@@ -242,4 +259,5 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
         plain_bn_momentum=config.plain_bn_momentum,
         plain_bn_epsilon=config.plain_bn_epsilon,
         bn_axis_name=bn_axis_name,
+        remat=remat,
     )

@@ -31,7 +31,9 @@ def masked_attention(q: jax.Array, k: jax.Array, v: jax.Array, key_valid: jax.Ar
     logits = jnp.where(key_valid[:, None, None, :], logits, jnp.finfo(logits.dtype).min)
     # Heads-major product, then one transpose: asking XLA:CPU for [G, Q, H, d] directly gave a
     # layout that ran the value product several times slower inside the network.
-    attended = jnp.einsum("ghqk,gkhd->ghqd", jax.nn.softmax(logits, axis=-1), v)
+    # The softmax in float32 (or wider) for bfloat16 inputs too, then the product in v's dtype.
+    weights = jax.nn.softmax(logits.astype(jnp.promote_types(logits.dtype, jnp.float32)), axis=-1)
+    attended = jnp.einsum("ghqk,gkhd->ghqd", weights.astype(v.dtype), v)
     return attended.transpose(0, 2, 1, 3)
 
 

@@ -58,7 +58,8 @@ class MaskedBatchNorm(nn.Module):
     With `axis_name` (pmap / shard_map) the statistics are those of all replicas' valid rows
     together (`masked_moments`): each replica's rows count once, however many it holds. Under
     plain `jit` with a sharded batch no axis name is needed: the array is global. A call without
-    any valid row leaves the running statistics unchanged.
+    any valid row leaves the running statistics unchanged. bfloat16 features: the statistics
+    (and the running ones) are float32, the output has the features' dtype.
     """
 
     momentum: float = BN_MOMENTUM
@@ -87,7 +88,9 @@ class _MaskedBatchNormCore(nn.Module):
         running_mean = self.variable("batch_stats", "mean", jnp.zeros, (channels,), jnp.float32)
         running_var = self.variable("batch_stats", "var", jnp.ones, (channels,), jnp.float32)
         if train:
-            mean, var, count = masked_moments(features, mask, self.axis_name)
+            # float32 statistics of bfloat16 features too (sums over many rows)
+            mean, var, count = masked_moments(features.astype(jnp.promote_types(
+                features.dtype, jnp.float32)), mask, self.axis_name)
             if not self.is_initializing():
                 seen = count > 0
                 running_mean.value = jnp.where(
@@ -99,4 +102,4 @@ class _MaskedBatchNormCore(nn.Module):
         else:
             mean, var = running_mean.value, running_var.value
         out = (features - mean) * (scale * jax.lax.rsqrt(var + self.epsilon)) + bias
-        return jnp.where(mask[:, None], out, 0)
+        return jnp.where(mask[:, None], out, 0).astype(features.dtype)

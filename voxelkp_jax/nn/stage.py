@@ -17,6 +17,7 @@ from voxelkp_jax.nn.blocks import ResidualBlock, SSKBlock
 from voxelkp_jax.nn.conv import SparseConv
 from voxelkp_jax.nn.hybrid import PerVoxelMLP
 from voxelkp_jax.nn.norm import MaskedBatchNorm, NormFactory
+from voxelkp_jax.nn.remat import checkpointed
 from voxelkp_jax.sparse import SparseVoxels
 from voxelkp_jax.sparse.partition import box_partition, stratified_partition
 
@@ -43,6 +44,7 @@ class Stage(nn.Module):
       hybrid_bias: the MLP branch's Linears carry a bias, as released.
       plain_norm: the norm of the SK squeeze and the MLP branch, which the release builds with
         PyTorch's BatchNorm1d defaults rather than the backbone's (None: `norm`).
+      remat_blocks: rematerialise each block and the MLP branch (`voxelkp_jax.nn.remat`).
     """
 
     features: int
@@ -60,6 +62,7 @@ class Stage(nn.Module):
     conv_bias: bool = False
     hybrid_bias: bool = False
     plain_norm: NormFactory | None = None
+    remat_blocks: bool = False
 
     @nn.compact
     def __call__(self, x: SparseVoxels, *, train: bool, neighbors3: jax.Array | None = None
@@ -100,11 +103,13 @@ class Stage(nn.Module):
                           split_rngs={"params": True}, in_axes=nn.broadcast, length=repeats)
         plain_norm = self.plain_norm or self.norm
         y, _ = scanned(unit, train, self.squeeze_ratio, self.attention_heads, self.norm,
-                       self.conv_bias, plain_norm, name="blocks")(
+                       self.conv_bias, plain_norm, self.remat_blocks, name="blocks")(
             x, (neighbors3, neighbors5, boxes, strata))
         if self.hybrid:
-            branch = PerVoxelMLP(self.hybrid_layers, norm=plain_norm, use_bias=self.hybrid_bias,
-                                 name="mlp_branch")(x, train=train)
+            branch = checkpointed(self.remat_blocks,
+                                  PerVoxelMLP(self.hybrid_layers, norm=plain_norm,
+                                              use_bias=self.hybrid_bias, name="mlp_branch"),
+                                  x, train=train)
             y = y.replace(features=jnp.where(y.mask[:, None], y.features + branch.features, 0))
         self.sow("intermediates", "output", y)
         return y, overflow
@@ -128,6 +133,7 @@ class BlockGroup(nn.Module):
     norm: NormFactory
     conv_bias: bool
     squeeze_norm: NormFactory
+    remat: bool  # rematerialise each block
 
     @nn.compact
     def __call__(self, x: SparseVoxels, shared) -> tuple[SparseVoxels, None]:
@@ -135,13 +141,17 @@ class BlockGroup(nn.Module):
         for i, kind in enumerate(self.unit):
             name = f"block{i}_{kind}"
             if kind == "res":
-                x = ResidualBlock(norm=self.norm, conv_bias=self.conv_bias, name=name)(
-                    x, neighbors3, train=self.train)
+                block, tables = (ResidualBlock(norm=self.norm, conv_bias=self.conv_bias,
+                                               name=name), (neighbors3,))
             elif kind == "ssk":
-                x = SSKBlock(self.squeeze_ratio, norm=self.norm, conv_bias=self.conv_bias,
-                             squeeze_norm=self.squeeze_norm, name=name)(
-                    x, neighbors3, neighbors5, train=self.train)
+                block, tables = (SSKBlock(self.squeeze_ratio, norm=self.norm,
+                                          conv_bias=self.conv_bias,
+                                          squeeze_norm=self.squeeze_norm, name=name),
+                                 (neighbors3, neighbors5))
             else:
-                x = AttentionBlock(self.attention_heads, stratified=kind == "stratified",
-                                   name=name)(x, boxes if kind == "box" else strata)
+                block, tables = (AttentionBlock(self.attention_heads,
+                                                stratified=kind == "stratified", name=name),
+                                 (boxes if kind == "box" else strata,))
+            keywords = {} if kind in ("box", "stratified") else {"train": self.train}
+            x = checkpointed(self.remat, block, x, *tables, in_scan=True, **keywords)
         return x, None

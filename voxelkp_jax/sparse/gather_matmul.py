@@ -178,6 +178,12 @@ def _gather(rows: jax.Array, index: jax.Array) -> jax.Array:
     return picked * valid.astype(rows.dtype)
 
 
+def _product(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a @ b accumulated in float32 (or wider): with bfloat16 operands the products and the sums
+    over taps and chunks stay float32 until the caller's final cast."""
+    return jnp.matmul(a, b, preferred_element_type=jnp.promote_types(a.dtype, jnp.float32))
+
+
 def _tap_weights(weight, taps, mirrored):
     """Weights of the scheduled taps [T, C_in, C_out], and of their mirrored taps (or None)."""
     index = np.array(taps)
@@ -194,15 +200,18 @@ def _forward(features, weight, schedule, taps, mirrored, num_outputs, chunk):
         def add_chunk(i, out):
             tap, out_rows, in_rows = _chunk(schedule, chunks, i, chunk)
             to, source = (in_rows, out_rows) if reversed_pairs else (out_rows, in_rows)
-            return out.at[to].add(_gather(features, source) @ weights[tap], mode="drop")
+            return out.at[to].add(_product(_gather(features, source), weights[tap]),
+                                  mode="drop")
         return lax.fori_loop(0, chunks.count, add_chunk, out)
 
     if mirrored:
-        out = features @ weight[weight.shape[0] // 2]
+        out = _product(features, weight[weight.shape[0] // 2])
     else:
-        out = jnp.zeros((num_outputs, weight.shape[-1]), jnp.result_type(features, weight))
+        out = jnp.zeros((num_outputs, weight.shape[-1]),
+                        jnp.promote_types(jnp.result_type(features, weight), jnp.float32))
     out = over_chunks(out, tap_weights, False)
-    return over_chunks(out, mirror_weights, True) if mirrored else out
+    out = over_chunks(out, mirror_weights, True) if mirrored else out
+    return out.astype(jnp.result_type(features, weight))
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
@@ -231,21 +240,23 @@ def _conv_bwd(taps, mirrored, num_outputs, chunk_sizes, residuals, grad_out):
             tap, out_rows, in_rows = _chunk(schedule, chunks, i, chunk)
             to, source = (in_rows, out_rows) if reversed_pairs else (out_rows, in_rows)
             g = _gather(grad_out, to)
-            d_features = d_features.at[source].add(g @ weights[tap].T, mode="drop")
-            return d_features, d_weight.at[weight_index[tap]].add(_gather(features, source).T @ g)
+            d_features = d_features.at[source].add(_product(g, weights[tap].T), mode="drop")
+            return d_features, d_weight.at[weight_index[tap]].add(
+                _product(_gather(features, source).T, g))
         return lax.fori_loop(0, chunks.count, add_chunk, grads)
 
-    d_weight = jnp.zeros_like(weight)
+    # accumulated in float32 (`_product`), returned in the primals' dtypes
+    d_weight = jnp.zeros(weight.shape, jnp.promote_types(weight.dtype, jnp.float32))
     if mirrored:
         centre = weight.shape[0] // 2
-        d_features = grad_out @ weight[centre].T
-        d_weight = d_weight.at[centre].set(features.T @ grad_out)
+        d_features = _product(grad_out, weight[centre].T)
+        d_weight = d_weight.at[centre].set(_product(features.T, grad_out))
     else:
-        d_features = jnp.zeros_like(features)
+        d_features = jnp.zeros(features.shape, jnp.promote_types(features.dtype, jnp.float32))
     grads = over_chunks((d_features, d_weight), tap_weights, tap_index, False)
     if mirrored:
         grads = over_chunks(grads, mirror_weights, weight.shape[0] - 1 - tap_index, True)
-    return *grads, None
+    return grads[0].astype(features.dtype), grads[1].astype(weight.dtype), None
 
 
 _conv.defvjp(_conv_fwd, _conv_bwd)
@@ -263,7 +274,8 @@ def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
         the backward (static; default `default_chunk(M)` and `default_chunk(M, backward=True)`):
         larger chunks mean fewer loop steps but more padding per tap.
     Returns:
-      [M, C_out]; differentiable w.r.t. features and weight.
+      [M, C_out] in the operands' dtype, accumulated in float32 (bfloat16 operands too);
+      differentiable w.r.t. features and weight.
     """
     num_taps = kmap.shape[1]
     if weight.shape[0] != num_taps:
@@ -288,7 +300,8 @@ def symmetric_gather_matmul(features: jax.Array, mask: jax.Array, half_kmap: jax
       chunk: pairs per chunk, or (forward, backward) pairs per chunk (static; default as for
         `gather_matmul`, with N rows).
     Returns:
-      [N, C_out]; differentiable w.r.t. features and weight.
+      [N, C_out] in the operands' dtype, accumulated in float32; differentiable w.r.t. features
+      and weight.
     """
     num_inputs, num_half = half_kmap.shape
     if weight.shape[0] != 2 * num_half + 1:

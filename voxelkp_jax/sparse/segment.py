@@ -13,11 +13,13 @@ from voxelkp_jax.sparse.tensor import SparseVoxels
 
 
 def per_sample_mean(x: SparseVoxels) -> jax.Array:
-    """Mean of each sample's valid rows: [B, C] (zero for a sample without voxels)."""
+    """Mean of each sample's valid rows: [B, C] in the features' dtype (zero for a sample without
+    voxels), summed in float32 (or wider)."""
     batch = jnp.where(x.mask, x.coords[:, 0], x.batch_size)
-    total = jax.ops.segment_sum(x.features, batch, num_segments=x.batch_size)
-    count = jax.ops.segment_sum(x.mask.astype(x.features.dtype), batch, num_segments=x.batch_size)
-    return total / jnp.maximum(count, 1)[:, None]
+    dtype = jnp.promote_types(x.features.dtype, jnp.float32)
+    total = jax.ops.segment_sum(x.features.astype(dtype), batch, num_segments=x.batch_size)
+    count = jax.ops.segment_sum(x.mask.astype(dtype), batch, num_segments=x.batch_size)
+    return (total / jnp.maximum(count, 1)[:, None]).astype(x.features.dtype)
 
 
 def segment_softmax(logits: jax.Array, segment_ids: jax.Array, num_segments: int,

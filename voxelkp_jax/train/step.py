@@ -16,6 +16,7 @@ computes what one device given the whole batch computes.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable, Sequence
 
@@ -36,6 +37,8 @@ from voxelkp_jax.train.targets import targets_for_batch
 
 DATA_AXIS = "data"
 DRIVERS = ("jit", "pmap", "shard_map")
+# train.compute_dtype: what the network computes in (docs/performance.md, Training memory)
+COMPUTE_DTYPES = {"float32": jnp.float32, "bfloat16": jnp.bfloat16}
 Metrics = dict[str, jax.Array]
 
 # Counts of what the input pipeline left out, from the batch: metric name -> Batch field path.
@@ -49,14 +52,42 @@ DROPPED_COUNTS = {
 }
 
 
+def train_loss(params, batch_stats, batch: Batch, *, model: VoxelKP, grid: HeadGrid,
+               loss_config: ml_collections.ConfigDict, compute_dtype: str = "float32",
+               axis_name: str | None = None):
+    """This replica's share of the loss of `batch` (differentiable in `params`) and (its terms,
+    the updated batch statistics, the predictions, the targets).
+
+    compute_dtype: a key of COMPUTE_DTYPES. With "bfloat16" the network runs on bfloat16 copies
+    of the parameters and the voxel features (its convs, attention and MLPs compute in bfloat16;
+    the sparse convs accumulate their products and the batch norms their statistics in float32),
+    while the parameters, their gradients, the batch statistics, the heads' outputs and the losses
+    stay float32.
+    """
+    dtype = COMPUTE_DTYPES[compute_dtype]
+    voxels = batch.sparse_voxels()
+    params = jax.tree.map(lambda p: p.astype(dtype), params)
+    voxels = voxels.replace(features=voxels.features.astype(dtype))
+    predictions, updates = model.apply({"params": params, "batch_stats": batch_stats}, voxels,
+                                       train=True, mutable=["batch_stats"])
+    predictions = dataclasses.replace(
+        predictions, heads={k: v.astype(jnp.float32) for k, v in predictions.heads.items()})
+    targets = targets_for_batch(batch, predictions, grid,
+                                min_overlap=loss_config.gaussian_overlap,
+                                min_radius=loss_config.gaussian_min_radius)
+    total, terms = total_loss(predictions, targets, grid, loss_config, axis_name=axis_name)
+    return total, (terms, updates["batch_stats"], predictions, targets)
+
+
 def train_step(state: TrainState, batch: Batch, *, model: VoxelKP,
                optimizer: optax.GradientTransformation, grid: HeadGrid,
-               loss_config: ml_collections.ConfigDict, axis_name: str | None = None
-               ) -> tuple[TrainState, Metrics]:
+               loss_config: ml_collections.ConfigDict, compute_dtype: str = "float32",
+               axis_name: str | None = None) -> tuple[TrainState, Metrics]:
     """One optimizer step on `batch` (this replica's frames when `axis_name` is given).
 
     A non-finite loss or gradient norm skips the update: parameters, batch statistics and the
-    optimizer state stay as they were, `step` and `skipped_steps` advance.
+    optimizer state stay as they were, `step` and `skipped_steps` advance. compute_dtype: as in
+    `train_loss`.
 
     Returns the new state and metrics, scalars of the whole batch (the replicas' loss shares and
     counts summed): "loss" and every weighted loss term ("loss/NAME"), "learning_rate" (of this
@@ -67,16 +98,9 @@ def train_step(state: TrainState, batch: Batch, *, model: VoxelKP,
     def across_replicas(tree):
         return tree if axis_name is None else jax.lax.psum(tree, axis_name)
 
-    def loss_fn(params):
-        predictions, updates = model.apply(
-            {"params": params, "batch_stats": state.batch_stats}, batch.sparse_voxels(),
-            train=True, mutable=["batch_stats"])
-        targets = targets_for_batch(batch, predictions, grid,
-                                    min_overlap=loss_config.gaussian_overlap,
-                                    min_radius=loss_config.gaussian_min_radius)
-        total, terms = total_loss(predictions, targets, grid, loss_config, axis_name=axis_name)
-        return total, (terms, updates["batch_stats"], predictions, targets)
-
+    loss_fn = functools.partial(train_loss, batch_stats=state.batch_stats, batch=batch,
+                                model=model, grid=grid, loss_config=loss_config,
+                                compute_dtype=compute_dtype, axis_name=axis_name)
     (loss, (terms, batch_stats, predictions, targets)), grads = jax.value_and_grad(
         loss_fn, has_aux=True)(state.params)
     loss, terms, grads = across_replicas((loss, terms, grads))
@@ -143,7 +167,7 @@ class TrainDriver:
       kind: one of DRIVERS.
       model: the model as the step applies it: compiled capacities for the frames of one
         application (per device, or all of them under "jit"), batch norms across DATA_AXIS
-        under "pmap" and "shard_map".
+        under "pmap" and "shard_map", rematerialised as `remat` says.
       mesh: the devices, axis DATA_AXIS.
       batch_size: frames per device.
       frames_per_step: frames of one step on all devices (batch_size x device count).
@@ -153,12 +177,16 @@ class TrainDriver:
     def __init__(self, kind: str, *, model_config: ml_collections.ConfigDict,
                  optimizer: optax.GradientTransformation, grid: HeadGrid,
                  loss_config: ml_collections.ConfigDict, batch_size: int,
-                 devices: Sequence[jax.Device] | None = None):
+                 devices: Sequence[jax.Device] | None = None, remat: str = "none",
+                 compute_dtype: str = "float32"):
         if kind not in DRIVERS:
             raise ValueError(f"train.driver must be one of {DRIVERS}, got {kind!r}")
         if batch_size < 1:
             raise ValueError(f"train.batch_size (frames per device) must be at least 1, got "
                              f"{batch_size}")
+        if compute_dtype not in COMPUTE_DTYPES:
+            raise ValueError(f"train.compute_dtype must be one of {tuple(COMPUTE_DTYPES)}, got "
+                             f"{compute_dtype!r}")
         devices = list(jax.devices() if devices is None else devices)
         self.kind, self.optimizer, self.batch_size = kind, optimizer, batch_size
         self.mesh = Mesh(np.array(devices), (DATA_AXIS,))
@@ -169,13 +197,14 @@ class TrainDriver:
         mapped = kind != "jit"
         self.model = build_model(model_config,
                                  batch_size=batch_size if mapped else self.frames_per_step,
-                                 bn_axis_name=DATA_AXIS if mapped else None)
+                                 bn_axis_name=DATA_AXIS if mapped else None, remat=remat)
         check_batch_norm_groups(self.model, self.frames_per_step)
 
         def traced_step(state, batch):
             self.traces += 1  # runs only while tracing
             return train_step(state, batch, model=self.model, optimizer=optimizer, grid=grid,
-                              loss_config=loss_config, axis_name=DATA_AXIS if mapped else None)
+                              loss_config=loss_config, compute_dtype=compute_dtype,
+                              axis_name=DATA_AXIS if mapped else None)
 
         self._replicated = NamedSharding(self.mesh, P())
         self._sharded = NamedSharding(self.mesh, P(DATA_AXIS))
@@ -240,12 +269,16 @@ class TrainDriver:
 def make_train_step(kind: str, *, model_config: ml_collections.ConfigDict,
                     optimizer: optax.GradientTransformation, grid: HeadGrid,
                     loss_config: ml_collections.ConfigDict, batch_size: int,
-                    devices: Sequence[jax.Device] | None = None) -> TrainDriver:
+                    devices: Sequence[jax.Device] | None = None, remat: str = "none",
+                    compute_dtype: str = "float32") -> TrainDriver:
     """The driver `kind` ("jit", "pmap" or "shard_map", `config.train.driver`) of `train_step`.
 
     batch_size: frames per device (`config.train.batch_size`); devices: the mesh (default all).
+    remat: what the backward pass recomputes (`config.train.remat`, `voxelkp_jax.nn.remat`);
+    compute_dtype: the network's arithmetic (`config.train.compute_dtype`, `train_loss`).
     Raises ValueError for an unknown kind, or a batch whose SSK batch norms would see one frame.
     """
     return TrainDriver(kind, model_config=model_config, optimizer=optimizer, grid=grid,
-                       loss_config=loss_config, batch_size=batch_size, devices=devices)
+                       loss_config=loss_config, batch_size=batch_size, devices=devices,
+                       remat=remat, compute_dtype=compute_dtype)
 
