@@ -14,9 +14,10 @@ import flax.linen as nn
 import jax
 
 REMAT_KINDS = ("none", "blocks", "stages")
-# Nothing inside a part is kept: its gather-matmul convs keep only their input rows already (the
-# custom VJP recomputes the gathered rows from the pair schedule), and saving the Dense outputs as
-# well (`dots_with_no_batch_dims_saveable`) kept more memory for little time.
+# Nothing inside a part is kept, the least memory. The gather-matmul convs keep only their input
+# rows and pair schedule already (their custom VJP regathers rows from the schedule), so the saving
+# comes from the BN, ReLU, SK and attention activations between them. Saving the Dense outputs
+# (`dots_with_no_batch_dims_saveable`) is the alternative to measure on a GPU (not yet measured).
 POLICY = jax.checkpoint_policies.nothing_saveable
 
 
