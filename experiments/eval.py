@@ -4,15 +4,15 @@
         [--no-baseline] [--config.eval.matcher=mean_error|box_iou] \
         [--config.decode.score_threshold=0.3] ...
 
-Restores DIR's checkpoint (the latest, or `--step`), runs the model (`voxelkp_jax.predictor`)
-over every frame of `--data` (any dataset folder: procedural, or converted by
-`experiments.convert_waymo`; default: the run's validation split), scores it and, on the same
-frames, the mean-pose baseline (`voxelkp_jax.baseline`, the pose fitted on the run's training
-split), and writes what the trainer writes at the end, into a result folder of its own for that
-checkpoint step and dataset:
+Restores DIR's checkpoint (the latest, or `--step`), runs the model
+(`voxelkp_jax.evaluation.predictor`) over every frame of `--data` (any dataset folder: procedural,
+or converted by `experiments.convert_waymo`; default: the run's validation split), scores it and, on
+the same frames, the mean-pose baseline (`voxelkp_jax.evaluation.baseline`, the pose fitted on the
+run's training split), and writes what the trainer writes at the end, into a result folder of its
+own for that checkpoint step and dataset:
 
     DIR/eval/step_<N>/<NAME>/scores.json    the per-part tables (MPJPE, PEM, OKS AP) under "model"
-                                            and "baseline" (`evaluation.write_scores`), with the
+                                            and "baseline" (`scoring.write_scores`), with the
                                             dataset and the --config overrides
     DIR/eval/step_<N>/<NAME>/scores.md      the same as Markdown, also printed
     DIR/eval/step_<N>/<NAME>/predictions/   one prediction file per frame (`experiments.score
@@ -23,10 +23,10 @@ trainer's own final results, DIR/eval/scores.json, scores.md and predictions/ (w
 `experiments.score`, `sweep` and `plot_curve` read), are never touched.
 
 A result folder appears whole: eval writes into a hidden folder beside it and renames that into
-place once complete (`evaluation.atomic_folder`), so a failure (a truncated frame, an interrupt)
-leaves no half-written result and any earlier one as it was. Rerunning eval with the same step
-and dataset replaces its own earlier folder, and nothing else. A NAME whose folder (at any step)
-holds another dataset's results is refused before any frame is predicted: give `--name`. An
+place once complete (`voxelkp_jax.atomic.atomic_folder`), so a failure (a truncated frame, an
+interrupt) leaves no half-written result and any earlier one as it was. Rerunning eval with the same
+step and dataset replaces its own earlier folder, and nothing else. A NAME whose folder (at any
+step) holds another dataset's results is refused before any frame is predicted: give `--name`. An
 unwritable DIR/eval is refused before the checkpoint is restored.
 
 `--no-baseline` leaves the baseline out (for a run whose training split is not at hand). The
@@ -52,20 +52,20 @@ from pathlib import Path
 from tqdm import tqdm
 
 from experiments import cli, inputs, outputs, trained
-from voxelkp_jax.baseline import fit_mean_pose, mean_pose_prediction
+from voxelkp_jax.atomic import atomic_folder
 from voxelkp_jax.data.frame import Dataset, FrameRecord
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import (
+from voxelkp_jax.evaluation.baseline import fit_mean_pose, mean_pose_prediction
+from voxelkp_jax.evaluation.predictor import capacity_warnings, dropped_counts
+from voxelkp_jax.evaluation.scoring import (
     EVAL_DIR,
     PREDICTIONS_DIR,
     SCORES_FILE,
-    atomic_folder,
     keypoint_metrics,
     score_frames,
     write_scores,
 )
 from voxelkp_jax.metrics import PredictionFolder
-from voxelkp_jax.predictor import capacity_warnings, dropped_counts
 
 
 def result_name(text: str) -> str:

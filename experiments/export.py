@@ -4,9 +4,9 @@ this project: the way to deploy it.
     python -m experiments.export --workdir=DIR --out FILE [--step N] [--platforms cpu cuda] \
         [--config.input.point_capacity=P] [--config.decode.max_humans=K] ...
 
-FILE holds `jax.export`'s serialisation of the predictor (`voxelkp_jax.predictor`) with the
-checkpoint's variables inside, compiled for the run's fixed capacities. To run it, only JAX (and
-`flatbuffers`) is needed:
+FILE holds `jax.export`'s serialisation of the predictor (`voxelkp_jax.evaluation.predictor`)
+with the checkpoint's variables inside, compiled for the run's fixed capacities. To run it, only
+JAX (and `flatbuffers`) is needed:
 
     import jax, numpy as np
     predict = jax.export.deserialize(bytearray(open(FILE, "rb").read()))
@@ -14,8 +14,8 @@ checkpoint's variables inside, compiled for the run's fixed capacities. To run i
     humans = out["mask"]               # out["boxes"][humans], out["keypoints"][humans], ...
 
 Points are x, y, z (vehicle frame, metres), intensity, elongation; pad to P rows with mask False.
-Masked NaN or infinite points are dropped and counted (out["voxelize/points_nonfinite"]); the
-output keys are listed in `voxelkp_jax.predictor`'s docstring. FILE.json beside it records the
+Masked NaN or infinite points are dropped and counted (out["voxelize/points_nonfinite"]); the output
+keys are listed in `voxelkp_jax.evaluation.predictor`'s docstring. FILE.json beside it records the
 run, step, point capacity, platforms and output keys. `--config.KEY=VALUE` changes the run's
 settings that leave the trained network as it is (`experiments.trained`): decoding, capacities.
 
@@ -34,7 +34,7 @@ import jax
 
 from experiments import cli, outputs, trained
 from voxelkp_jax.atomic import atomic_path, write_text_atomic
-from voxelkp_jax.predictor import DETECTION_KEYS
+from voxelkp_jax.evaluation.predictor import DETECTION_KEYS
 
 PLATFORMS = ("cpu", "cuda", "rocm", "tpu")
 RECORD_SUFFIX = ".json"

@@ -17,7 +17,7 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from voxelkp_jax.evaluation import EVAL_DIR
+from voxelkp_jax.evaluation.scoring import EVAL_DIR
 from voxelkp_jax.train.checkpoint import CHECKPOINT_DIR
 from voxelkp_jax.train.metric_log import METRICS_FILE, TENSORBOARD_DIR
 from voxelkp_jax.train.run_dir import CONFIG_FILE

@@ -38,9 +38,9 @@ from pathlib import Path
 from experiments import cli, outputs, trained
 from experiments.clouds import Cloud, CloudFileError, read_clouds
 from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.evaluation.predictor import capacity_warnings, dropped_counts
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.metrics import SUMMARY_FILE, PredictionFolder
-from voxelkp_jax.predictor import capacity_warnings, dropped_counts
 from voxelkp_jax.viz import Skeletons, frame_figure, save_png
 
 DEFAULT_OUT = "predict"  # in the run's folder

@@ -30,7 +30,7 @@ from experiments.inputs import split_folder
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
-from voxelkp_jax.evaluation import (
+from voxelkp_jax.evaluation.scoring import (
     SCORES_FILE,
     SCORES_MARKDOWN,
     format_markdown,

@@ -18,7 +18,7 @@ from pathlib import Path
 from experiments.sweep_file import Run, Sweep, flatten
 from experiments.sweep_runs import FINISHED
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.evaluation import json_safe
+from voxelkp_jax.evaluation.scoring import json_safe
 from voxelkp_jax.keypoints import PART_GROUPS
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.train.run_dir import config_values, differing_keys

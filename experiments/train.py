@@ -16,7 +16,7 @@ the model are ready, so a start that fails leaves no config to refuse the correc
     metrics.jsonl        every train.log_every steps and every validation, one JSON object a line
     tensorboard/         the same as TensorBoard events (`tensorboard --logdir DIR`)
     eval/scores.json     the final scores of the model ("model") and of the mean-pose baseline
-                         ("baseline", voxelkp_jax.baseline) on the same frames; scores.md
+                         ("baseline", voxelkp_jax.evaluation.baseline) on the same frames; scores.md
     eval/predictions/    the model's final predictions, one prediction file per validation frame
 
 Several processes (one per host) train together when given --coordinator_address,
@@ -40,9 +40,10 @@ from tqdm import tqdm
 
 from experiments import cli, inputs, run_config
 from voxelkp_jax import build
-from voxelkp_jax.baseline import fit_mean_pose
-from voxelkp_jax.evaluation import write_scores
-from voxelkp_jax.train import run_dir, validation
+from voxelkp_jax.evaluation import validation
+from voxelkp_jax.evaluation.baseline import fit_mean_pose
+from voxelkp_jax.evaluation.scoring import write_scores
+from voxelkp_jax.train import run_dir
 from voxelkp_jax.train.checkpoint import Checkpoints
 from voxelkp_jax.train.drops import DropWatch
 from voxelkp_jax.train.metric_log import MetricLog

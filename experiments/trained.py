@@ -26,7 +26,7 @@ import ml_collections
 from experiments import run_config
 from voxelkp_jax import build
 from voxelkp_jax.data.batch import voxelize_points
-from voxelkp_jax.predictor import Predictor
+from voxelkp_jax.evaluation.predictor import Predictor
 from voxelkp_jax.sparse.voxelize import POINT_CHANNELS
 from voxelkp_jax.train import restore_step, run_dir
 from voxelkp_jax.train.checkpoint import check_fits

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from voxelkp_jax.baseline import fit_mean_pose, mean_pose_prediction
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, FrameRecord
+from voxelkp_jax.evaluation.baseline import fit_mean_pose, mean_pose_prediction
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 
 K = NUM_KEYPOINTS

@@ -14,7 +14,7 @@ import pytest
 
 from experiments import cli, eval as eval_command, export, predict, score
 from voxelkp_jax.data.frame import Dataset
-from voxelkp_jax.evaluation import json_safe
+from voxelkp_jax.evaluation.scoring import json_safe
 from voxelkp_jax.metrics import read_prediction, read_prediction_dir
 from voxelkp_jax.train.run_dir import load_config
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from tests.metrics_frames import human
 from voxelkp_jax.data.frame import FrameRecord
-from voxelkp_jax.evaluation import detection_recall, score_frames, write_scores
+from voxelkp_jax.evaluation.scoring import detection_recall, score_frames, write_scores
 from voxelkp_jax.metrics import FramePrediction, KeypointMetrics
 
 

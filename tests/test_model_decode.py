@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from experiments.configs import default, synthetic_demo
-from voxelkp_jax.evaluation import detections_to_prediction
+from voxelkp_jax.evaluation.scoring import detections_to_prediction
 from voxelkp_jax.metrics import read_prediction, visibility_from_scores, write_prediction
 from voxelkp_jax.model.decode import (
     decode,

@@ -12,7 +12,7 @@ from objective_cases import (
     random_predictions,
     without_shared_positives,
 )
-from voxelkp_jax.evaluation import detections_to_prediction, predicted_poses
+from voxelkp_jax.evaluation.scoring import detections_to_prediction, predicted_poses
 from voxelkp_jax.metrics import KeypointMetrics, Poses
 from voxelkp_jax.model.decode import decode
 from voxelkp_jax.train.targets import assign_targets

@@ -18,10 +18,10 @@ from voxelkp_jax import build
 from voxelkp_jax.data.batch import BatchConfig
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.transforms import filters
+from voxelkp_jax.evaluation.predictor import DETECTION_KEYS, Predictor, dropped_counts
+from voxelkp_jax.evaluation.validation import Validator
 from voxelkp_jax.metrics import read_prediction, write_prediction
-from voxelkp_jax.predictor import DETECTION_KEYS, Predictor, dropped_counts
 from voxelkp_jax.train.run_dir import load_config
-from voxelkp_jax.train.validation import Validator
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -126,7 +126,7 @@ def test_frame_ids_that_shared_a_file_name_get_one_file_each(trained_run, tmp_pa
 
 def test_validation_writes_one_file_per_frame_and_the_folder_whole(trained_run, tmp_path):
     from voxelkp_jax import build
-    from voxelkp_jax.train.validation import Validator
+    from voxelkp_jax.evaluation.validation import Validator
 
     config = load_config(trained_run)
     frames = [dataclasses.replace(frame, frame_id=frame_id)

@@ -1,7 +1,9 @@
-"""Atomic file writes: results, frames and indexes appear whole or not at all."""
+"""Atomic writes: files (results, frames, indexes) and folders (result and prediction folders)
+appear whole or not at all."""
 
 import contextlib
 import os
+import shutil
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -50,3 +52,27 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     """Writes `text` to `path` atomically."""
     with atomic_path(path) as tmp:
         Path(tmp).write_text(text)
+
+
+@contextlib.contextmanager
+def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
+    """Yields a new empty hidden folder beside `path` to write a result into; when the block
+    succeeds, it takes the place of `path` (an earlier folder there is renamed aside first and
+    removed after), and on an exception it is removed. So `path` is either the earlier result or
+    the complete new one, never half-written, and nothing is deleted before the new one is
+    complete (a crash between the two renames leaves the earlier one as `.<name>.<hex>.old`)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(unique_sibling(path, "tmp"))
+    tmp.mkdir()
+    try:
+        yield tmp
+        old = Path(unique_sibling(path, "old"))
+        if path.exists():
+            os.rename(path, old)
+        os.rename(tmp, path)
+        if old.exists():
+            shutil.rmtree(old)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)

@@ -20,8 +20,8 @@ import jax
 import ml_collections
 
 from voxelkp_jax.data.batch import BatchConfig, Batcher
+from voxelkp_jax.evaluation.predictor import Predictor
 from voxelkp_jax.model import grid as model_grid
-from voxelkp_jax.predictor import Predictor
 from voxelkp_jax.train.optim import make_optimizer
 from voxelkp_jax.train.step import TrainDriver, make_train_step
 

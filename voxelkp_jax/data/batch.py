@@ -176,7 +176,8 @@ def voxelize_points(points, point_mask, config: BatchConfig
                     ) -> tuple[sparse.SparseVoxels, sparse.VoxelizeStats]:
     """B frames of padded points -> their voxels, frame b in rows [b * max_voxels, (b + 1) *
     max_voxels), by `config`'s voxelization; jit-able. The one voxelization of the project: the
-    `Batcher` runs it on the host CPU, `voxelkp_jax.predictor` inside its jitted function.
+    `Batcher` runs it on the host CPU, `voxelkp_jax.evaluation.predictor` inside its jitted
+    function.
 
     Args:
       points: [B, N, 5] float32 (x, y, z, intensity, elongation); point_mask: [B, N] bool.

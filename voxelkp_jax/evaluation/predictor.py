@@ -9,9 +9,9 @@ Decoding).
     prediction = predictor.to_prediction(output, frame_id)
 
 `experiments.eval`, `experiments.predict` and `experiments.export` all run this one function;
-`export` serialises it with the variables inside (`jax.export`), so the file alone runs it. The
-trainer's validation shares its network-and-decode half, `detect`, on the voxels its input
-pipeline makes with the same `voxelize_points`.
+`export` serialises it with the variables inside (`jax.export`), so the file alone runs it.
+Validation (`evaluation.validation`) shares its network-and-decode half, `detect`, on the voxels
+the input pipeline makes with the same `voxelize_points`.
 
 The function's output is a flat dict of arrays (no project types, so a deserialised export needs
 no project code): one frame's detections under `DETECTION_KEYS` ([max_humans, ...], rows where
@@ -31,7 +31,7 @@ import ml_collections
 import numpy as np
 
 from voxelkp_jax.data.batch import BatchConfig, select_points, voxelize_points
-from voxelkp_jax.evaluation import detections_to_prediction
+from voxelkp_jax.evaluation.scoring import detections_to_prediction
 from voxelkp_jax.metrics import FramePrediction
 from voxelkp_jax.model.decode import Detections, decode
 from voxelkp_jax.model.grid import HeadGrid, head_grid

@@ -1,6 +1,6 @@
 """The bridge from frame records and predicted humans to the metrics, shared by
-`experiments.score`, `experiments.eval` and the trainer's validation, so all report the same numbers
-the same way: `score_frames` is the one loop from frames and their predictions to a
+`experiments.score`, `experiments.eval` and validation (`evaluation.validation`), so all report the
+same numbers the same way: `score_frames` is the one loop from frames and their predictions to a
 `KeypointMetrics` result.
 
 `voxelkp_jax.metrics` stays free of the data and model packages: this module is where frame
@@ -9,24 +9,22 @@ keypoint only absorb predictions (docs/design.md, Metrics).
 
 A run's folder keeps its results under `EVAL_DIR`: the trainer's final scores (`write_scores`) and
 predictions (`PREDICTIONS_DIR`) there, `experiments.eval`'s in folders of their own below it.
-Result folders are written whole (`atomic_folder`).
+Result folders are written whole (`voxelkp_jax.atomic.atomic_folder`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import shutil
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import ml_collections
 import numpy as np
 
-from voxelkp_jax.atomic import unique_sibling, write_text_atomic
+from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import HUMAN, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, PART_GROUPS
 from voxelkp_jax.markdown import markdown_table
@@ -182,30 +180,6 @@ def write_scores(folder: str | os.PathLike, results: dict[str, dict],
                       json.dumps(json_safe(record), indent=1, allow_nan=False))
     write_text_atomic(folder / SCORES_MARKDOWN, markdown)
     return markdown
-
-
-@contextlib.contextmanager
-def atomic_folder(path: str | os.PathLike) -> Iterator[Path]:
-    """Yields a new empty hidden folder beside `path` to write a result into; when the block
-    succeeds, it takes the place of `path` (an earlier folder there is renamed aside first and
-    removed after), and on an exception it is removed. So `path` is either the earlier result or
-    the complete new one, never half-written, and nothing is deleted before the new one is
-    complete (a crash between the two renames leaves the earlier one as `.<name>.<hex>.old`)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(unique_sibling(path, "tmp"))
-    tmp.mkdir()
-    try:
-        yield tmp
-        old = Path(unique_sibling(path, "old"))
-        if path.exists():
-            os.rename(path, old)
-        os.rename(tmp, path)
-        if old.exists():
-            shutil.rmtree(old)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
 
 
 def json_safe(value):

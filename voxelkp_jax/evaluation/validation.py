@@ -1,7 +1,7 @@
 """Validation during and after training: the model in eval mode on the held-out split, decoded
 and scored with the official keypoint metrics (docs/design.md, Decoding and Metrics).
 
-Ground truth is each validation frame as stored (its human boxes, `evaluation.ground_truth_poses`);
+Ground truth is each validation frame as stored (its human boxes, `scoring.ground_truth_poses`);
 the model sees the frame as training does, with the points of unlabelled boxes removed.
 """
 
@@ -18,13 +18,14 @@ import jax.numpy as jnp
 import ml_collections
 from tqdm import tqdm
 
-from voxelkp_jax.baseline import mean_pose_prediction
+from voxelkp_jax.atomic import atomic_folder
 from voxelkp_jax.data.batch import Batcher
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import filters
-from voxelkp_jax.evaluation import (
-    atomic_folder,
+from voxelkp_jax.evaluation.baseline import mean_pose_prediction
+from voxelkp_jax.evaluation.predictor import detect
+from voxelkp_jax.evaluation.scoring import (
     detections_to_prediction,
     keypoint_metrics,
     score_frames,
@@ -33,7 +34,6 @@ from voxelkp_jax.keypoints import PART_GROUPS
 from voxelkp_jax.metrics import FramePrediction, PredictionFolder
 from voxelkp_jax.model.grid import HeadGrid
 from voxelkp_jax.model.voxelkp import build_model
-from voxelkp_jax.predictor import detect
 
 
 def _without_unlabelled_points(frame, rng):
@@ -101,7 +101,7 @@ class Validator:
         state with `params` and `batch_stats` (one copy, as `TrainDriver.host_state` gives).
         With `prediction_dir`, each frame's predictions are also written there as a prediction
         file (`voxelkp_jax.metrics.PredictionFolder`); the folder appears whole, replacing an
-        earlier one only when complete (`evaluation.atomic_folder`)."""
+        earlier one only when complete (`voxelkp_jax.atomic.atomic_folder`)."""
         predictions = self.predictions(_variables(state))
         if prediction_dir is not None:
             with atomic_folder(prediction_dir) as folder:
@@ -111,7 +111,7 @@ class Validator:
         return self._score(lambda frame: predictions[frame.frame_id])
 
     def baseline(self, mean_pose) -> dict:
-        """The mean-pose baseline (`voxelkp_jax.baseline`, `mean_pose` [14, 3] in box units) on
+        """The mean-pose baseline (`evaluation.baseline`, `mean_pose` [14, 3] in box units) on
         the same frames, scored the same way as `__call__`."""
         return self._score(functools.partial(mean_pose_prediction, mean_pose=mean_pose))
 
