@@ -3,9 +3,9 @@
     python -m experiments.predict --workdir=DIR --input PATH [--out OUT] [--overwrite] [--step N] \
         [--bin-columns 4|5] [--no-png] [--config.decode.score_threshold=0.3] ...
 
-PATH is a point cloud or a folder of them (`experiments.clouds`): `.npy` / `.npz` arrays [n, 3..5]
-(x, y, z, intensity, elongation; missing feature columns are filled with zeros, and a note says
-so), KITTI-style float32 `.bin` (`--bin-columns` per row), project frame files, or a dataset
+PATH is a point cloud or a folder of them (`voxelkp_jax.data.clouds`): `.npy` / `.npz` arrays
+[n, 3..5] (x, y, z, intensity, elongation; missing feature columns are filled with zeros, and a note
+says so), KITTI-style float32 `.bin` (`--bin-columns` per row), project frame files, or a dataset
 folder. Points are in the vehicle frame, metres. OUT (default DIR/predict) receives, per input:
 
     <frame id>.json    the predicted humans, a prediction file (`experiments.score --pred` reads it;
@@ -36,8 +36,8 @@ import sys
 from pathlib import Path
 
 from experiments import cli, outputs, trained
-from experiments.clouds import Cloud, CloudFileError, read_clouds
 from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.data.clouds import Cloud, CloudFileError, read_clouds
 from voxelkp_jax.evaluation.predictor import capacity_warnings, dropped_counts
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.metrics import SUMMARY_FILE, PredictionFolder

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from experiments import cli, eval as eval_command, export, predict, score, show_frame
-from experiments.clouds import CloudFileError, read_cloud
+from voxelkp_jax.data.clouds import CloudFileError, read_cloud
 from voxelkp_jax.data.frame import Dataset, write_dataset
 from voxelkp_jax.metrics import (
     FramePrediction,

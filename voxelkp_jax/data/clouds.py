@@ -1,5 +1,5 @@
-"""Point clouds from files for `experiments.predict`: `.npy` / `.npz` arrays, KITTI-style `.bin`,
-project frame files, and folders of them (or a dataset folder with `index.json`).
+"""Point clouds from files, as `experiments.predict` reads them: `.npy` / `.npz` arrays, KITTI-style
+`.bin`, project frame files, and folders of them (or a dataset folder with `index.json`).
 
 Points are in the vehicle frame, metres, one row per point: x, y, z and optionally intensity and
 elongation ([n, 3..5] floats); missing feature columns are filled with zeros. An `.npz` is a frame
