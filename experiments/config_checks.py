@@ -23,7 +23,7 @@ from collections.abc import Callable
 
 import ml_collections
 
-from experiments.inputs import DATASET_KINDS, augment_config, synthetic_config
+from voxelkp_jax.inputs import DATASET_KINDS, augment_config, synthetic_config
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics.matching import MATCHERS
 from voxelkp_jax.model.voxelkp import ATTENTION_KINDS, STAGE_NAMES, stage_blocks

@@ -35,8 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from experiments import cli, inputs
-from voxelkp_jax import sparse
+from experiments import cli
+from voxelkp_jax import inputs, sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import rotate_z, world_to_box
 from voxelkp_jax.data.frame import HUMAN, Dataset

@@ -32,7 +32,7 @@ unwritable DIR/eval is refused before the checkpoint is restored.
 `--no-baseline` leaves the baseline out (for a run whose training split is not at hand). The
 settings are the run's config.json, scored as its `eval` section says (matcher, PEM penalty, IoU
 and PCK thresholds, as validation does); `--config.KEY=VALUE` changes those that leave the trained
-network as it is (`experiments.trained`).
+network as it is (`experiments.run_config.trained_config`).
 
 The model sees each frame as in training and validation, with the points inside unlabelled boxes
 removed. Points out of range or over the capacity and capacity overflow are counted under
@@ -51,7 +51,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from experiments import cli, inputs, outputs, trained
+from experiments import cli, outputs, run_config
+from voxelkp_jax import inputs, trained
 from voxelkp_jax.atomic import atomic_folder
 from voxelkp_jax.data.frame import Dataset, FrameRecord
 from voxelkp_jax.data.transforms import filters
@@ -141,10 +142,11 @@ def baseline_result(mean_pose, dataset: Dataset, eval_config) -> dict:
 
 def main(argv=None) -> dict:
     """Returns {"model": result, "baseline": result} (no "baseline" with --no-baseline)."""
-    overrides, argv = trained.split_argv(argv)
+    overrides, argv = run_config.split_argv(argv)
     args = parse_args(argv)
     cli.output_folder(str(Path(args.workdir) / EVAL_DIR))  # writable, before the restore
-    run = trained.load(args.workdir, args.step, overrides)
+    run = trained.load(args.workdir, args.step,
+                      run_config.trained_config(args.workdir, overrides))
     if args.data is None:
         dataset = inputs.open_split(run.config.input, "val", make_missing=False)
     else:

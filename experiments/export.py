@@ -17,7 +17,8 @@ Points are x, y, z (vehicle frame, metres), intensity, elongation; pad to P rows
 Masked NaN or infinite points are dropped and counted (out["voxelize/points_nonfinite"]); the output
 keys are listed in `voxelkp_jax.evaluation.predictor`'s docstring. FILE.json beside it records the
 run, step, point capacity, platforms and output keys. `--config.KEY=VALUE` changes the run's
-settings that leave the trained network as it is (`experiments.trained`): decoding, capacities.
+settings that leave the trained network as it is (`experiments.run_config.trained_config`):
+decoding, capacities.
 
 FILE and FILE.json are checked before the checkpoint is restored (`experiments.outputs`): an
 existing one is replaced only with `--overwrite`, and neither may land on the run's own files
@@ -32,7 +33,8 @@ from pathlib import Path
 
 import jax
 
-from experiments import cli, outputs, trained
+from experiments import cli, outputs, run_config
+from voxelkp_jax import trained
 from voxelkp_jax.atomic import atomic_path, write_text_atomic
 from voxelkp_jax.evaluation.predictor import DETECTION_KEYS
 
@@ -54,12 +56,13 @@ def parse_args(argv) -> argparse.Namespace:
 
 
 def main(argv=None) -> dict:
-    overrides, argv = trained.split_argv(argv)
+    overrides, argv = run_config.split_argv(argv)
     args = parse_args(argv)
     record_path = f"{args.out}{RECORD_SUFFIX}"
     for path in (args.out, record_path):
         outputs.check_output_file(path, args.overwrite)
-    run = trained.load(args.workdir, args.step, overrides)
+    run = trained.load(args.workdir, args.step,
+                      run_config.trained_config(args.workdir, overrides))
     platforms = tuple(args.platforms) if args.platforms else None
     exported = run.predictor.export(run.variables, platforms)
     data = bytes(exported.serialize())

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from experiments import cli, trained
-from voxelkp_jax import build
+from experiments import cli
+from voxelkp_jax import build, trained
 from voxelkp_jax.model import released_weights
 from voxelkp_jax.train import run_dir
 from voxelkp_jax.train.checkpoint import Checkpoints

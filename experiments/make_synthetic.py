@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments import cli, inputs
+from experiments import cli
 from experiments.run_config import DEFAULT_CONFIG
+from voxelkp_jax import inputs
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.synthetic.given_poses import check_poses

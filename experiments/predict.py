@@ -18,7 +18,7 @@ over the point capacity), voxels and capacity overflow, also printed as a table.
 the command with one line naming the file; the outputs of the inputs before it stay, and
 `summary.json` lists them. So does a cloud whose points all lie outside the run's point range.
 `--config.KEY=VALUE` changes the run's settings that leave the trained network as it is
-(`experiments.trained`): decoding, capacities.
+(`experiments.run_config.trained_config`): decoding, capacities.
 
 OUT holds exactly one run's outputs, those its `summary.json` lists. It must be new or empty, or,
 with `--overwrite`, an earlier predict's OUT holding nothing but what its `summary.json` lists:
@@ -35,7 +35,8 @@ import json
 import sys
 from pathlib import Path
 
-from experiments import cli, outputs, trained
+from experiments import cli, outputs, run_config
+from voxelkp_jax import trained
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.clouds import Cloud, CloudFileError, read_clouds
 from voxelkp_jax.evaluation.predictor import capacity_warnings, dropped_counts
@@ -122,7 +123,7 @@ def write_summary(out: Path, rows: list[dict], earlier: set[str]) -> None:
 
 
 def main(argv=None) -> list[dict]:
-    overrides, argv = trained.split_argv(argv)
+    overrides, argv = run_config.split_argv(argv)
     args = parse_args(argv)
     # The output and the first input are checked before the checkpoint is restored.
     out = Path(args.out or cli.output_folder(str(Path(args.workdir) / DEFAULT_OUT)))
@@ -130,7 +131,8 @@ def main(argv=None) -> list[dict]:
     earlier = earlier_outputs(out, args.overwrite)
     clouds = read_clouds(args.input, args.bin_columns)
     first = next(clouds)
-    run = trained.load(args.workdir, args.step, overrides)
+    run = trained.load(args.workdir, args.step,
+                      run_config.trained_config(args.workdir, overrides))
     writer, rows = PredictionFolder(out), []
     try:
         for cloud in itertools.chain([first], clouds):

@@ -33,7 +33,8 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from experiments import cli, inputs, trained
+from experiments import cli, run_config
+from voxelkp_jax import inputs, trained
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import world_to_box
 from voxelkp_jax.data.batch import voxelize_points
@@ -237,9 +238,10 @@ def format_table(result: dict) -> str:
 
 
 def main(argv=None) -> dict:
-    overrides, argv = trained.split_argv(argv)
+    overrides, argv = run_config.split_argv(argv)
     args = parse_args(argv)
-    run = trained.load(args.workdir, args.step, overrides)
+    run = trained.load(args.workdir, args.step,
+                      run_config.trained_config(args.workdir, overrides))
     splits = inputs.open_splits(run.config.input, make_missing=False)
     frames = {name: [splits[name][i] for i in range(min(count, len(splits[name])))]
               for name, count in (("train", args.train_frames), ("val", args.val_frames))}

@@ -1,13 +1,16 @@
 """How every command takes the run config: `--config=FILE` and `--config.SECTION.KEY=VALUE`.
 
-FILE is a config module, `experiments/configs/NAME.py` (its `get_config()`, optionally
-`NAME.py:ARG` for `get_config(ARG)`), or a run's `WORKDIR/config.json`: its values poured into the
-base config (`experiments/configs/default.py`), so each setting keeps its type and overrides parse
-as for a config module; the file must hold every setting (a run is rebuilt from it alone, so a
-missing one is an error, not a default). The config is locked either way: an unknown key is an
-error, not a new setting. Every config is then checked whole (`experiments.config_checks`), so a
-value out of range is refused before the command does anything. The absl commands define the flag
-with `define_config_flag` (and `cli.run_absl` checks it); the argparse ones take it through
+FILE is a config module, `experiments/configs/NAME.py` (its `get_config()`, optionally `NAME.py:ARG`
+for `get_config(ARG)`), or a run's `WORKDIR/config.json`: its values poured into the base config
+(`experiments/configs/default.py`), so each setting keeps its type and overrides parse as for a
+config module; the file must hold every setting (a run is rebuilt from it alone, so a missing one is
+an error, not a default). The config is locked either way: an unknown key is an error, not a new
+setting. Every config is then checked whole (`experiments.config_checks`), so a value out of range
+is refused before the command does anything. A trained run's commands (eval, predict, export, probe)
+take its config.json this way too (`trained_config`), but only overrides of settings that leave the
+trained network as it is (`CHANGEABLE`): scoring (`eval`), decoding (`decode`), the data (`input`)
+and the capacities (`model.capacities`, `data.max_voxels`). The absl commands define the flag with
+`define_config_flag` (and `cli.run_absl` checks it); the argparse ones take it through
 `cli.ArgumentParser(config=...)`, which calls `load_config`.
 """
 
@@ -28,12 +31,14 @@ from ml_collections import config_flags
 
 from experiments import config_checks
 from experiments.configs import default
+from voxelkp_jax.train import run_dir
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 DEFAULT_CONFIG = CONFIGS / "default.py"
 HELP = ("the run config: experiments/configs/NAME.py (its get_config()) or a run's "
         "WORKDIR/config.json; change one setting with --config.SECTION.KEY=VALUE")
 OVERRIDE = re.compile(r"^--?(no)?config\.")
+CHANGEABLE = ("eval.", "decode.", "input.", "model.capacities.", "data.max_voxels")
 
 
 class ConfigFileError(ValueError):
@@ -206,3 +211,24 @@ def split_overrides(argv: Sequence[str]) -> tuple[list[str], list[str]]:
     """(the `--config.KEY=VALUE` arguments, the others) of a command line."""
     overrides = [a for a in argv if OVERRIDE.match(a)]
     return overrides, [a for a in argv if not OVERRIDE.match(a)]
+
+
+def split_argv(argv: Sequence[str] | None) -> tuple[list[str], list[str]]:
+    """(the `--config.KEY=VALUE` overrides, the other arguments) of a command line (default:
+    this process's)."""
+    return split_overrides(sys.argv[1:] if argv is None else argv)
+
+
+def trained_config(workdir: str | os.PathLike,
+                   overrides: Sequence[str] = ()) -> ml_collections.ConfigDict:
+    """The config of the run in `workdir`: its config.json with `overrides` (`CHANGEABLE`
+    settings only) applied, checked whole as `load_config` checks it; a folder without a run is
+    named as such."""
+    for override in overrides:
+        key = OVERRIDE.sub("", override).split("=", 1)[0]
+        if not key.startswith(CHANGEABLE):
+            raise ValueError(f"{override.split('=', 1)[0]} would change the trained network; "
+                             f"after training only {', '.join(k.rstrip('.') for k in CHANGEABLE)}"
+                             " settings may change")
+    run_dir.read_config_values(workdir)  # a folder without a run is named as such
+    return load_config(Path(workdir) / run_dir.CONFIG_FILE, overrides)

@@ -26,7 +26,6 @@ import sys
 from tqdm import tqdm
 
 from experiments import cli, outputs
-from experiments.inputs import split_folder
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
@@ -39,6 +38,7 @@ from voxelkp_jax.evaluation.scoring import (
     score_frames,
     table_rows,
 )
+from voxelkp_jax.inputs import split_folder
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics import (
     PredictionFileError,

@@ -20,9 +20,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from experiments import cli, outputs
-from experiments.inputs import SPLITS, split_folder
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.data.frame import Dataset
+from voxelkp_jax.inputs import SPLITS, split_folder
 from voxelkp_jax.metrics.predictions import (
     PredictionFileError,
     read_prediction,

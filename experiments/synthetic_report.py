@@ -18,9 +18,9 @@ import time
 import numpy as np
 
 from experiments import cli
-from experiments.inputs import synthetic_config
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
+from voxelkp_jax.inputs import synthetic_config
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.synthetic import SyntheticConfig, generate_synthetic_frame
 from voxelkp_jax.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary

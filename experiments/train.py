@@ -38,8 +38,8 @@ from absl import flags, logging
 from jax.experimental import multihost_utils
 from tqdm import tqdm
 
-from experiments import cli, inputs, run_config
-from voxelkp_jax import build
+from experiments import cli, run_config
+from voxelkp_jax import build, inputs
 from voxelkp_jax.evaluation import validation
 from voxelkp_jax.evaluation.baseline import fit_mean_pose
 from voxelkp_jax.evaluation.scoring import write_scores

@@ -1,13 +1,14 @@
 """experiments.import_released end to end without the real file: a .pth holding the released
 state dict's keys (tests/fixtures/released_state_dict.json) with random values becomes a run
-folder that experiments.trained loads like a trained run, with every value where the mapping
+folder that voxelkp_jax.trained loads like a trained run, with every value where the mapping
 puts it; a file that is not such a checkpoint, and a used workdir, get one line."""
 
 import numpy as np
 import pytest
 
-from experiments import import_released, trained
+from experiments import import_released
 from released_model import random_state_dict
+from voxelkp_jax import trained
 
 torch = pytest.importorskip("torch")
 

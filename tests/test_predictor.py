@@ -13,8 +13,7 @@ import ml_collections
 import numpy as np
 import pytest
 
-from experiments import trained
-from voxelkp_jax import build
+from voxelkp_jax import build, trained
 from voxelkp_jax.data.batch import BatchConfig
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.transforms import filters

@@ -18,8 +18,9 @@ import pyarrow.parquet as pq
 import pytest
 
 import waymo_v2_segment
-from experiments import cli, convert_waymo, inputs, make_synthetic
+from experiments import cli, convert_waymo, make_synthetic
 from experiments.configs import default
+from voxelkp_jax import inputs
 from voxelkp_jax.data.frame import (
     Dataset,
     DatasetExistsError,

@@ -14,11 +14,11 @@ from pathlib import Path
 import jax.numpy as jnp
 import pytest
 
-from experiments import config_checks, run_config, trained
+from experiments import config_checks, run_config
 from experiments.configs import default
 from experiments.sweep_file import load_sweep
 from experiments.sweep_runs import FINISHED, UNFINISHED, run_state
-from voxelkp_jax import atomic
+from voxelkp_jax import atomic, trained
 from voxelkp_jax.train import restore_step, run_dir
 from voxelkp_jax.train.checkpoint import CheckpointError, Checkpoints
 
@@ -160,7 +160,7 @@ def test_an_edited_config_json_is_refused_naming_the_parameters(trained_run, tmp
     values["model"]["head_channels"] = 16
     path.write_text(json.dumps(values))
     with pytest.raises(CheckpointError) as error:
-        trained.load(workdir)
+        trained.load(workdir, config=run_config.trained_config(workdir))  # as eval loads it
     message = str(error.value)
     assert message.startswith(f"checkpoint 2 of {workdir} does not fit its config.json: ")
     assert message.endswith("; the config.json was changed after training (restore the one the "
@@ -170,7 +170,7 @@ def test_an_edited_config_json_is_refused_naming_the_parameters(trained_run, tmp
     del values["model"]["head_channels"]
     path.write_text(json.dumps(values))
     with pytest.raises(ValueError, match=r"config.json lacks the settings model.head_channels;"):
-        trained.load(workdir)
+        run_config.trained_config(workdir)
 
 
 # Smaller item: atomic writes are fsynced before and after the rename.

@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from experiments import inputs, make_synthetic
+from experiments import make_synthetic
 from experiments.configs import default
+from voxelkp_jax import inputs
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, Dataset
 from voxelkp_jax.keypoints import PART_GROUPS, VIS_MISSING, VIS_OCCLUDED, VIS_VISIBLE
 from voxelkp_jax.synthetic import (

@@ -14,8 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import inputs
-from voxelkp_jax import build
+from voxelkp_jax import build, inputs
 from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.train import run_dir
 from voxelkp_jax.train.checkpoint import Checkpoints

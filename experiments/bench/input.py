@@ -24,8 +24,8 @@ import jax
 import numpy as np
 from absl import flags
 
-from experiments import cli, inputs, run_config
-from voxelkp_jax import build
+from experiments import cli, run_config
+from voxelkp_jax import build, inputs
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator

@@ -30,9 +30,9 @@ import jax
 import numpy as np
 from absl import flags
 
-from experiments import cli, inputs, run_config
+from experiments import cli, run_config
 from experiments.bench.memory import available_memory, compiled_memory, peak_memory
-from voxelkp_jax import build
+from voxelkp_jax import build, inputs
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.nn.remat import REMAT_KINDS

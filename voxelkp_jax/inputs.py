@@ -1,6 +1,8 @@
 """The input side of a run, built from its config: the data splits (procedural ones are made on
 first use and cached, or by `experiments.make_synthetic`) and the training iterator (the batcher is
-`voxelkp_jax.build.batcher`).
+`voxelkp_jax.build.batcher`). Every command opens a run's splits here, and so can a notebook:
+
+    splits = voxelkp_jax.inputs.open_splits(config.input, make_missing=False)   # {"train", "val"}
 
 The dataclasses of the data package are built here from the one run config: `AugmentConfig` from
 `config.input.augment`, `SyntheticConfig` (with its `LidarConfig`) from `config.input.synthetic`.
