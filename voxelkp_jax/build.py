@@ -8,8 +8,8 @@ command, benchmark and test builds the same objects from the same settings:
     predictor = build.predictor(config)     # data; input: point capacity; model; decode
 
 The network itself is `voxelkp_jax.model.build_model(config.model, batch_size=B)`, which the
-driver, the predictor and validation call for their batch sizes. Nothing in the library imports
-this module: it sits above `model`, `data`, `train` and `predictor`.
+driver, the predictor and validation call for their batch sizes. This module sits above `model`,
+`data`, `train` and `evaluation`; of the library only `voxelkp_jax.trained` imports it.
 """
 
 from __future__ import annotations
