@@ -13,13 +13,14 @@ What differs from `synthetic_demo.py`, and why (docs/results/learning.md):
   same features wherever it stands.
 - `train.peak_learning_rate = 0.001`: the released 0.003 was set for 16 frames a step; on the crop
   task (`experiments.crop_task`) 0.003 learns front from back far more slowly than 0.001.
-- 24,000 steps (`train.num_steps`; the one-cycle schedule spans exactly these), validation every
-  1,500: about 2 h 15 min on 2 idle CPU cores at the demo's 3 steps/s (not yet run to the end).
+- 12,000 steps (`train.num_steps`; the one-cycle schedule spans exactly these), validation every
+  1,500: about 70 minutes on 2 idle CPU cores at the demo's 3 steps/s.
 
-Measured (docs/results/learning.md, section 4): cut to a 6,000-step schedule
-(`--config.train.num_steps=6000`), the network learns the front between steps 1,500 and 3,000; at
-step 4,500, 79 % of the matched humans' headings lie within 30 degrees of the truth (1.3 %
-reversed) and MPJPE/ALL is 0.1527 against the true-heading baseline's 0.1373.
+Expected (docs/results/learning.md, section 4; commit 7ccb26c, 2026-12-18, 1 h 55 min on 2 cores
+shared with other jobs): MPJPE/ALL 0.1227 against the true-heading baseline's 0.1373 (0.89 x),
+OKS AP 0.4152 (baseline 0.3296), recall 0.9963, 433 false positives; 92.5 % of the matched
+humans' headings within 30 degrees of the truth (1.5 % reversed), 97.6 % front right. It passes
+the baseline from step 9,000.
 """
 
 from experiments.configs import synthetic_demo
@@ -30,7 +31,7 @@ def get_config():
     config.model.direction_classifier = True
     config.data.point_features = "voxel_offsets"
     config.train.peak_learning_rate = 0.001
-    config.train.num_steps = 24_000
+    config.train.num_steps = 12_000
     config.train.checkpoint_every = 1_500
     config.eval.every = 1_500
     return config
