@@ -34,6 +34,10 @@ from voxelkp_jax.sparse.testing import random_voxels
 
 torch = pytest.importorskip("torch")
 spconv = pytest.importorskip("spconv.pytorch")
+# spconv's CPU kernels race when OpenMP runs them on several threads: with 2 threads, 1 to 3 of
+# the eight heads came out up to 0.2 off on each run (never the same ones); with one, all agree to
+# 1e-6 on every run.
+torch.set_num_threads(1)
 nn = torch.nn
 
 TOLERANCE = 1e-4
