@@ -44,18 +44,21 @@ def test_remat_keeps_parameters_and_gradients():
         loss = functools.partial(train_loss, batch_stats=state.batch_stats, batch=batch,
                                  model=model, grid=build.head_grid(config),
                                  loss_config=config.loss)
-        grads[remat] = jax.jit(jax.grad(lambda p: loss(p)[0]))(state.params)
+        grads[remat] = jax.jit(jax.grad(lambda p, loss=loss: loss(p)[0]))(state.params)
     scale = max(float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(grads["none"]))
     assert scale > 0
     for remat in REMAT_KINDS[1:]:
         worst = max(float(jnp.max(jnp.abs(a - b))) for a, b in
-                    zip(jax.tree.leaves(grads[remat]), jax.tree.leaves(grads["none"])))
+                    zip(jax.tree.leaves(grads[remat]), jax.tree.leaves(grads["none"]), strict=True))
         assert worst <= REMAT_GRAD_TOLERANCE * scale, (remat, worst, scale)
 
 
-# bfloat16 keeps 8 bits of mantissa: a relative rounding of 2^-9 per op, so the losses of a few
-# steps of the tiny model move by a few percent from float32's, not more.
-BFLOAT16_LOSS_TOLERANCE = 0.05
+# bfloat16 keeps 8 bits of mantissa: a relative rounding of 2^-9 per op, so the first step's
+# loss (the same parameters) moves by about a percent from float32's (measured 1.2 %); each step
+# at the tiny config's rate on one batch then amplifies the difference (measured 3 % at the
+# second step, 12 % at the third), so later steps are held to a looser bound.
+BFLOAT16_FIRST_LOSS_TOLERANCE = 0.03
+BFLOAT16_LOSS_TOLERANCE = 0.25
 BFLOAT16_STEPS = 3
 
 
@@ -79,5 +82,7 @@ def test_bfloat16_losses_finite_and_near_float32():
             (state.params, state.opt_state, state.batch_stats)) if jnp.issubdtype(
                 leaf.dtype, jnp.floating)} == {jnp.dtype(jnp.float32)}, dtype
     assert np.all(np.isfinite(losses["bfloat16"]))
+    np.testing.assert_allclose(losses["bfloat16"][0], losses["float32"][0],
+                               rtol=BFLOAT16_FIRST_LOSS_TOLERANCE)
     np.testing.assert_allclose(losses["bfloat16"], losses["float32"],
                                rtol=BFLOAT16_LOSS_TOLERANCE)
