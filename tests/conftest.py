@@ -25,9 +25,9 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 @pytest.fixture(scope="session")
 def trained_run(tmp_path_factory):
-    """One tiny run folder (tests/trained_workdir.py) for every test that needs a trained model;
-    no test changes it."""
-    from trained_workdir import make_run
+    """One tiny run folder (tests/support/trained_workdir.py) for every test that needs a trained
+    model; no test changes it."""
+    from support.trained_workdir import make_run
 
     root = tmp_path_factory.mktemp("trained")
     return make_run(root / "run", root / "data")

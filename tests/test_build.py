@@ -4,7 +4,7 @@ strides (the cells of the predictions it describes), and each builder reads its 
 import jax
 import numpy as np
 
-from train_cases import POINT_RANGE, VOXEL_SIZE, tiny_config
+from support.train_cases import POINT_RANGE, VOXEL_SIZE, tiny_config
 from voxelkp_jax import build, sparse
 from voxelkp_jax.model import build_model, head_stride
 
