@@ -44,12 +44,12 @@ def test_remat_keeps_parameters_and_gradients():
         loss = functools.partial(train_loss, batch_stats=state.batch_stats, batch=batch,
                                  model=model, grid=build.head_grid(config),
                                  loss_config=config.loss)
-        grads[remat] = jax.jit(jax.grad(lambda p: loss(p)[0]))(state.params)
+        grads[remat] = jax.jit(jax.grad(lambda p, loss=loss: loss(p)[0]))(state.params)
     scale = max(float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(grads["none"]))
     assert scale > 0
     for remat in REMAT_KINDS[1:]:
         worst = max(float(jnp.max(jnp.abs(a - b))) for a, b in
-                    zip(jax.tree.leaves(grads[remat]), jax.tree.leaves(grads["none"])))
+                    zip(jax.tree.leaves(grads[remat]), jax.tree.leaves(grads["none"]), strict=True))
         assert worst <= REMAT_GRAD_TOLERANCE * scale, (remat, worst, scale)
 
 

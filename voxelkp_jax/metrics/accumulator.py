@@ -137,9 +137,9 @@ class KeypointMetrics:
         """All metrics so far, keyed as upstream names them.
 
         For every part group G: `MPJPE/G`, `PEM/G` (metres), `OKS/G AP`, `OKS/G P @ t`, `PCK/G @ t`;
-        then `HEADING/WITHIN 30`, `HEADING/REVERSED 30`, `HEADING/FRONT` (shares of the matched humans),
-        `COUNT/FRAMES`, `COUNT/MATCHED`, `COUNT/FALSE_NEGATIVES`, `COUNT/FALSE_POSITIVES` and
-        `MATCHER`. A metric with nothing to average is NaN.
+        then `HEADING/WITHIN 30`, `HEADING/REVERSED 30`, `HEADING/FRONT` (shares of the matched
+        humans), `COUNT/FRAMES`, `COUNT/MATCHED`, `COUNT/FALSE_NEGATIVES`, `COUNT/FALSE_POSITIVES`
+        and `MATCHER`. A metric with nothing to average is NaN.
         """
         def ratio(numerator, denominator):
             return float(numerator / denominator) if denominator > 0 else float("nan")
