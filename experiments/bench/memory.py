@@ -2,9 +2,12 @@
 peak after running."""
 
 import os
+import re
 import resource
 
 import jax
+import jax.extend
+import numpy as np
 
 
 def peak_memory() -> tuple[float, str]:
@@ -38,3 +41,51 @@ def available_memory() -> tuple[int, str]:
         return kib * 1024, "host MemAvailable"
     except (OSError, StopIteration):
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "host free memory"
+
+
+_TRANSFORMED = "jvp("
+
+
+def _component(name_stack: str, depth: int) -> str:
+    """The module path of an operation's name stack, `depth` scopes deep, without the
+    transformations around it: "jvp(VoxelKP)/conv3/blocks" -> "VoxelKP/conv3" at depth 2."""
+    scopes = [re.sub(r"^(?:\w+\()+|\)+$|\.<lambda>$", "", scope)
+              for scope in name_stack.split("/")]
+    return "/".join(s for s in scopes[:depth] if s)
+
+
+def saved_for_backward(fn, *args, depth: int = 2) -> dict[str, int]:
+    """{component: bytes} of the arrays `jax.vjp(fn, *args)` keeps for the backward pass (its
+    residuals; a `jax.checkpoint`ed part keeps only its inputs), each attributed to the module path
+    (`depth` name scopes; Flax modules open one scope each) of the operation that made it, found
+    by tracing, not compiling. args may be `jax.ShapeDtypeStruct`s. Residuals that are `args`
+    themselves count under "arguments", those made outside any scope under "(top level)"."""
+    closed = jax.make_jaxpr(lambda *a: jax.tree.leaves(jax.vjp(fn, *a)[1]))(*args)
+    jaxpr = closed.jaxpr
+    # Every operation of the differentiated function carries the jvp transformation in its name
+    # stack, except those JAX hoists out of a scan body (loop-invariant residuals): they keep the
+    # body's stack, relative to the scan, and come just before it, so they take the stack of the
+    # next operation that has a whole one.
+    stacks, following = {}, ""
+    for eqn in reversed(jaxpr.eqns):
+        stack = str(eqn.source_info.name_stack)
+        if stack.startswith(_TRANSFORMED):
+            following = stack
+        for var in eqn.outvars:
+            stacks[var] = following if not stack.startswith(_TRANSFORMED) else stack
+    inputs = set(jaxpr.invars)
+    sizes: dict[str, int] = {}
+    counted = set()
+    for var in jaxpr.outvars:  # an array the backward reads twice is kept once
+        if isinstance(var, jax.extend.core.Literal) or var in counted:
+            continue
+        counted.add(var)
+        if var in inputs:
+            where = "arguments"
+        elif var in stacks:
+            where = _component(stacks[var], depth) or "(top level)"
+        else:
+            where = "constants"
+        nbytes = int(np.prod(var.aval.shape, dtype=np.int64)) * var.aval.dtype.itemsize
+        sizes[where] = sizes.get(where, 0) + nbytes
+    return sizes

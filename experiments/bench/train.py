@@ -16,11 +16,14 @@ assignment: arguments, outputs and temporaries) before it runs. When that is mor
 (or, on CPU, the host) has available, the steps are not run and the table says so: the compile
 time and the memory needed are still measured. `--settings` also compiles the step, without
 running it, for every `train.remat` x `train.compute_dtype` and reports each one's memory and
-compile time (docs/performance.md, Training memory).
+compile time (docs/performance.md, Training memory). `--components` traces (does not compile) the
+step's gradient for every `train.remat` and attributes what it keeps for the backward pass to the
+network's parts (`memory_by_component`), beside the parameters, optimizer state and batch.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import tempfile
@@ -31,19 +34,27 @@ import numpy as np
 from absl import flags
 
 from experiments import cli, run_config
-from experiments.bench.memory import available_memory, compiled_memory, peak_memory
+from experiments.bench.memory import (
+    available_memory,
+    compiled_memory,
+    peak_memory,
+    saved_for_backward,
+)
 from voxelkp_jax import build, inputs
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.nn.remat import REMAT_KINDS
 from voxelkp_jax.train.state import create_train_state
-from voxelkp_jax.train.step import COMPUTE_DTYPES
+from voxelkp_jax.train.step import COMPUTE_DTYPES, train_loss
 
 _CONFIG = run_config.define_config_flag(run_config.CONFIGS / "synthetic_demo.py")
 _STEPS = flags.DEFINE_integer("steps", 5, "timed train steps (and input batches)")
 _JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
 _SETTINGS = flags.DEFINE_bool("settings", False, "also compile (not run) the step for every "
                               "train.remat x train.compute_dtype: memory and compile time")
+_COMPONENTS = flags.DEFINE_bool("components", False, "also trace (not compile) the step's "
+                                "gradient and attribute what it keeps for the backward pass to "
+                                "the network's parts, for every train.remat")
 
 
 def settings_memory(config, batch) -> list[dict]:
@@ -64,7 +75,57 @@ def settings_memory(config, batch) -> list[dict]:
     return rows
 
 
-def benchmark(config, steps: int, settings: bool = False) -> dict:
+def _bytes(tree) -> int:
+    return sum(int(np.prod(x.shape, dtype=np.int64)) * x.dtype.itemsize
+               for x in jax.tree.leaves(tree))
+
+
+def memory_by_component(config, batch, remats: tuple[str, ...] = REMAT_KINDS) -> dict:
+    """Where the step's memory goes, by kind and, for what the backward keeps, by component:
+    "parameters", "optimizer_state", "batch_stats" and "batch" bytes, and "saved" {remat setting:
+    {component: bytes}} (`saved_for_backward` of the loss's gradient: the stem's conv_input,
+    conv1..conv6, bev, neck, heads; "(top level)" the network's own neighbour table, targets and
+    losses; "arguments" the parameters and batch themselves), traced for an abstract state, not
+    compiled. What XLA's temporaries hold beyond the saved arrays is the backward's working memory
+    (gathered rows, gradients in flight, recomputed parts)."""
+    grid = build.head_grid(config)
+    result, saved = {}, {}
+    for remat in remats:
+        variant = config.copy_and_resolve_references()
+        variant.train.remat = remat
+        driver = build.train_driver(variant, kind="jit", batch_size=batch.batch_size,
+                                    devices=jax.devices()[:1])
+        state = jax.eval_shape(lambda d=driver: create_train_state(
+            d.model, d.optimizer, jax.tree.map(lambda x: x[:1], batch), jax.random.key(0)))
+        loss = functools.partial(train_loss, model=driver.model, grid=grid,
+                                 loss_config=variant.loss,
+                                 compute_dtype=variant.train.compute_dtype)
+        saved[remat] = saved_for_backward(
+            lambda params, stats, b, loss=loss: loss(params, stats, b)[0],
+            state.params, state.batch_stats, batch)
+        result = dict(parameters=_bytes(state.params), optimizer_state=_bytes(state.opt_state),
+                      batch_stats=_bytes(state.batch_stats), batch=_bytes(batch))
+    return {**result, "saved": saved}
+
+
+def _component_table(memory: dict) -> str:
+    """Markdown: one row per component, one column per remat setting, MiB."""
+    mib = 2 ** 20
+    saved = memory["saved"]
+    names = sorted({name for sizes in saved.values() for name in sizes},
+                   key=lambda name: -max(sizes.get(name, 0) for sizes in saved.values()))
+    rows = [f"| {name} | " + " | ".join(f"{saved[r].get(name, 0) / mib:.1f}" for r in saved)
+            + " |" for name in names]
+    rows.append("| **all saved for the backward** | "
+                + " | ".join(f"**{sum(saved[r].values()) / mib:.1f}**" for r in saved) + " |")
+    kinds = ", ".join(f"{kind.replace('_', ' ')} {memory[kind] / mib:.1f} MiB"
+                      for kind in ("parameters", "optimizer_state", "batch_stats", "batch"))
+    return ("kept for the backward pass, MiB, by component (traced, not compiled):\n\n"
+            "| component | " + " | ".join(f"remat {r}" for r in saved) + " |\n"
+            + "|---|" + "---:|" * len(saved) + "\n" + "\n".join(rows) + f"\n\n{kinds}\n")
+
+
+def benchmark(config, steps: int, settings: bool = False, components: bool = False) -> dict:
     driver = build.train_driver(config)
     with tempfile.TemporaryDirectory() as folder:
         inputs.make_dataset(folder, driver.frames_per_step * (steps + 1), config.input.train_seed,
@@ -93,6 +154,8 @@ def benchmark(config, steps: int, settings: bool = False) -> dict:
               "remat": config.train.remat, "compute_dtype": config.train.compute_dtype}
     if settings:
         result["settings"] = settings_memory(config, host_batches[0])
+    if components:
+        result["components"] = memory_by_component(config, host_batches[0])
     if not result["fits"]:
         return result
     times, metrics = [], None
@@ -112,7 +175,7 @@ def benchmark(config, steps: int, settings: bool = False) -> dict:
 
 def main(argv):
     del argv
-    r = benchmark(_CONFIG.value, _STEPS.value, _SETTINGS.value)
+    r = benchmark(_CONFIG.value, _STEPS.value, _SETTINGS.value, _COMPONENTS.value)
     gib = 2 ** 30
     rows = [("init (jitted, compile included)", f"{r['init_s']:.1f} s"),
             ("compile of the step", f"{r['compile_s']:.1f} s"),
@@ -137,6 +200,8 @@ def main(argv):
                         f"{s['compiled_memory_bytes']['needed'] / gib:.2f} GiB | "
                         f"{s['compiled_memory_bytes']['temp'] / gib:.2f} GiB | "
                         f"{s['compile_s']:.1f} s |\n" for s in r["settings"]))
+    if "components" in r:
+        print(_component_table(r["components"]))
     if r["fits"]:
         print("input-bound" if r["input_bound"] else "not input-bound", "; drops and overflow of "
               "the last batch:", {k: v for k, v in r["overflow"].items() if v})

@@ -1,0 +1,62 @@
+"""The benchmarks' memory attribution (`experiments.bench.memory.saved_for_backward`, and
+`experiments.bench.train.memory_by_component` on the tiny config): what the backward keeps, by
+the module that made it, against hand-counted arrays."""
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from experiments.bench.memory import saved_for_backward
+from experiments.bench.train import memory_by_component
+from support.train_cases import batch_of_scenes, tiny_config
+
+ROWS, CHANNELS = 1000, 8
+ARRAY_BYTES = ROWS * CHANNELS * 4
+
+
+class _Sin(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+        return jnp.sin(x)
+
+
+class _TwoParts(nn.Module):
+    remat_second: bool
+
+    @nn.compact
+    def __call__(self, x):
+        second = nn.remat(_Sin) if self.remat_second else _Sin
+        return second(name="b")(_Sin(name="a")(x)).sum()
+
+
+def test_each_kept_array_counts_under_the_module_that_made_it():
+    x = jax.ShapeDtypeStruct((ROWS, CHANNELS), jnp.float32)
+    # sin keeps cos of its input for the backward: cos(x) made in "a", cos(sin(x)) in "b".
+    plain = _TwoParts(remat_second=False)
+    assert saved_for_backward(lambda x: plain.apply({}, x), x) == {
+        "_TwoParts/a": ARRAY_BYTES, "_TwoParts/b": ARRAY_BYTES}
+    # Rematerialised, "b" keeps only its input, sin(x), which "a" made.
+    remat = _TwoParts(remat_second=True)
+    assert saved_for_backward(lambda x: remat.apply({}, x), x) == {"_TwoParts/a": 2 * ARRAY_BYTES}
+    # Depth 1 gathers everything under the network.
+    assert saved_for_backward(lambda x: plain.apply({}, x), x, depth=1) == {
+        "_TwoParts": 2 * ARRAY_BYTES}
+
+
+def test_the_train_steps_memory_by_component_and_kind():
+    # One trace of the tiny step's gradient per setting; the toy model above checks what
+    # rematerialising does to the counts.
+    config = tiny_config()
+    memory = memory_by_component(config, batch_of_scenes([0, 1]), remats=("stages",))
+    saved = memory["saved"]["stages"]
+    # A rematerialised stage keeps nothing inside; what it made and the backward keeps is its
+    # output, the next part's input: features, coords (4 int32) and mask, per row of each frame.
+    channels = dict(zip(("conv3", "conv4", "conv5", "conv6"), config.model.stage_channels,
+                        strict=True), conv2=config.model.conv2_channels)
+    for stage, width in channels.items():
+        rows = 2 * config.model.capacities[stage]
+        assert saved[f"VoxelKP/{stage}"] == rows * (4 * width + 4 * 4 + 1), stage
+    assert not any(name.startswith(("VoxelKP/heads", "VoxelKP/bev/")) for name in saved)
+    # The parameters, their two Adam moments and the batch are counted apart, once.
+    assert memory["optimizer_state"] >= 2 * memory["parameters"] > 0
+    assert memory["batch"] > 0 and memory["batch_stats"] > 0
