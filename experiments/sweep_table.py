@@ -1,7 +1,9 @@
 """A sweep's results in the layout of the paper's ablation tables (docs/design.md, Ablations).
 
 One row per run: the switches the runs change against the sweep's base, MPJPE per part group and
-over all keypoints, PEM and OKS AP over all keypoints, then where the row comes from (the trained
+over all keypoints, PEM and OKS AP over all keypoints, the shares of matched humans whose heading
+lies within 30 degrees of the truth and of its reverse (whether the run learnt which way people
+face; docs/results/learning.md), then where the row comes from (the trained
 step, the hash of the run's resolved config.json, its seed and the code version that trained it).
 The mean-pose baseline of the runs' scores, where present, is a reference row; the paper's numbers
 for the same runs follow in a second table of the same layout.
@@ -25,7 +27,8 @@ from voxelkp_jax.train.run_dir import config_values, differing_keys
 
 # (heading, KeypointMetrics.result() name)
 METRICS = ([(f"MPJPE {part.lower()}", f"MPJPE/{part}") for part in PART_GROUPS]
-           + [("PEM all", "PEM/ALL"), ("OKS AP all", "OKS/ALL AP")])
+           + [("PEM all", "PEM/ALL"), ("OKS AP all", "OKS/ALL AP"),
+              ("heading <= 30", "HEADING/WITHIN 30"), ("reversed", "HEADING/REVERSED 30")])
 PROVENANCE = ("step", "config", "seed", "code")
 BASELINE = "baseline"  # the mean-pose baseline's key in eval/scores.json
 

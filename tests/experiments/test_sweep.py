@@ -89,7 +89,7 @@ def _check_table(workdir: Path, stdout: str) -> dict:
     return table
 
 
-def test_a_sweep_tabulates_its_runs_and_a_rerun_starts_no_trainer(tmp_path):
+def test_a_sweep_tabulates_resumes_an_unfinished_run_and_skips_finished_ones(tmp_path):
     # Two runs that differ in one switch, the matcher: one compile serves both.
     sweep_file = _write_sweep(tmp_path / "tiny.py", {"mean_error": {},
                                                      "box_iou": {"eval.matcher": "box_iou"}},
@@ -99,32 +99,32 @@ def test_a_sweep_tabulates_its_runs_and_a_rerun_starts_no_trainer(tmp_path):
     assert first.returncode == 0, first.stderr[-3000:]
     table = _check_table(workdir, first.stdout)
 
+    # What a kill of box_iou after its first checkpoint leaves: no final checkpoint, no scores.
+    # The rerun resumes it from there and leaves the finished run alone.
+    unfinished = workdir / "box_iou"
+    (unfinished / "eval" / "scores.json").unlink()
+    shutil.rmtree(unfinished / "checkpoints" / str(NUM_STEPS))
+    log = (workdir / "mean_error" / "stderr.log").read_bytes()
+    resumed = _sweep(sweep_file, workdir)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "box_iou: resuming from checkpoint 1" in resumed.stdout
+    assert resumed.stdout.count("finished, skipped") == 1
+    assert [launch["resumed_from"] for launch in _launches(unfinished)] == [None, 1]
+    assert [r["step"] for r in read_metrics(unfinished) if r["split"] == "train"] == [1, 2]
+    assert len(_launches(workdir / "mean_error")) == 1
+    assert (workdir / "mean_error" / "stderr.log").read_bytes() == log
+    rows = _check_table(workdir, resumed.stdout)["rows"]
+    assert [row["metrics"] for row in rows] == [row["metrics"] for row in table["rows"]]
+
+    # Once both are finished, a rerun starts no trainer and writes the same table.
     logs = {run: (workdir / run / "stderr.log").read_bytes() for run in ("mean_error", "box_iou")}
     again = _sweep(sweep_file, workdir, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]
     assert again.stdout.count("finished, skipped") == 2
     for run, log in logs.items():
-        assert len(_launches(workdir / run)) == 1
         assert (workdir / run / "stderr.log").read_bytes() == log
-    assert json.loads((workdir / "tiny.json").read_text()) == table
-
-
-@pytest.mark.slow
-def test_an_unfinished_run_resumes_from_its_last_checkpoint(tmp_path):
-    sweep_file = _write_sweep(tmp_path / "one.py", {"only": {}}, tmp_path / "data")
-    workdir, run = tmp_path / "runs", tmp_path / "runs" / "only"
-    first = _sweep(sweep_file, workdir)
-    assert first.returncode == 0, first.stderr[-3000:]
-    # What a kill after the first checkpoint leaves: no final checkpoint, no scores.
-    (run / "eval" / "scores.json").unlink()
-    shutil.rmtree(run / "checkpoints" / str(NUM_STEPS))
-    resumed = _sweep(sweep_file, workdir)
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "only: resuming from checkpoint 1" in resumed.stdout
-    assert [launch["resumed_from"] for launch in _launches(run)] == [None, 1]
-    assert [r["step"] for r in read_metrics(run) if r["split"] == "train"] == [1, 2]
-    rows = json.loads((workdir / "one.json").read_text())["rows"]
-    assert [(row["status"], row["step"]) for row in rows] == [("finished", NUM_STEPS)]
+    assert [len(_launches(workdir / run)) for run in ("mean_error", "box_iou")] == [1, 2]
+    assert json.loads((workdir / "tiny.json").read_text())["rows"] == rows
 
 
 def test_a_failing_run_is_reported_and_the_sweep_goes_on(tmp_path):
@@ -187,11 +187,13 @@ def test_the_error_line_is_the_reason_not_a_progress_bar():
 
 
 @pytest.mark.parametrize("name", ["cpu_components", "cpu_bev", "cpu_attention",
-                                  "paper_components", "paper_bev", "paper_attention"])
+                                  "paper_components", "paper_bev", "paper_attention",
+                                  "cpu_long_levers"])
 def test_the_shipped_sweeps_resolve(name):
     sweep = load_sweep(ROOT / "experiments" / "sweeps" / f"{name}.py")
-    assert "voxelkp" in {run.name for run in sweep.runs}
-    assert set(sweep.paper) <= {run.name for run in sweep.runs}
+    names = {run.name for run in sweep.runs}
+    assert {"voxelkp"} <= names or {"levers", "no_levers"} <= names
+    assert set(sweep.paper) <= names
 
 
 def test_trainers_share_a_compilation_cache_in_the_sweep_folder(tmp_path):
@@ -238,19 +240,20 @@ def test_the_markdown_shows_failures_the_baseline_and_the_paper(tmp_path):
     assert [c.strip() for c in header.strip("|").split("|")] == [
         "run", "hybrid", "MPJPE head", "MPJPE shoulders", "MPJPE elbows", "MPJPE wrists",
         "MPJPE hips", "MPJPE knees", "MPJPE ankles", "MPJPE all", "PEM all", "OKS AP all",
-        "step", "config", "seed", "code"]
+        "heading <= 30", "reversed", "step", "config", "seed", "code"]
     def table(lines):
         return {line.split("|")[1].strip(): [c.strip() for c in line.strip("|").split("|")]
                 for line in lines if line.startswith("| ")}
 
     cells = table(lines)
-    assert cells["on"] == ["on", "✗", "n/a", *["0.1000"] * 6, "0.2500", "0.1000", "0.1000", "2",
+    assert cells["on"] == ["on", "✗", "n/a", *["0.1000"] * 6, "0.2500", *["0.1000"] * 4, "2",
                            config_hash({"a": 1}), "0", "c" * 12 + "-dirty"]
     assert cells["off"][:3] == ["off", "✓", ""] and cells["off"][-2:] == ["0", ""]
     assert cells["mean-pose baseline"][9] == "0.3000"
     assert "- off: failed (exit 2): train: error: no" in lines
     paper_cells = table(paper)
-    assert paper_cells["on"] == ["on", "✗", *(f"{v}.0000" for v in range(1, 9)), "0.5000", ""]
+    assert paper_cells["on"] == ["on", "✗", *(f"{v}.0000" for v in range(1, 9)), "0.5000",
+                                 *[""] * 3]
     assert "off" not in paper_cells
 
 
