@@ -94,6 +94,11 @@ def _subset(choices) -> Rule:
     return _each(_one_of(choices))
 
 
+def _odd_at_least_one(value):
+    fits = isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 1
+    return None if fits and value % 2 else f"must be an odd integer >= 1 (got {value!r})"
+
+
 def _boolean(value):
     return None if isinstance(value, bool) else f"must be True or False (got {value!r})"
 
@@ -201,6 +206,8 @@ RULES: dict[str, Rule] = {
     "decode.score_threshold": _FRACTION,
     "decode.iou_rectify": _FRACTION,
     "decode.peak_filter": _boolean,
+    "decode.peak_cell": _POSITIVE,
+    "decode.peak_kernel": _odd_at_least_one,
     "decode.nms_iou": _range(0.0, 1.0, low_open=True),
     "decode.nms_pre": _at_least(1),
     "decode.nms_post": _at_least(1),

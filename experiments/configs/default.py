@@ -219,9 +219,11 @@ def decode_config(data: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
         top_k=500,                 # voxels per sample by heatmap
         score_threshold=0.3,       # on the heatmap sigmoid (VoxelNeXt's Waymo config: 0.1)
         iou_rectify=0.68,          # a in hm^(1 - a) * iou^a
-        peak_filter=False,         # keep only 3x3 local maxima of the heatmap (the released
-                                   # max-pool head, voxelnext_head_maxpool.py); the released
-                                   # VoxelKP head does not
+        peak_filter=False,         # keep only the best score near each decoded centre (the
+                                   # released max-pool head, voxelnext_head_maxpool.py); the
+                                   # released VoxelKP head does not
+        peak_cell=0.2,             # metres: the peak filter's grid of decoded centres
+        peak_kernel=3,             # cells: the peak filter's max-pool window (odd)
         nms_iou=0.8,               # rotated BEV IoU above which the lower score is dropped
         nms_pre=2048,              # candidates entering NMS (at most top_k take part)
         nms_post=200,              # kept by NMS

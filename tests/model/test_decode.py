@@ -12,11 +12,11 @@ from experiments.configs import default, synthetic_demo
 from voxelkp_jax.evaluation.scoring import detections_to_prediction
 from voxelkp_jax.metrics import read_prediction, visibility_from_scores, write_prediction
 from voxelkp_jax.model.decode import (
+    centre_peaks,
     decode,
     decode_boxes,
     decode_keypoints,
     direction_bin,
-    heatmap_peaks,
     with_direction,
 )
 from voxelkp_jax.model.grid import HeadGrid
@@ -190,33 +190,41 @@ def test_the_direction_classifier_picks_the_regressed_heading_or_its_reverse():
     assert np.all(np.asarray(direction_bin(jnp.asarray(boxes[:, 6]))) == 0)
 
 
-def test_heatmap_peaks_match_a_brute_force_local_maximum():
+def test_centre_peaks_match_a_brute_force_max_pool_over_decoded_centres():
     rng = np.random.default_rng(3)
-    cells = rng.choice(2 * 12 * 12, 90, replace=False)
-    coords = np.stack(np.unravel_index(np.sort(cells), (2, 12, 12)), axis=1).astype(np.int32)
-    capacity = 100
-    heatmap = np.zeros(capacity, np.float32)
-    heatmap[:90] = rng.choice(np.linspace(0, 1, 20), 90)         # ties happen
-    predictions = Predictions(
-        heads={}, coords=jnp.asarray(np.pad(coords, ((0, 10), (0, 0)))),
-        mask=jnp.arange(capacity) < 90, overflow={}, spatial_shape=(12, 12), batch_size=2)
-    peaks = np.asarray(jax.jit(heatmap_peaks)(jnp.asarray(heatmap), predictions))
-    expected = np.zeros(capacity, bool)
-    for i, (b, y, x) in enumerate(coords):
-        near = ((coords[:, 0] == b) & (np.abs(coords[:, 1] - y) <= 1)
-                & (np.abs(coords[:, 2] - x) <= 1))
-        expected[i] = heatmap[i] >= heatmap[:90][near].max()
+    count, cell, kernel = 60, 0.2, 3
+    centres = rng.uniform(-2.0, 2.0, (count, 2)).astype(np.float32)
+    scores = rng.choice(np.linspace(0, 1, 12), count).astype(np.float32)     # ties happen
+    candidate = rng.random(count) < 0.8
+    peaks = np.asarray(jax.jit(centre_peaks, static_argnums=(3, 4))(
+        jnp.asarray(centres), jnp.asarray(scores), jnp.asarray(candidate), cell, kernel))
+    # The release's grid: origin at the candidates' smallest x and y, centres rounded to cells.
+    cells = np.round((centres - centres[candidate].min(axis=0)) / cell)
+    expected = np.zeros(count, bool)
+    for i in np.flatnonzero(candidate):
+        near = candidate & np.all(np.abs(cells - cells[i]) <= kernel // 2, axis=1)
+        expected[i] = scores[i] >= scores[near].max()
     np.testing.assert_array_equal(peaks, expected)
-    assert 0 < expected.sum() < 90
+    assert 0 < expected.sum() < candidate.sum()
 
 
-def test_peak_filter_drops_a_neighbour_that_nms_keeps():
-    rows = [(0, 20, 10, 3.0, 0.6, True), (0, 20, 11, 2.5, 0.6, True), (0, 40, 40, 1.0, 0.6, True)]
+def test_peak_filter_drops_a_duplicate_centre_and_keeps_a_neighbouring_human():
+    # Rows in neighbouring head cells: (20, 10) and (20, 11) decode centres 0.8 m apart, two
+    # humans; a third row at (20, 10)'s neighbour (21, 10) is moved onto (20, 10)'s centre, a
+    # duplicate that NMS at IoU 1 would keep.
+    rows = [(0, 20, 10, 3.0, 0.6, True), (0, 20, 11, 2.5, 0.6, True),
+            (0, 21, 10, 2.0, 0.6, True)]
+    predictions = _predictions(rows)
+    loc_y = np.asarray(predictions.heads["loc_y"]).copy()
+    loc_y[2, 0] -= 1.0
+    predictions = dataclasses.replace(
+        predictions, heads={**predictions.heads, "loc_y": jnp.asarray(loc_y)})
     loose = dict(nms_iou=1.0, score_threshold=0.05)
-    np.testing.assert_array_equal(_decode(_predictions(rows), **loose).mask[0], [True] * 3)
-    filtered = _decode(_predictions(rows), peak_filter=True, **loose)
+    np.testing.assert_array_equal(_decode(predictions, **loose).mask[0], [True] * 3)
+    filtered = _decode(predictions, peak_filter=True, **loose)
     np.testing.assert_array_equal(filtered.mask[0], [True, True, False])
-    np.testing.assert_allclose(filtered.boxes[0, 1], _expected_box(40, 40), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(filtered.boxes[0, :2],
+                               [_expected_box(20, 10), _expected_box(20, 11)], rtol=1e-5, atol=1e-5)
 
 
 def test_decode_compiles_once_for_different_valid_counts():

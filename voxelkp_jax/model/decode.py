@@ -13,7 +13,6 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from voxelkp_jax import sparse
 from voxelkp_jax.boxes import rotated_nms
 from voxelkp_jax.model.grid import HeadGrid
 from voxelkp_jax.model.predictions import DIRECTION_OFFSET, Predictions
@@ -111,16 +110,24 @@ jax.tree_util.register_dataclass(
     Detections, data_fields=["boxes", "scores", "keypoints", "visibility", "mask"], meta_fields=[])
 
 
-def heatmap_peaks(heatmap: jax.Array, predictions: Predictions) -> jax.Array:
-    """Rows whose heatmap is the largest of their 3 x 3 (3 x 3 x 3 for naive 3D) neighbourhood of
-    valid rows, ties kept: the released max-pool head's filter (a submanifold max pool compared with
-    its input). heatmap: [cap] -> [cap] bool, False on padding rows."""
-    grid = sparse.SparseVoxels(heatmap[:, None], predictions.coords, predictions.mask,
-                               predictions.spatial_shape, predictions.batch_size)
-    neighbors = sparse.neighbor_table(grid, 3)                                   # [cap, K]
-    padded = jnp.concatenate([jnp.where(predictions.mask, heatmap, -jnp.inf),
-                              jnp.full(1, -jnp.inf)])
-    return predictions.mask & (heatmap >= jnp.max(padded[neighbors], axis=1))
+def centre_peaks(centres: jax.Array, scores: jax.Array, candidate: jax.Array, cell: float,
+                 kernel: int) -> jax.Array:
+    """The released max-pool head's filter (`voxelnext_head_maxpool.py`, `forward_test_waymo`):
+    the candidates' decoded centres are put on a grid of `cell` metres whose origin is their
+    smallest x and y, and a candidate is kept where its score is the largest of the candidates in
+    its `kernel` x `kernel` cells (a submanifold max pool compared with its input), ties kept.
+    Neighbouring rows that decode the same human then leave one detection, while two people in
+    neighbouring head cells keep theirs.
+
+    centres: [K, 2] x, y metres; scores, candidate: [K] -> [K] bool, False where not a
+    candidate. The release takes the origin over the whole batch; here it is the sample's, so a
+    frame decodes the same in any batch."""
+    big = jnp.finfo(centres.dtype).max
+    origin = jnp.min(jnp.where(candidate[:, None], centres, big), axis=0)
+    cells = jnp.round((centres - origin) / cell)                                   # [K, 2]
+    near = jnp.all(jnp.abs(cells[:, None] - cells[None]) <= kernel // 2, axis=-1)  # [K, K]
+    rival = jnp.where(near & candidate[None], scores[None], -jnp.inf)
+    return candidate & (scores >= jnp.max(rival, axis=1))
 
 
 def _check_decode_config(config) -> None:
@@ -138,10 +145,12 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
     """Detections of every sample (docs/design.md, Decoding); jit-able, fixed shapes.
 
     Per sample: the `top_k` valid voxels of that sample by heatmap sigmoid, kept when the sigmoid
-    exceeds `score_threshold`, the decoded centre lies in `point_range` and, with `peak_filter`,
-    the row is a local maximum of the heatmap (`heatmap_peaks`); their score rectified
-    to `hm ** (1 - a) * iou ** a` (a = `iou_rectify`, iou = clip((iou head + 1) / 2, 0, 1)); rotated
-    BEV NMS at `nms_iou` over the `nms_pre` best, keeping `nms_post`; the `max_humans` best rows.
+    exceeds `score_threshold` and the decoded centre lies in `point_range`; their score rectified
+    to `hm ** (1 - a) * iou ** a` (a = `iou_rectify`, iou = clip((iou head + 1) / 2, 0, 1)); with
+    `peak_filter`, only those whose rectified score is the largest near their decoded centre
+    (`centre_peaks` over the above-threshold voxels, `peak_cell` metres, `peak_kernel` cells);
+    rotated BEV NMS at `nms_iou` over the `nms_pre` best, keeping `nms_post`; the `max_humans`
+    best rows.
 
     Naive 3D predictions ((b, z, y, x) rows) decode the same way: each row is a candidate at its
     (y, x) column (loc_z is absolute, so no z index is needed), and NMS merges the rows of one
@@ -159,7 +168,6 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
     num_rows = predictions.mask.shape[0]
     heatmap = jax.nn.sigmoid(predictions.heads["hm"][:, 0])
     point_range = jnp.asarray(config.point_range, heatmap.dtype)
-    allowed = heatmap_peaks(heatmap, predictions) if config.peak_filter else predictions.mask
 
     def decode_sample(sample):
         in_sample = predictions.mask & (predictions.coords[:, 0] == sample)
@@ -169,9 +177,12 @@ def decode(predictions: Predictions, grid: HeadGrid, config) -> Detections:
         boxes = decode_boxes(heads, coords, grid)
         in_range = jnp.all((boxes[:, :3] >= point_range[:3]) & (boxes[:, :3] <= point_range[3:]),
                            axis=-1)
-        candidate = in_sample[rows] & allowed[rows] & (hm > config.score_threshold) & in_range
+        above = in_sample[rows] & (hm > config.score_threshold)
         iou = jnp.clip((heads["iou"][:, 0] + 1) / 2, 0.0, 1.0)
         score = jnp.maximum(hm, 0.0) ** (1 - config.iou_rectify) * iou ** config.iou_rectify
+        if config.peak_filter:
+            above = centre_peaks(boxes[:, :2], score, above, config.peak_cell, config.peak_kernel)
+        candidate = above & in_range
         chosen, kept = rotated_nms(boxes, score, candidate, iou_threshold=config.nms_iou,
                                    pre_max=config.nms_pre, post_max=config.nms_post)
         chosen, kept = chosen[:config.max_humans], kept[:config.max_humans]
