@@ -44,7 +44,8 @@ class Stage(nn.Module):
       hybrid_bias: the MLP branch's Linears carry a bias, as released.
       plain_norm: the norm of the SK squeeze and the MLP branch, which the release builds with
         PyTorch's BatchNorm1d defaults rather than the backbone's (None: `norm`).
-      remat_blocks: rematerialise each block and the MLP branch (`voxelkp_jax.nn.remat`).
+      remat_blocks: rematerialise the downsampling conv, its batch norm, each block and the MLP
+        branch, each as its own part (`voxelkp_jax.nn.remat`).
     """
 
     features: int
@@ -77,10 +78,15 @@ class Stage(nn.Module):
             raise ValueError(f"unknown block kinds {sorted(unknown)}; expected {BLOCK_KINDS}")
         overflow = jnp.zeros((), jnp.int32)
         if self.down_kernel:
-            x, overflow = SparseConv(self.features, self.down_kernel, 2, self.down_kernel // 2,
-                                     self.out_capacity, name="down")(x)
-            x = x.replace(features=nn.relu(self.norm(name="down_bn")(x.features, x.mask,
-                                                                     train=train)))
+            # Rematerialised with the blocks: the strided conv's pair schedule and its batch
+            # norm's activations are a third of what "blocks" would otherwise keep on the paper
+            # config (docs/performance.md, Training memory).
+            x, overflow = checkpointed(
+                self.remat_blocks, SparseConv(self.features, self.down_kernel, 2,
+                                              self.down_kernel // 2, self.out_capacity,
+                                              name="down"), x)
+            x = x.replace(features=nn.relu(checkpointed(
+                self.remat_blocks, self.norm(name="down_bn"), x.features, x.mask, train=train)))
             neighbors3 = None
         elif x.num_channels != self.features:
             raise ValueError(f"a stage without downsampling keeps its {x.num_channels} channels; "
