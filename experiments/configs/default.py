@@ -111,7 +111,8 @@ def train_config() -> ml_collections.ConfigDict:
         weight_decay=0.01,                # decoupled (AdamW), scaled by the learning rate
         grad_clip_norm=10.0,              # global gradient norm clip
         # What the backward recomputes instead of keeping (voxelkp_jax.nn.remat): "none",
-        # "blocks" (each block, branch and head) or "stages"; docs/performance.md, Training memory.
+        # "blocks" (each downsampling conv, block, branch and head) or "stages";
+        # docs/performance.md, Training memory.
         # "none" until the step time and memory of each are measured (bench.train --settings)
         remat="none",
         compute_dtype="float32",          # the network's arithmetic: "float32" or "bfloat16"
