@@ -75,6 +75,7 @@ def from_json(path: str | os.PathLike) -> ml_collections.ConfigDict:
     if not isinstance(values, dict):
         raise ConfigFileError(f"{path} holds a JSON {type(values).__name__}, not a run's "
                               "config object")
+    values = run_dir.with_settings_added(values)
     config = default.get_config()
     unknown = _unknown_keys(config, values)
     if unknown:

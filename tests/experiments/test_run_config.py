@@ -92,6 +92,33 @@ def test_a_config_json_lacking_settings_is_refused_with_their_names(tmp_path):
         run_config.load_config(path)
 
 
+ROOT = run_config.CONFIGS.parents[1]
+OLD_RUNS = sorted((ROOT / "docs" / "results" / "learning_runs").glob("*/config.json"))
+
+
+@pytest.mark.parametrize("path", OLD_RUNS, ids=lambda path: path.parent.name)
+def test_config_jsons_written_before_later_settings_still_load(path):
+    # Written on 2026-12-18 by earlier commits: each lacks some of the settings added since,
+    # which are read with the values that reproduce what the run did.
+    stored = json.loads(path.read_text())
+    config = run_config.load_config(path)
+    flat = run_dir._flatten(run_dir.config_values(config))
+    missing = set(flat) - set(run_dir._flatten(stored))
+    assert missing and missing <= set(run_dir.SETTINGS_ADDED), missing - set(run_dir.SETTINGS_ADDED)
+    assert all(flat[key] == run_dir.SETTINGS_ADDED[key] for key in missing)
+    assert config.train.num_steps == stored["train"]["num_steps"]
+
+
+def test_every_setting_added_later_says_what_older_runs_did():
+    snapshot = json.loads((ROOT / "tests" / "fixtures" / "config_settings.json").read_text())
+    settings = set(run_dir._flatten(run_dir.config_values(run_config.default.get_config())))
+    added = settings - set(snapshot["settings"])
+    assert added <= set(run_dir.SETTINGS_ADDED), (
+        f"{sorted(added - set(run_dir.SETTINGS_ADDED))} are new settings: add each to "
+        "voxelkp_jax.train.run_dir.SETTINGS_ADDED with the value that reproduces older runs")
+    assert set(run_dir.SETTINGS_ADDED) <= settings
+
+
 # Each command with the arguments it needs besides the config.
 COMMANDS = [(make_synthetic, []), (score, ["--pred", "p"]), (show_frame, ["--out", "f.png"]),
             (synthetic_report, []), (convert_waymo, ["--root", "r", "--out", "o"])]

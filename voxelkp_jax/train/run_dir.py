@@ -25,6 +25,27 @@ from voxelkp_jax.atomic import write_text_atomic
 CONFIG_FILE = "config.json"
 TRAINER_LOCK = ".train.lock"
 
+# Settings added after run folders were first written, each with the value that reproduces how a
+# run written before it behaved (the code then had no such choice). A config.json that lacks them
+# is read with these values, so older runs still evaluate, predict and resume; a missing setting
+# not listed here is still an error. Every setting added to experiments/configs/default.py from
+# now on goes here too (tests/experiments/test_run_config.py fails until it does), with the
+# value that reproduces the older runs, which is not always its new default.
+SETTINGS_ADDED: dict[str, object] = {
+    "data.point_features": "absolute",            # 1bcf71d; before it, absolute x, y
+    "model.direction_classifier": False,          # 044501c
+    "loss.direction_weight": 0.2,                 # 044501c; read only with the classifier
+    "loss.dense_regression": False,               # 92efb1f
+    "model.block_conv_bias": False,               # a307d91: the released layout's options
+    "model.hybrid_bias": False,
+    "model.plain_bn_momentum": 0.99,              # the backbone's BN settings, as before
+    "model.plain_bn_epsilon": 1e-3,
+    "train.remat": "none",                        # issue 25's settings: keep every
+    "train.compute_dtype": "float32",             # activation, compute in float32
+    "decode.peak_cell": 0.2,                      # 6467e23: read only with decode.peak_filter
+    "decode.peak_kernel": 3,
+}
+
 
 class RunDirError(ValueError):
     """The run folder cannot be used: not a folder, not writable, holds another config, or another
@@ -129,7 +150,23 @@ def store_config(root: Path, config: ml_collections.ConfigDict) -> None:
         write_text_atomic(root / CONFIG_FILE, json.dumps(values, indent=1, sort_keys=True) + "\n")
 
 
+def with_settings_added(values: dict) -> dict:
+    """`values` (a config.json's) with every SETTINGS_ADDED setting it lacks filled in; the
+    sections it names must exist (a file without them is not a run's config)."""
+    filled = json.loads(json.dumps(values))
+    for key, value in SETTINGS_ADDED.items():
+        *sections, name = key.split(".")
+        section = filled
+        for part in sections:
+            section = section.get(part) if isinstance(section, dict) else None
+        if isinstance(section, dict):
+            section.setdefault(name, value)
+    return filled
+
+
 def read_config_values(workdir: str | os.PathLike) -> dict:
+    """A run's config.json as JSON values, with the settings added since it was written
+    (`with_settings_added`)."""
     path = Path(workdir) / CONFIG_FILE
     try:
         values = json.loads(path.read_text())
@@ -140,7 +177,7 @@ def read_config_values(workdir: str | os.PathLike) -> dict:
                           "--workdir") from e
     if not isinstance(values, dict):
         raise RunDirError(f"{path} must hold a JSON object, got {type(values).__name__}")
-    return values
+    return with_settings_added(values)
 
 
 def load_config(workdir: str | os.PathLike) -> ml_collections.ConfigDict:
