@@ -89,7 +89,7 @@ def memory_by_component(config, batch, remats: tuple[str, ...] = REMAT_KINDS) ->
     compiled. What XLA's temporaries hold beyond the saved arrays is the backward's working memory
     (gathered rows, gradients in flight, recomputed parts)."""
     grid = build.head_grid(config)
-    result, saved = {}, {}
+    saved, state = {}, None
     for remat in remats:
         variant = config.copy_and_resolve_references()
         variant.train.remat = remat
@@ -103,9 +103,9 @@ def memory_by_component(config, batch, remats: tuple[str, ...] = REMAT_KINDS) ->
         saved[remat] = saved_for_backward(
             lambda params, stats, b, loss=loss: loss(params, stats, b)[0],
             state.params, state.batch_stats, batch)
-        result = dict(parameters=_bytes(state.params), optimizer_state=_bytes(state.opt_state),
-                      batch_stats=_bytes(state.batch_stats), batch=_bytes(batch))
-    return {**result, "saved": saved}
+    # The state is the same under every setting (rematerialisation keeps the parameter paths).
+    return dict(parameters=_bytes(state.params), optimizer_state=_bytes(state.opt_state),
+                batch_stats=_bytes(state.batch_stats), batch=_bytes(batch), saved=saved)
 
 
 def _component_table(memory: dict) -> str:
