@@ -24,10 +24,11 @@ as they slow learning more than they help in 1,500 steps.
 
     python -m experiments.train --config=experiments/configs/synthetic_demo.py --workdir=runs/demo
 
-Expected (commit b5d3804, 2026-12-18, 2 CPU cores shared with two other trainings, 16 min 39 s;
-about 11 min idle): MPJPE/ALL 0.2220 against the true-heading baseline's 0.1373, recall 0.9907,
-659 false positives, OKS AP 0.0006, headings within 30 degrees 17 % (reversed 20 %): it finds the
-people but not which way they face (docs/results/learning.md).
+Expected (trained on commits b5d3804 and 48d9855, bit-identical, 2026-12-18: about 11 min on 2
+idle CPU cores, 16 min 39 s shared with two other trainings; scored again with the peak filter by
+this command on the finished run, commit 0bb4663): MPJPE/ALL 0.2217 against the true-heading
+baseline's 0.1373, recall 0.9870, 164 false positives, OKS AP 0.0006, headings within 30 degrees
+17 % (reversed 19 %): it finds the people but not which way they face (docs/results/learning.md).
 """
 
 from experiments.configs import default
@@ -69,4 +70,7 @@ def get_config():
     config.eval.every = 500
     # A 32 x 32 head grid holding up to 14 humans.
     config.decode.update(top_k=128, nms_pre=128, nms_post=64, max_humans=64)
+    # One detection where neighbouring rows decode the same human (docs/design.md, Decoding):
+    # 659 false positives -> 164 on this config's checkpoint, recall 0.991 -> 0.987.
+    config.decode.peak_filter = True
     return config
