@@ -1,6 +1,8 @@
 """The demo's network and data trained longer, with the levers of docs/results/learning.md: a
 learning-curve config for the question the demo's 1,500 steps cannot answer (does the network learn
-which way people face, and from which step?).
+which way people face, and from which step?). The three levers below are what the measured run
+used; on a 4,500-step schedule two seeds each did better without them (learning.md, section 5),
+so the next 12,000-step measurement drops them.
 
     python -m experiments.train --config=experiments/configs/synthetic_long.py --workdir=runs/long
 

@@ -19,8 +19,10 @@ def get_sweep():
     return {
         "base": BASE,
         "caption": f"The long recipe's levers, {NUM_STEPS} steps, two seeds each.",
+        # decoded without the peak filter, as these runs were scored before the synthetic
+        # configs took it up (docs/results/learning.md, section 5)
         "overrides": {"train.num_steps": NUM_STEPS, "train.checkpoint_every": 1_500,
-                      "eval.every": 1_500},
+                      "eval.every": 1_500, "decode.peak_filter": False},
         "runs": {"levers": {}, "levers_seed1": {"train.seed": 1},
                  "no_levers": NO_LEVERS, "no_levers_seed1": {**NO_LEVERS, "train.seed": 1}},
         "columns": {"model.direction_classifier": "dir. classifier",
