@@ -37,6 +37,7 @@ from voxelkp_jax.train.run_dir import (
     differing_keys,
     exclusive_lock,
     read_config_values,
+    with_settings_added,
 )
 
 SCORES_FILE = Path("eval") / "scores.json"
@@ -59,7 +60,8 @@ def run_state(workdir: Path, run: Run) -> str:
     trained."""
     if not (workdir / CONFIG_FILE).is_file():
         return NEW
-    differing = differing_keys(read_config_values(workdir), config_values(run.config))
+    differing = differing_keys(with_settings_added(read_config_values(workdir)),
+                               with_settings_added(config_values(run.config)))
     if differing:
         shown = ", ".join(differing[:5]) + (f" and {len(differing) - 5} more"
                                             if len(differing) > 5 else "")

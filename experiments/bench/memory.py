@@ -1,6 +1,7 @@
-"""Memory as the benchmarks report it: what a compiled program needs, what the device has, and the
-peak after running."""
+"""Memory as the benchmarks report it: what a compiled program needs, what the device has, the
+peak after running, and what a train step keeps for its backward pass, by network part."""
 
+import functools
 import os
 import re
 import resource
@@ -8,6 +9,11 @@ import resource
 import jax
 import jax.extend
 import numpy as np
+
+from voxelkp_jax import build
+from voxelkp_jax.nn.remat import REMAT_KINDS
+from voxelkp_jax.train.state import create_train_state
+from voxelkp_jax.train.step import train_loss
 
 
 def peak_memory() -> tuple[float, str]:
@@ -89,3 +95,36 @@ def saved_for_backward(fn, *args, depth: int = 2) -> dict[str, int]:
         nbytes = int(np.prod(var.aval.shape, dtype=np.int64)) * var.aval.dtype.itemsize
         sizes[where] = sizes.get(where, 0) + nbytes
     return sizes
+
+
+def _bytes(tree) -> int:
+    return sum(int(np.prod(x.shape, dtype=np.int64)) * x.dtype.itemsize
+               for x in jax.tree.leaves(tree))
+
+
+def memory_by_component(config, batch, remats: tuple[str, ...] = REMAT_KINDS) -> dict:
+    """Where the step's memory goes, by kind and, for what the backward keeps, by component:
+    "parameters", "optimizer_state", "batch_stats" and "batch" bytes, and "saved" {remat setting:
+    {component: bytes}} (`saved_for_backward` of the loss's gradient: the stem's conv_input,
+    conv1..conv6, bev, neck, heads; "(top level)" the network's own neighbour table, targets and
+    losses; "arguments" the parameters and batch themselves), traced for an abstract state, not
+    compiled. What XLA's temporaries hold beyond the saved arrays is the backward's working memory
+    (gathered rows, gradients in flight, recomputed parts)."""
+    grid = build.head_grid(config)
+    saved, state = {}, None
+    for remat in remats:
+        variant = config.copy_and_resolve_references()
+        variant.train.remat = remat
+        driver = build.train_driver(variant, kind="jit", batch_size=batch.batch_size,
+                                    devices=jax.devices()[:1])
+        state = jax.eval_shape(lambda d=driver: create_train_state(
+            d.model, d.optimizer, jax.tree.map(lambda x: x[:1], batch), jax.random.key(0)))
+        loss = functools.partial(train_loss, model=driver.model, grid=grid,
+                                 loss_config=variant.loss,
+                                 compute_dtype=variant.train.compute_dtype)
+        saved[remat] = saved_for_backward(
+            lambda params, stats, b, loss=loss: loss(params, stats, b)[0],
+            state.params, state.batch_stats, batch)
+    # The state is the same under every setting (rematerialisation keeps the parameter paths).
+    return dict(parameters=_bytes(state.params), optimizer_state=_bytes(state.opt_state),
+                batch_stats=_bytes(state.batch_stats), batch=_bytes(batch), saved=saved)

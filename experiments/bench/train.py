@@ -23,7 +23,6 @@ network's parts (`memory_by_component`), beside the parameters, optimizer state 
 
 from __future__ import annotations
 
-import functools
 import itertools
 import json
 import tempfile
@@ -37,15 +36,15 @@ from experiments import cli, run_config
 from experiments.bench.memory import (
     available_memory,
     compiled_memory,
+    memory_by_component,
     peak_memory,
-    saved_for_backward,
 )
 from voxelkp_jax import build, inputs
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.nn.remat import REMAT_KINDS
 from voxelkp_jax.train.state import create_train_state
-from voxelkp_jax.train.step import COMPUTE_DTYPES, train_loss
+from voxelkp_jax.train.step import COMPUTE_DTYPES
 
 _CONFIG = run_config.define_config_flag(run_config.CONFIGS / "synthetic_demo.py")
 _STEPS = flags.DEFINE_integer("steps", 5, "timed train steps (and input batches)")
@@ -73,39 +72,6 @@ def settings_memory(config, batch) -> list[dict]:
         rows.append(dict(remat=remat, compute_dtype=dtype, compile_s=time.perf_counter() - start,
                          compiled_memory_bytes=memory))
     return rows
-
-
-def _bytes(tree) -> int:
-    return sum(int(np.prod(x.shape, dtype=np.int64)) * x.dtype.itemsize
-               for x in jax.tree.leaves(tree))
-
-
-def memory_by_component(config, batch, remats: tuple[str, ...] = REMAT_KINDS) -> dict:
-    """Where the step's memory goes, by kind and, for what the backward keeps, by component:
-    "parameters", "optimizer_state", "batch_stats" and "batch" bytes, and "saved" {remat setting:
-    {component: bytes}} (`saved_for_backward` of the loss's gradient: the stem's conv_input,
-    conv1..conv6, bev, neck, heads; "(top level)" the network's own neighbour table, targets and
-    losses; "arguments" the parameters and batch themselves), traced for an abstract state, not
-    compiled. What XLA's temporaries hold beyond the saved arrays is the backward's working memory
-    (gathered rows, gradients in flight, recomputed parts)."""
-    grid = build.head_grid(config)
-    saved, state = {}, None
-    for remat in remats:
-        variant = config.copy_and_resolve_references()
-        variant.train.remat = remat
-        driver = build.train_driver(variant, kind="jit", batch_size=batch.batch_size,
-                                    devices=jax.devices()[:1])
-        state = jax.eval_shape(lambda d=driver: create_train_state(
-            d.model, d.optimizer, jax.tree.map(lambda x: x[:1], batch), jax.random.key(0)))
-        loss = functools.partial(train_loss, model=driver.model, grid=grid,
-                                 loss_config=variant.loss,
-                                 compute_dtype=variant.train.compute_dtype)
-        saved[remat] = saved_for_backward(
-            lambda params, stats, b, loss=loss: loss(params, stats, b)[0],
-            state.params, state.batch_stats, batch)
-    # The state is the same under every setting (rematerialisation keeps the parameter paths).
-    return dict(parameters=_bytes(state.params), optimizer_state=_bytes(state.opt_state),
-                batch_stats=_bytes(state.batch_stats), batch=_bytes(batch), saved=saved)
 
 
 def _component_table(memory: dict) -> str:

@@ -1,13 +1,12 @@
 """The benchmarks' memory attribution (`experiments.bench.memory.saved_for_backward`, and
-`experiments.bench.train.memory_by_component` on the tiny config): what the backward keeps, by
+`experiments.bench.memory.memory_by_component` on the tiny config): what the backward keeps, by
 the module that made it, against hand-counted arrays."""
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from experiments.bench.memory import saved_for_backward
-from experiments.bench.train import memory_by_component
+from experiments.bench.memory import memory_by_component, saved_for_backward
 from support.train_cases import batch_of_scenes, tiny_config
 
 ROWS, CHANNELS = 1000, 8

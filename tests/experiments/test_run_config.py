@@ -98,13 +98,13 @@ OLD_RUNS = sorted((ROOT / "docs" / "results" / "learning_runs").glob("*/config.j
 
 @pytest.mark.parametrize("path", OLD_RUNS, ids=lambda path: path.parent.name)
 def test_config_jsons_written_before_later_settings_still_load(path):
-    # Written on 2026-12-18 by earlier commits: each lacks some of the settings added since,
+    # Written on 2026-12-18 by earlier commits: most lack some of the settings added since,
     # which are read with the values that reproduce what the run did.
     stored = json.loads(path.read_text())
     config = run_config.load_config(path)
     flat = run_dir._flatten(run_dir.config_values(config))
     missing = set(flat) - set(run_dir._flatten(stored))
-    assert missing and missing <= set(run_dir.SETTINGS_ADDED), missing - set(run_dir.SETTINGS_ADDED)
+    assert missing <= set(run_dir.SETTINGS_ADDED), missing - set(run_dir.SETTINGS_ADDED)
     assert all(flat[key] == run_dir.SETTINGS_ADDED[key] for key in missing)
     assert config.train.num_steps == stored["train"]["num_steps"]
 

@@ -110,7 +110,8 @@ def test_restore_returns_the_config_and_variables(tmp_path):
 def test_run_dir_stores_the_config_and_refuses_another(tmp_path):
     root = run_dir.prepare(tmp_path / "run", _config())
     assert run_dir.prepare(tmp_path / "run", _config()) == root
-    assert run_dir.config_values(run_dir.load_config(root)) == run_dir.config_values(_config())
+    assert run_dir.config_values(run_dir.load_config(root)) == run_dir.with_settings_added(
+        run_dir.config_values(_config()))
     with pytest.raises(run_dir.RunDirError, match=r"different config: train\.lr \(0\.1 stored, "
                                                   r"0\.2 given\)"):
         run_dir.prepare(root, _config(lr=0.2))

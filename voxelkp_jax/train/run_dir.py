@@ -130,7 +130,7 @@ def check(workdir: str | os.PathLike, config: ml_collections.ConfigDict) -> Path
 
 
 def _check_stored(root: Path, values: dict) -> None:
-    stored = read_config_values(root)
+    stored, values = (with_settings_added(v) for v in (read_config_values(root), values))
     differing = differing_keys(stored, values)
     if differing:
         shown = ", ".join(f"{k} ({_flatten(stored).get(k, 'absent')!r} stored, "
@@ -165,8 +165,8 @@ def with_settings_added(values: dict) -> dict:
 
 
 def read_config_values(workdir: str | os.PathLike) -> dict:
-    """A run's config.json as JSON values, with the settings added since it was written
-    (`with_settings_added`)."""
+    """A run's config.json as JSON values, as stored (`with_settings_added` adds the settings
+    added since it was written)."""
     path = Path(workdir) / CONFIG_FILE
     try:
         values = json.loads(path.read_text())
@@ -177,11 +177,12 @@ def read_config_values(workdir: str | os.PathLike) -> dict:
                           "--workdir") from e
     if not isinstance(values, dict):
         raise RunDirError(f"{path} must hold a JSON object, got {type(values).__name__}")
-    return with_settings_added(values)
+    return values
 
 
 def load_config(workdir: str | os.PathLike) -> ml_collections.ConfigDict:
-    """The run's config from its config.json, locked (a misspelt key raises)."""
-    config = ml_collections.ConfigDict(read_config_values(workdir))
+    """The run's config from its config.json, with the settings added since it was written
+    (`with_settings_added`), locked (a misspelt key raises)."""
+    config = ml_collections.ConfigDict(with_settings_added(read_config_values(workdir)))
     config.lock()
     return config
