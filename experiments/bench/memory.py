@@ -78,7 +78,7 @@ def saved_for_backward(fn, *args, depth: int = 2) -> dict[str, int]:
         if stack.startswith(_TRANSFORMED):
             following = stack
         for var in eqn.outvars:
-            stacks[var] = following if not stack.startswith(_TRANSFORMED) else stack
+            stacks[var] = following
     inputs = set(jaxpr.invars)
     sizes: dict[str, int] = {}
     counted = set()
