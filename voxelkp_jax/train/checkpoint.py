@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,8 @@ from voxelkp_jax.train import run_dir
 CHECKPOINT_DIR = "checkpoints"
 BEST_METRIC = "val_mpjpe"
 VARIABLE_COLLECTIONS = ("params", "batch_stats")  # what `restore` returns of the train state
+# Orbax writes a step to <step><suffix> on a local disk and renames it when complete.
+TEMPORARY_SUFFIX = ".orbax-checkpoint-tmp"
 # Orbax warns on every save without metrics once metrics are tracked (most steps are not
 # validated, so that is the normal case here), and on every read-only opening.
 _NORMAL_WARNINGS = ("did not provide metrics", "read_only=True, setting",
@@ -78,13 +81,18 @@ class Checkpoints:
                            keep_checkpoints_without_metrics=False),
         ])
         options = ocp.CheckpointManagerOptions(
+            # Orbax's own clean-up of temporary folders runs in the background and nothing
+            # waits for it before a save, so a caller listing the folder could still see
+            # them: the writer removes them itself, before the manager opens the folder.
             preservation_policy=preservation, read_only=read_only, create=not read_only,
-            cleanup_tmp_directories=not read_only,
+            cleanup_tmp_directories=False,
             # best_fn only makes orbax write each step's metrics, which the policy reads back on
             # resume; which steps stay is the preservation policy's decision.
             best_fn=lambda metrics: metrics[BEST_METRIC], best_mode="min",
             enable_async_checkpointing=asynchronous)
         self.directory = checkpoint_dir(workdir)
+        if not read_only:
+            remove_half_written(self.directory)
         self._manager = ocp.CheckpointManager(self.directory, options=options,
                                               item_names=("state", "input"))
 
@@ -142,6 +150,20 @@ class Checkpoints:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def remove_half_written(directory: Path) -> list[str]:
+    """Removes the temporary folders of saves that did not finish (a killed writer's) from the
+    checkpoint folder `directory`; returns their names. Only the run's one writer may call it."""
+    if not directory.is_dir():
+        return []
+    removed = sorted(p.name for p in directory.iterdir()
+                     if p.is_dir() and TEMPORARY_SUFFIX in p.name)
+    for name in removed:
+        shutil.rmtree(directory / name)
+    if removed:
+        logging.info("removed half-written checkpoints %s of %s", removed, directory)
+    return removed
 
 
 def restore(workdir: str | os.PathLike, step: int | None = None
