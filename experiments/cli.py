@@ -1,13 +1,25 @@
-"""How every command fails: one line on stderr, exit status 2, the traceback only with `--debug`.
+"""How every command takes its flags and fails: absl flags of its own, one line on stderr and exit
+status 2 for a bad command line or a user error, the traceback only with `--debug`.
 
-A command builds its parser with `ArgumentParser` (bad flags print one line instead of the usage
-block), validates flag values at parse time with the type helpers below, and ends with
+A command defines its flags in a function of a `flags.FlagValues` (its own, not absl's global
+FLAGS, so that commands can be imported and called side by side in one process, as the tests do),
+parses them in `main(argv)` and ends with
+
+    def define_flags(flag_values):
+        flags.DEFINE_string("workdir", None, "the run's folder", required=True,
+                            flag_values=flag_values)
+        cli.define(flag_values, "step", cli.non_negative_int, None, "checkpoint (default: latest)")
+
+    def main(argv=None):
+        args = cli.parse_flags(define_flags, argv, doc=__doc__)  # args.workdir, args.step
+        ...
 
     if __name__ == "__main__":
         cli.run(main)
 
-A command whose settings live in the run config takes it as every command does: argparse
-commands with `ArgumentParser(config=DEFAULT)`, absl ones with `run_config.define_config_flag`.
+A command whose settings live in the run config passes `config=DEFAULT_FILE` (or
+`config=run_config.REQUIRED`): it then takes `--config=FILE` and `--config.SECTION.KEY=VALUE` as
+every command does (`experiments.run_config`), and `args.config` is the locked, checked config.
 
 `run` turns the user errors the project raises (OSError for missing, unreadable or unwritable paths;
 ValueError and its subclasses FrameFileError, PredictionFileError, WaymoFileError for bad values
@@ -18,16 +30,20 @@ exception keeps its traceback.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
+import textwrap
+import types
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+from absl import flags
 
 from experiments import run_config
 
 DEBUG_FLAG = "--debug"
+HELP_FLAGS = ("-h", "--help", "--helpshort", "--helpfull")
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130
 USER_ERRORS = (OSError, ValueError)
@@ -61,6 +77,8 @@ def run(main: Callable[[list[str]], object], argv: Sequence[str] | None = None) 
     """Calls `main(argv)` (default: the command line less `--debug`), reporting user errors in
     one line; with `--debug` they propagate with their traceback."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if not flags.FLAGS.is_parsed():  # absl's logging reads its global flags: their defaults
+        flags.FLAGS.mark_as_parsed()
     debug = DEBUG_FLAG in argv
     try:
         main([a for a in argv if a != DEBUG_FLAG])
@@ -75,71 +93,96 @@ def run(main: Callable[[list[str]], object], argv: Sequence[str] | None = None) 
         sys.exit(EXIT_INTERRUPTED)
 
 
-def run_absl(main: Callable[[list[str]], object]) -> None:
-    """`run` for a command whose flags absl parses (`main` as for `absl.app.run`): a bad flag
-    value is reported in one line too."""
-    from absl import app, flags
+def flags_help(flag_values: flags.FlagValues) -> str:
+    """One entry per flag, by name: `--name: what it is (default: ...)`, the default left out
+    where the text gives it or there is none."""
+    entries = []
+    for name in sorted(flag_values):
+        flag = flag_values[name]
+        text = f"--{name}: {' '.join(flag.help.split())}"
+        default = (flag.default_as_str or "").strip("'\"")
+        if os.path.isabs(default):
+            default = os.path.relpath(default)
+        if "(default" not in flag.help and default not in ("", "[]", "false"):
+            text += f" (default: {default})"
+        entries.append(textwrap.fill(text, 100, initial_indent="  ", subsequent_indent="      "))
+    return "\n".join(entries)
 
-    flags.DEFINE_boolean("debug", False, "show the traceback of an error instead of one line")
 
-    def parse_flags(argv: list[str]) -> list[str]:
+class FlagValueError(ValueError):
+    """A flag value out of range: absl reports it at parse time as the flag's error, and `run`
+    reports it when a command checks a value itself."""
+
+
+class _ParseWith(flags.ArgumentParser):
+    """An absl flag parser that makes the value with a function of the text (the types below)."""
+
+    def __init__(self, parse: Callable[[str], object]):
+        self._parse = parse
+
+    def parse(self, argument):
+        return self._parse(argument) if isinstance(argument, str) else argument
+
+    def flag_type(self) -> str:
+        return self._parse.__name__
+
+
+def define(flag_values: flags.FlagValues, name: str, parse: Callable[[str], object], default,
+           help: str, *, required: bool = False) -> None:
+    """Defines `--name` on `flag_values`, its value `parse(text)` (e.g. `positive_int`, or
+    `comma_list(...)`); a default given as text is parsed the same way."""
+    separator = getattr(parse, "separator", None)
+    serializer = flags.CsvListSerializer(separator) if separator else flags.ArgumentSerializer()
+    flags.DEFINE(_ParseWith(parse), name, default, help, flag_values=flag_values,
+                 serializer=serializer, required=required)
+
+
+def parse_flags(define_flags: Callable[[flags.FlagValues], None],
+                argv: Sequence[str] | None = None, *, doc: str | None = None,
+                config: str | os.PathLike | None = None) -> types.SimpleNamespace:
+    """Parses a command's flags (`define_flags` defines them) from `argv` (default: this
+    process's command line): the values by name, `-` read as `_` (`--no-png` is `args.no_png`).
+
+    `config`: the command takes the run config, by default from this file
+    (`run_config.REQUIRED`: no default); `args.config` is then the locked config, with its
+    `--config.KEY=VALUE` overrides applied and every setting checked. `doc`: what `--help`
+    prints above the flags. A bad command line exits with one line on stderr and status 2."""
+    prog = command_name()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    flag_values = flags.FlagValues()
+    try:
+        if config is not None:
+            default_path = None if config == run_config.REQUIRED else config
+            run_config.define_config_flag(default_path, flag_values, [prog, *argv])
+            if default_path is None:
+                flags.mark_flag_as_required("config", flag_values=flag_values)
+        define_flags(flag_values)
+    except run_config.FLAG_ERRORS as e:  # a default the machine does not allow (an output path)
+        fail(f"{run_config.flag_error_text(e)} (see --help)")
+    if any(a in HELP_FLAGS for a in argv):
+        print(f"{doc.strip()}\n\nflags:" if doc else f"{prog} flags:")
+        print(flags_help(flag_values))
+        sys.exit(0)
+    try:
+        rest = flag_values([prog, *argv])[1:]
+    except run_config.FLAG_ERRORS as e:
+        fail(f"{run_config.flag_error_text(e)} (see --help)")
+    if rest:
+        fail(f"unexpected arguments {rest}; every value goes with its flag, e.g. --workdir=DIR, "
+             "and settings with --config.KEY=VALUE (see --help)")
+    if config is not None:
         try:
-            argv = flags.FLAGS(argv)
-        except run_config.FLAG_ERRORS as e:
-            fail(f"{run_config.flag_error_text(e)}; see --helpfull")
-        try:
-            run_config.check_config_flag(flags.FLAGS)
+            run_config.check_config_flag(flag_values)
         except ValueError as e:
             fail(str(e))
-        return argv
-
-    run(lambda argv: app.run(main, [sys.argv[0], *argv], flags_parser=parse_flags))
-
-
-class FlagValueError(argparse.ArgumentTypeError, ValueError):
-    """A flag value out of range: argparse shows its message at parse time, and `run` reports it
-    when a command checks a value itself (as absl commands do)."""
-
-
-class ArgumentParser(argparse.ArgumentParser):
-    """An argparse parser that reports a bad command line in one line and knows `--debug`.
-
-    Given `config` (the default config file), the command takes the run config as every command
-    does (`experiments.run_config`): `--config=FILE` and `--config.SECTION.KEY=VALUE`;
-    `parse_args` then returns the locked config as `args.config`."""
-
-    def __init__(self, description: str | None = None, *,
-                 config: str | os.PathLike | None = None, **kwargs):
-        kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
-        kwargs.setdefault("prog", command_name())
-        super().__init__(description=description, **kwargs)
-        self.add_argument(DEBUG_FLAG, action="store_true",
-                          help="show the traceback of an error instead of one line")
-        self.takes_config = config is not None
-        if self.takes_config:
-            shown = os.path.relpath(config) if Path(config).is_absolute() else config
-            self.add_argument("--config", default=str(config), metavar="FILE",
-                              help=f"{run_config.HELP} (default: {shown})")
-
-    def parse_args(self, args=None, namespace=None):
-        if not self.takes_config:
-            return super().parse_args(args, namespace)
-        overrides, rest = run_config.split_overrides(sys.argv[1:] if args is None else args)
-        namespace = super().parse_args(rest, namespace)
-        try:
-            namespace.config = run_config.load_config(namespace.config, overrides, self.prog)
-        except ValueError as e:
-            self.error(str(e))
-        return namespace
-
-    def error(self, message: str):
-        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see --help)\n")
+    return types.SimpleNamespace(**{name.replace("-", "_"): flag_values[name].value
+                                    for name in flag_values})
 
 
 def _bounded(kind: type, description: str, low: float, high: float = math.inf,
              low_open: bool = False) -> Callable[[str], int | float]:
-    """An argparse `type` that parses `kind` and accepts only `low <= value <= high` (or `low <
-    value` with `low_open`), so a meaningless flag value fails at parse time."""
+    """A flag type (for `define`) that parses `kind` and accepts only `low <= value <= high`
+    (or `low < value` with `low_open`), so a meaningless flag value fails at parse time."""
 
     def parse(text: str):
         try:
@@ -171,9 +214,9 @@ def _nearest_existing(path: Path) -> Path:
 
 
 def _output(kind: str) -> Callable[[str], str]:
-    """An argparse `type` for a `kind` ("file" or "folder") the command will write: fails at parse
-    time when the path or a folder above it is the wrong kind of thing, or is not writable, rather
-    than after the work is done."""
+    """A flag type (for `define`) for a `kind` ("file" or "folder") the command will write: fails
+    at parse time when the path or a folder above it is the wrong kind of thing, or is not
+    writable, rather than after the work is done."""
 
     def parse(text: str) -> str:
         path = Path(text)
@@ -197,3 +240,28 @@ def _output(kind: str) -> Callable[[str], str]:
 
 output_file = _output("file")
 output_folder = _output("folder")
+
+
+def comma_list(parse: Callable[[str], object]) -> Callable[[str], list]:
+    """A flag type for a comma-separated list, `--split=train,val`: each item `parse(item)`;
+    an empty value is the empty list."""
+
+    def parse_list(text: str) -> list:
+        return [parse(item.strip()) for item in text.split(",") if item.strip()]
+
+    parse_list.__name__ = f"comma-separated list of {parse.__name__}"
+    parse_list.separator = ","
+    return parse_list
+
+
+def choice(*choices: str) -> Callable[[str], str]:
+    """A flag type accepting one of `choices` (for `comma_list`; a single choice is
+    `flags.DEFINE_enum`)."""
+
+    def parse(text: str) -> str:
+        if text not in choices:
+            raise FlagValueError(f"expected one of {', '.join(choices)}, got {text!r}")
+        return text
+
+    parse.__name__ = "one of " + "|".join(choices)
+    return parse

@@ -1,8 +1,8 @@
 """Every setting of the run config checked before a command does anything: `problems(config)`
 lists each value out of range, and `check(config)` raises one ConfigError naming them all.
 
-`experiments.run_config` calls `check` on every config it loads (`load_config`, and the absl
-commands' `--config` flag through `cli.run_absl`), so train, eval, predict, export, probe,
+`experiments.run_config` calls `check` on every config it loads (`load_config`, and every
+command's `--config` flag through `cli.parse_flags`), so train, eval, predict, export, probe,
 crop_task, make_synthetic, the bench commands and each run of a sweep refuse a bad value before
 they write anything or compile a program.
 

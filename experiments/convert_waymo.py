@@ -19,13 +19,13 @@ image is an error naming the file (a corrupt file, not a point to drop): nothing
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import time
 from collections.abc import Iterator
 
 import ml_collections
+from absl import flags
 from tqdm import tqdm
 
 from experiments import cli
@@ -58,21 +58,19 @@ COLUMNS = (  # (SegmentCounts field, table heading)
 )
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__, formatter_class=argparse.RawTextHelpFormatter,
-                                config=DEFAULT_CONFIG)
-    parser.add_argument("--root", required=True,
-                        help="folder holding {split}/{component}/{segment}.parquet")
-    parser.add_argument("--split", default="validation", help="training, validation or testing")
-    parser.add_argument("--out", required=True, type=cli.output_folder,
-                        help="dataset folder to write")
-    parser.add_argument("--segments", type=cli.positive_int, default=None,
-                        help="convert only the first N segments (sorted by name)")
-    parser.add_argument("--json", default=None, type=cli.output_file,
-                        help="also write the summary table as JSON here")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace the dataset in --out (by default --out must be new or empty)")
-    return parser.parse_args(argv)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("root", None, "folder holding {split}/{component}/{segment}.parquet",
+                        required=True, flag_values=flag_values)
+    flags.DEFINE_string("split", "validation", "training, validation or testing",
+                        flag_values=flag_values)
+    cli.define(flag_values, "out", cli.output_folder, None, "dataset folder to write",
+               required=True)
+    cli.define(flag_values, "segments", cli.positive_int, None,
+               "convert only the first N segments (sorted by name)")
+    cli.define(flag_values, "json", cli.output_file, None,
+               "also write the summary table as JSON here")
+    flags.DEFINE_boolean("overwrite", False, "replace the dataset in --out (by default --out "
+                         "must be new or empty)", flag_values=flag_values)
 
 
 def waymo_options(waymo: ml_collections.ConfigDict) -> dict:
@@ -97,7 +95,7 @@ def format_counts(rows: dict[str, SegmentCounts]) -> str:
 
 
 def main(argv=None) -> dict:
-    args = parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
     check_dataset_target(args.out, args.overwrite)
     options = waymo_options(args.config.input.waymo)
     keypoint_frames_only = options["keypoint_frames_only"]

@@ -25,7 +25,6 @@ is in the heads, targets or recipe of full training, not in what the network can
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -34,6 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from absl import flags
 
 from experiments import cli
 from voxelkp_jax import inputs, sparse
@@ -53,23 +53,20 @@ CROP_VOXELS = 800                   # voxel capacity of a crop
 CROP_CAPACITIES = dict(conv2=600, conv3=300, conv4=100, conv5=40, conv6=16, bev=40, neck=40)
 
 
-def parse_args(argv) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__, config="experiments/configs/synthetic_demo.py")
-    parser.add_argument("--task", choices=TASKS, default="front_back")
-    parser.add_argument("--steps", type=cli.positive_int, default=1000)
-    parser.add_argument("--crops", type=cli.positive_int, default=16, help="crops a step")
-    parser.add_argument("--learning-rate", type=cli.positive_float, default=1e-3)
-    parser.add_argument("--every", type=cli.positive_int, default=250,
-                        help="steps between validations")
-    parser.add_argument("--train-frames", type=cli.positive_int, default=300,
-                        help="training frames whose humans are cropped")
-    parser.add_argument("--shift", type=cli.non_negative_float, default=0.0,
-                        help="crops move by up to this many metres in x and y (the human then "
-                             "stands anywhere in its head cell, as in full frames, for --shift "
-                             "0.4 with 0.8 m cells)")
-    parser.add_argument("--seed", type=cli.non_negative_int, default=0)
-    parser.add_argument("--out", type=cli.output_file, default=None, help="JSON file to write")
-    return parser.parse_args(argv)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_enum("task", "front_back", TASKS,
+                      "the crop task: front against back, or the heading", flag_values=flag_values)
+    cli.define(flag_values, "steps", cli.positive_int, 1000, "training steps")
+    cli.define(flag_values, "crops", cli.positive_int, 16, "crops a step")
+    cli.define(flag_values, "learning-rate", cli.positive_float, 1e-3, "Adam's learning rate")
+    cli.define(flag_values, "every", cli.positive_int, 250, "steps between validations")
+    cli.define(flag_values, "train-frames", cli.positive_int, 300,
+               "training frames whose humans are cropped")
+    cli.define(flag_values, "shift", cli.non_negative_float, 0.0,
+               "crops move by up to this many metres in x and y (the human then stands anywhere "
+               "in its head cell, as in full frames, for --shift 0.4 with 0.8 m cells)")
+    cli.define(flag_values, "seed", cli.non_negative_int, 0, "seed of the crops and weights")
+    cli.define(flag_values, "out", cli.output_file, None, "JSON file to write")
 
 
 def human_crops(dataset: Dataset, frames: int) -> list[np.ndarray]:
@@ -216,7 +213,8 @@ def format_table(result: dict) -> str:
 
 
 def main(argv=None) -> dict:
-    args = parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__,
+                           config="experiments/configs/synthetic_demo.py")
     result = run(args.config, args.task, args.steps, args.crops, args.learning_rate, args.every,
                  args.train_frames, args.seed, args.shift)
     if args.out:

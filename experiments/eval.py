@@ -41,7 +41,6 @@ removed. Points out of range or over the capacity and capacity overflow are coun
 
 from __future__ import annotations
 
-import argparse
 import collections
 import functools
 import json
@@ -49,6 +48,7 @@ import os
 import sys
 from pathlib import Path
 
+from absl import flags
 from tqdm import tqdm
 
 from experiments import cli, outputs, run_config
@@ -70,7 +70,7 @@ from voxelkp_jax.metrics import PredictionFolder
 
 
 def result_name(text: str) -> str:
-    """An argparse `type` for `--name`: one folder name, not hidden."""
+    """A flag type for `--name`: one folder name, not hidden."""
     if not text or text.startswith(".") or Path(text).name != text:
         raise cli.FlagValueError(f"expected a folder name (no /, not starting with .), got "
                                  f"{text!r}")
@@ -99,19 +99,17 @@ def check_name(workdir: str | os.PathLike, name: str, data: Path) -> None:
                                       "--name for this dataset's own result folder")
 
 
-def parse_args(argv) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__)
-    parser.add_argument("--workdir", required=True, help="the training run's folder")
-    parser.add_argument("--step", type=cli.non_negative_int, default=None,
-                        help="checkpoint to score (default: the latest)")
-    parser.add_argument("--data", default=None,
-                        help="dataset folder to score on (default: the run's validation split)")
-    parser.add_argument("--name", type=result_name, default=None,
-                        help="result folder under DIR/eval/step_<N>/ (default: the dataset "
-                             "folder's name)")
-    parser.add_argument("--no-baseline", action="store_true",
-                        help="do not score the mean-pose baseline")
-    return parser.parse_args(argv)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("workdir", None, "the training run's folder", required=True,
+                        flag_values=flag_values)
+    cli.define(flag_values, "step", cli.non_negative_int, None,
+               "checkpoint to score (default: the latest)")
+    flags.DEFINE_string("data", None, "dataset folder to score on (default: the run's "
+                        "validation split)", flag_values=flag_values)
+    cli.define(flag_values, "name", result_name, None,
+               "result folder under DIR/eval/step_<N>/ (default: the dataset folder's name)")
+    flags.DEFINE_boolean("no-baseline", False, "do not score the mean-pose baseline",
+                         flag_values=flag_values)
 
 
 def evaluate(run: trained.TrainedRun, dataset: Dataset, prediction_dir: Path) -> dict:
@@ -143,7 +141,7 @@ def baseline_result(mean_pose, dataset: Dataset, eval_config) -> dict:
 def main(argv=None) -> dict:
     """Returns {"model": result, "baseline": result} (no "baseline" with --no-baseline)."""
     overrides, argv = run_config.split_argv(argv)
-    args = parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__)
     cli.output_folder(str(Path(args.workdir) / EVAL_DIR))  # writable, before the restore
     run = trained.load(args.workdir, args.step,
                       run_config.trained_config(args.workdir, overrides))

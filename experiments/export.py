@@ -1,7 +1,7 @@
 """Serialises a trained model, voxelization to decoded humans, into one file that runs without
 this project: the way to deploy it.
 
-    python -m experiments.export --workdir=DIR --out FILE [--step N] [--platforms cpu cuda] \
+    python -m experiments.export --workdir=DIR --out FILE [--step N] [--platforms=cpu,cuda] \
         [--config.input.point_capacity=P] [--config.decode.max_humans=K] ...
 
 FILE holds `jax.export`'s serialisation of the predictor (`voxelkp_jax.evaluation.predictor`)
@@ -27,11 +27,11 @@ existing one is replaced only with `--overwrite`, and neither may land on the ru
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import jax
+from absl import flags
 
 from experiments import cli, outputs, run_config
 from voxelkp_jax import trained
@@ -42,22 +42,21 @@ PLATFORMS = ("cpu", "cuda", "rocm", "tpu")
 RECORD_SUFFIX = ".json"
 
 
-def parse_args(argv) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__)
-    parser.add_argument("--workdir", required=True, help="the training run's folder")
-    parser.add_argument("--out", required=True, type=cli.output_file, help="file to write")
-    parser.add_argument("--step", type=cli.non_negative_int, default=None,
-                        help="checkpoint to export (default: the latest)")
-    parser.add_argument("--platforms", nargs="+", choices=PLATFORMS, default=None,
-                        help="platforms the file runs on (default: this machine's, "
-                             f"{jax.default_backend()})")
-    outputs.add_overwrite_flag(parser, "FILE and FILE.json")
-    return parser.parse_args(argv)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("workdir", None, "the training run's folder", required=True,
+                        flag_values=flag_values)
+    cli.define(flag_values, "out", cli.output_file, None, "file to write", required=True)
+    cli.define(flag_values, "step", cli.non_negative_int, None,
+               "checkpoint to export (default: the latest)")
+    cli.define(flag_values, "platforms", cli.comma_list(cli.choice(*PLATFORMS)), None,
+               "platforms the file runs on, comma-separated (default: this machine's, "
+               f"{jax.default_backend()})")
+    outputs.define_overwrite_flag(flag_values, "FILE and FILE.json")
 
 
 def main(argv=None) -> dict:
     overrides, argv = run_config.split_argv(argv)
-    args = parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__)
     record_path = f"{args.out}{RECORD_SUFFIX}"
     for path in (args.out, record_path):
         outputs.check_output_file(path, args.overwrite)

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from absl import flags
 
 from experiments import cli
 from voxelkp_jax import build, trained
@@ -71,12 +72,15 @@ def import_released(checkpoint: str, workdir: Path, config) -> dict[str, Any]:
     return variables
 
 
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("checkpoint", None, "the released .pth file", required=True,
+                        flag_values=flag_values)
+    cli.define(flag_values, "workdir", empty_workdir, None,
+               "the run folder to write (new or empty)", required=True)
+
+
 def main(argv=None) -> None:
-    parser = cli.ArgumentParser(__doc__, config=CONFIG)
-    parser.add_argument("--checkpoint", required=True, help="the released .pth file")
-    parser.add_argument("--workdir", required=True, type=empty_workdir,
-                        help="the run folder to write (new or empty)")
-    args = parser.parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__, config=CONFIG)
     import_released(args.checkpoint, args.workdir, args.config)
     print(f"{args.workdir}: the released model as a run (checkpoint {STEP}); score it with "
           f"python -m experiments.eval --workdir={args.workdir}")

@@ -1,7 +1,7 @@
 """Writes the procedural LiDAR-humans splits of a run config (frame records plus index), the
 stand-in for Waymo.
 
-    python -m experiments.make_synthetic [--config=experiments/configs/NAME.py] [--split train val]
+    python -m experiments.make_synthetic [--config=experiments/configs/NAME.py] [--split=train,val]
         [--poses POSES.npy] [--overwrite] [--config.input.KEY=VALUE ...]
 
 Each split goes to `input.data_dir/<split>`, with `input.<split>_frames` frames of seed
@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from absl import flags
 
 from experiments import cli
 from experiments.run_config import DEFAULT_CONFIG
@@ -46,14 +47,17 @@ def load_poses(path: str | None) -> np.ndarray | None:
                          "numpy.save") from e
 
 
+def define_flags(flag_values) -> None:
+    cli.define(flag_values, "split", cli.comma_list(cli.choice(*inputs.SPLITS)),
+               ",".join(inputs.SPLITS), "the splits to write, comma-separated (default: both)")
+    flags.DEFINE_string("poses", None, ".npy file of [P, 14, 3] keypoints to draw people in",
+                        flag_values=flag_values)
+    flags.DEFINE_boolean("overwrite", False, "replace a split folder that holds anything but "
+                         "this config's split", flag_values=flag_values)
+
+
 def main(argv=None) -> dict[str, Dataset]:
-    parser = cli.ArgumentParser(__doc__, config=DEFAULT_CONFIG)
-    parser.add_argument("--split", nargs="+", choices=inputs.SPLITS, default=list(inputs.SPLITS),
-                        help="the splits to write (default: both)")
-    parser.add_argument("--poses", help=".npy file of [P, 14, 3] keypoints to draw people in")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace a split folder that holds anything but this config's split")
-    args = parser.parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
     input_config = args.config.input
     if input_config.dataset != "synthetic":
         raise ValueError(f"input.dataset is {input_config.dataset!r}: its splits are not "

@@ -5,17 +5,18 @@
 - an output inside a run's folder (any folder holding a `config.json`) never lands on the run's
   own files (`RUN_ENTRIES`: its config, checkpoints, metrics, TensorBoard events and results, and
   its hidden entries: the trainer's lock, temporary folders), even with `--overwrite`;
-- an existing file is replaced only with `--overwrite` (`add_overwrite_flag`).
+- an existing file is replaced only with `--overwrite` (`define_overwrite_flag`).
 
 Each refusal is one `OutputError` line naming the path and what to do.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 from collections.abc import Iterable
 from pathlib import Path
+
+from absl import flags
 
 from voxelkp_jax.evaluation.scoring import EVAL_DIR
 from voxelkp_jax.train.checkpoint import CHECKPOINT_DIR
@@ -30,9 +31,9 @@ class OutputError(ValueError):
     existing file."""
 
 
-def add_overwrite_flag(parser: argparse.ArgumentParser, what: str) -> None:
-    parser.add_argument("--overwrite", action="store_true",
-                        help=f"replace {what} if it exists (never an input or a run's own file)")
+def define_overwrite_flag(flag_values: flags.FlagValues, what: str) -> None:
+    flags.DEFINE_boolean("overwrite", False, f"replace {what} if it exists (never an input or a "
+                         "run's own file)", flag_values=flag_values)
 
 
 def check_placement(path: str | os.PathLike, inputs: Iterable[str | os.PathLike] = ()) -> None:

@@ -11,9 +11,10 @@ holds a "baseline" also gets the baseline's MPJPE/ALL and 0.7 times it (the goal
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
+
+from absl import flags
 
 from experiments import cli
 from voxelkp_jax.atomic import atomic_path
@@ -21,12 +22,10 @@ from voxelkp_jax.atomic import atomic_path
 METRICS_FILE = "metrics.jsonl"
 
 
-def parse_args(argv) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__)
-    parser.add_argument("--workdir", action="append", required=True,
-                        help="a training run's folder (repeat for several)")
-    parser.add_argument("--out", type=cli.output_file, required=True, help="PNG file to write")
-    return parser.parse_args(argv)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_multi_string("workdir", None, "a training run's folder (repeat for several)",
+                              required=True, flag_values=flag_values)
+    cli.define(flag_values, "out", cli.output_file, None, "PNG file to write", required=True)
 
 
 def validations(workdir: Path) -> list[dict]:
@@ -93,7 +92,7 @@ def plot(workdirs: list[Path], out: Path) -> None:
 
 
 def main(argv=None) -> None:
-    args = parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__)
     plot([Path(w) for w in args.workdir], Path(args.out))
     print(args.out)
 

@@ -29,11 +29,12 @@ an OUT inside PATH or on a run's own files (`experiments.outputs`).
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import sys
 from pathlib import Path
+
+from absl import flags
 
 from experiments import cli, outputs, run_config
 from voxelkp_jax import trained
@@ -48,19 +49,19 @@ DEFAULT_OUT = "predict"  # in the run's folder
 OUTPUT_KEYS = ("prediction", "png")  # the files of a summary row
 
 
-def parse_args(argv) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__)
-    parser.add_argument("--workdir", required=True, help="the training run's folder")
-    parser.add_argument("--input", required=True, help="point-cloud file or folder")
-    parser.add_argument("--out", type=cli.output_folder, default=None,
-                        help="folder for the outputs (default: WORKDIR/predict)")
-    parser.add_argument("--step", type=cli.non_negative_int, default=None,
-                        help="checkpoint to use (default: the latest)")
-    parser.add_argument("--bin-columns", type=int, choices=(4, 5), default=4,
-                        help="float32 values per point in .bin files (KITTI: 4)")
-    parser.add_argument("--no-png", action="store_true", help="write no pictures")
-    outputs.add_overwrite_flag(parser, "an earlier predict's outputs in OUT")
-    return parser.parse_args(argv)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("workdir", None, "the training run's folder", required=True,
+                        flag_values=flag_values)
+    flags.DEFINE_string("input", None, "point-cloud file or folder", required=True,
+                        flag_values=flag_values)
+    cli.define(flag_values, "out", cli.output_folder, None,
+               "folder for the outputs (default: WORKDIR/predict)")
+    cli.define(flag_values, "step", cli.non_negative_int, None,
+               "checkpoint to use (default: the latest)")
+    flags.DEFINE_integer("bin-columns", 4, "float32 values per point in .bin files, 4 or 5 "
+                         "(KITTI: 4)", lower_bound=4, upper_bound=5, flag_values=flag_values)
+    flags.DEFINE_boolean("no-png", False, "write no pictures", flag_values=flag_values)
+    outputs.define_overwrite_flag(flag_values, "an earlier predict's outputs in OUT")
 
 
 def earlier_outputs(out: Path, overwrite: bool) -> set[str]:
@@ -124,7 +125,7 @@ def write_summary(out: Path, rows: list[dict], earlier: set[str]) -> None:
 
 def main(argv=None) -> list[dict]:
     overrides, argv = run_config.split_argv(argv)
-    args = parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__)
     # The output and the first input are checked before the checkpoint is restored.
     out = Path(args.out or cli.output_folder(str(Path(args.workdir) / DEFAULT_OUT)))
     outputs.check_placement(out, [args.input])

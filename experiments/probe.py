@@ -22,7 +22,6 @@ Prints the table and writes it as JSON (default `DIR/probe.json`, written atomic
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -31,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from absl import flags
 from tqdm import tqdm
 
 from experiments import cli, run_config
@@ -52,20 +52,18 @@ HISTOGRAM_HEIGHT = 2.0         # metres above the lowest point
 HIDDEN = 64
 
 
-def parse_args(argv) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__)
-    parser.add_argument("--workdir", required=True, help="the training run's folder")
-    parser.add_argument("--step", type=cli.non_negative_int, default=None,
-                        help="checkpoint to probe (default: the latest)")
-    parser.add_argument("--train-frames", type=cli.positive_int, default=200,
-                        help="training frames whose humans fit the probes")
-    parser.add_argument("--val-frames", type=cli.positive_int, default=50,
-                        help="validation frames whose humans score them")
-    parser.add_argument("--steps", type=cli.positive_int, default=1500,
-                        help="full-batch Adam steps of each probe")
-    parser.add_argument("--out", type=cli.output_file, default=None,
-                        help="JSON file to write (default: DIR/probe.json)")
-    return parser.parse_args(argv)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("workdir", None, "the training run's folder", required=True,
+                        flag_values=flag_values)
+    cli.define(flag_values, "step", cli.non_negative_int, None,
+               "checkpoint to probe (default: the latest)")
+    cli.define(flag_values, "train-frames", cli.positive_int, 200,
+               "training frames whose humans fit the probes")
+    cli.define(flag_values, "val-frames", cli.positive_int, 50,
+               "validation frames whose humans score them")
+    cli.define(flag_values, "steps", cli.positive_int, 1500, "full-batch Adam steps of each probe")
+    cli.define(flag_values, "out", cli.output_file, None,
+               "JSON file to write (default: DIR/probe.json)")
 
 
 def point_histogram(points: np.ndarray) -> np.ndarray:
@@ -239,7 +237,7 @@ def format_table(result: dict) -> str:
 
 def main(argv=None) -> dict:
     overrides, argv = run_config.split_argv(argv)
-    args = parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__)
     run = trained.load(args.workdir, args.step,
                       run_config.trained_config(args.workdir, overrides))
     splits = inputs.open_splits(run.config.input, make_missing=False)

@@ -9,9 +9,8 @@ setting. Every config is then checked whole (`experiments.config_checks`), so a 
 is refused before the command does anything. A trained run's commands (eval, predict, export, probe)
 take its config.json this way too (`trained_config`), but only overrides of settings that leave the
 trained network as it is (`CHANGEABLE`): scoring (`eval`), decoding (`decode`), the data (`input`)
-and the capacities (`model.capacities`, `data.max_voxels`). The absl commands define the flag with
-`define_config_flag` (and `cli.run_absl` checks it); the argparse ones take it through
-`cli.ArgumentParser(config=...)`, which calls `load_config`.
+and the capacities (`model.capacities`, `data.max_voxels`). Commands define the flag through
+`cli.parse_flags(..., config=...)`, which calls `define_config_flag` and `check_config_flag`.
 """
 
 from __future__ import annotations
@@ -38,6 +37,7 @@ DEFAULT_CONFIG = CONFIGS / "default.py"
 HELP = ("the run config: experiments/configs/NAME.py (its get_config()) or a run's "
         "WORKDIR/config.json; change one setting with --config.SECTION.KEY=VALUE")
 OVERRIDE = re.compile(r"^--?(no)?config\.")
+REQUIRED = "required"  # `cli.parse_flags(config=REQUIRED)`: --config has no default
 CHANGEABLE = ("eval.", "decode.", "input.", "model.capacities.", "data.max_voxels")
 
 
@@ -158,8 +158,7 @@ class RunConfigParser(flags.ArgumentParser):
         return config
 
 
-def define_config_flag(default_path: str | os.PathLike | None = None,
-                       flag_values: flags.FlagValues = flags.FLAGS,
+def define_config_flag(default_path: str | os.PathLike | None, flag_values: flags.FlagValues,
                        sys_argv: Sequence[str] | None = None) -> flags.FlagHolder:
     """Defines `--config` (and its `--config.KEY=VALUE` overrides) on `flag_values`, taking a
     config module or a run's config.json, locked."""
@@ -193,7 +192,7 @@ def load_config(path: str | os.PathLike, overrides: Sequence[str] = (),
     applied as the absl commands apply them."""
     argv = [prog, f"--config={path}", *overrides]
     flag_values = flags.FlagValues()
-    holder = define_config_flag(flag_values=flag_values, sys_argv=argv)
+    holder = define_config_flag(None, flag_values, argv)
     try:
         flag_values(argv)
     except FLAG_ERRORS as e:
@@ -201,8 +200,8 @@ def load_config(path: str | os.PathLike, overrides: Sequence[str] = (),
     return config_checks.check(holder.value)
 
 
-def check_config_flag(flag_values: flags.FlagValues = flags.FLAGS) -> None:
-    """After an absl command parsed its flags: `config_checks.check` of its `--config` (a
+def check_config_flag(flag_values: flags.FlagValues) -> None:
+    """After a command parsed its flags: `config_checks.check` of its `--config` (a
     ConfigError naming every setting out of range)."""
     if "config" in flag_values and isinstance(flag_values["config"].parser, RunConfigParser):
         config_checks.check(flag_values["config"].value)

@@ -19,10 +19,10 @@ JSON alone. An existing output file is replaced only with `--overwrite`, and non
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
+from absl import flags
 from tqdm import tqdm
 
 from experiments import cli, outputs
@@ -48,25 +48,20 @@ from voxelkp_jax.metrics import (
 OUT_FILES = (SCORES_MARKDOWN, SCORES_FILE)  # what --out DIR receives
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    parser = cli.ArgumentParser(__doc__, formatter_class=argparse.RawTextHelpFormatter,
-                                config=DEFAULT_CONFIG)
-    parser.add_argument("--gt", help="dataset folder with the ground-truth frames (default: the "
-                                     "config's validation split)")
-    parser.add_argument("--pred", required=True, help="folder of prediction JSON files")
-    parser.add_argument("--out", default=None, type=cli.output_folder,
-                        help="write scores.md and scores.json here")
-    parser.add_argument("--json", default=None, type=cli.output_file,
-                        help="write the JSON result to this file")
-    parser.add_argument("--visibility-threshold", type=cli.fraction, default=None,
-                        help="recompute visibility codes from the files' visibility_score "
-                             "(2 where >= T)")
-    outputs.add_overwrite_flag(parser, "the --out or --json files")
-    return parser.parse_args(argv)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("gt", None, "dataset folder with the ground-truth frames (default: the "
+                        "config's validation split)", flag_values=flag_values)
+    flags.DEFINE_string("pred", None, "folder of prediction JSON files", required=True,
+                        flag_values=flag_values)
+    cli.define(flag_values, "out", cli.output_folder, None, "write scores.md and scores.json here")
+    cli.define(flag_values, "json", cli.output_file, None, "write the JSON result to this file")
+    cli.define(flag_values, "visibility-threshold", cli.fraction, None,
+               "recompute visibility codes from the files' visibility_score (2 where >= T)")
+    outputs.define_overwrite_flag(flag_values, "the --out or --json files")
 
 
 def main(argv=None) -> dict:
-    args = parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
     eval_config = args.config.eval
     metrics = keypoint_metrics(eval_config)
     gt = args.gt or str(split_folder(args.config.input, "val"))

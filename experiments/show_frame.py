@@ -2,7 +2,7 @@
 truth green, predictions orange) and 3D close-ups of selected humans.
 
     python -m experiments.show_frame [--data DIR | --config=FILE --split val] --index I \
-        [--pred FILE_OR_DIR] [--humans 0 2] --out PNG [--overwrite]
+        [--pred FILE_OR_DIR] [--humans=0,2] --out PNG [--overwrite]
 
 The frame comes from the dataset folder `--data`, or else from a split of the run config
 (`input.data_dir/<split>`; `--config` as for every command: experiments/configs/NAME.py or a run's
@@ -18,6 +18,8 @@ or on a run's own files (`experiments.outputs`).
 from __future__ import annotations
 
 from pathlib import Path
+
+from absl import flags
 
 from experiments import cli, outputs
 from experiments.run_config import DEFAULT_CONFIG
@@ -45,25 +47,28 @@ def load_prediction(path: str, frame_id: str):
     return prediction
 
 
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("data", None, "dataset folder (with index.json); default: the config's "
+                        "--split", flag_values=flag_values)
+    flags.DEFINE_enum("split", "val", SPLITS, "the config's split to read without --data",
+                      flag_values=flag_values)
+    cli.define(flag_values, "index", cli.non_negative_int, 0,
+               "position of the frame in the dataset")
+    flags.DEFINE_string("pred", None, "prediction file or folder to overlay",
+                        flag_values=flag_values)
+    cli.define(flag_values, "humans", cli.comma_list(cli.non_negative_int), None,
+               "labelled humans to close up, comma-separated (default: most points)")
+    cli.define(flag_values, "closeups", cli.non_negative_int, 3,
+               "number of close-ups when --humans is not given")
+    cli.define(flag_values, "extent", cli.positive_float, None,
+               "half width of the bird's-eye view, metres")
+    cli.define(flag_values, "dpi", cli.positive_int, 100, "resolution of the PNG")
+    cli.define(flag_values, "out", cli.output_file, None, "PNG file to write", required=True)
+    outputs.define_overwrite_flag(flag_values, "the PNG")
+
+
 def main(argv=None) -> Path:
-    parser = cli.ArgumentParser(__doc__, config=DEFAULT_CONFIG)
-    parser.add_argument("--data", help="dataset folder (with index.json); default: the config's "
-                                       "--split")
-    parser.add_argument("--split", choices=SPLITS, default="val",
-                        help="the config's split to read without --data")
-    parser.add_argument("--index", type=cli.non_negative_int, default=0,
-                        help="position of the frame in the dataset")
-    parser.add_argument("--pred", help="prediction file or folder to overlay")
-    parser.add_argument("--humans", type=cli.non_negative_int, nargs="*",
-                        help="labelled humans to close up (default: most points)")
-    parser.add_argument("--closeups", type=cli.non_negative_int, default=3,
-                        help="number of close-ups when --humans is not given")
-    parser.add_argument("--extent", type=cli.positive_float,
-                        help="half width of the bird's-eye view, metres")
-    parser.add_argument("--dpi", type=cli.positive_int, default=100)
-    parser.add_argument("--out", required=True, type=cli.output_file, help="PNG file to write")
-    outputs.add_overwrite_flag(parser, "the PNG")
-    args = parser.parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
     data = args.data or split_folder(args.config.input, args.split)
     outputs.check_output_file(args.out, args.overwrite,
                               inputs=[data] + ([args.pred] if args.pred else []))

@@ -29,6 +29,8 @@ import signal
 import sys
 from pathlib import Path
 
+from absl import flags
+
 from experiments import cli, sweep_runs
 from experiments.code_version import code_version
 from experiments.sweep_file import TRAIN_MODULE, Run, load_sweep
@@ -39,15 +41,13 @@ from voxelkp_jax.train.run_dir import CONFIG_FILE, read_config_values
 EXIT_RUNS_FAILED = 1
 
 
-def _parser() -> cli.ArgumentParser:
-    parser = cli.ArgumentParser(__doc__)
-    parser.add_argument("--sweep", required=True, help="the sweep file (get_sweep())")
-    parser.add_argument("--workdir", required=True, type=cli.output_folder,
-                        help="the sweep's folder: one subfolder per run, and the tables")
-    parser.add_argument("--dry-run", action="store_true",
-                        help="check the sweep and print each run's state and command; train "
-                             "nothing")
-    return parser
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("sweep", None, "the sweep file (get_sweep())", required=True,
+                        flag_values=flag_values)
+    cli.define(flag_values, "workdir", cli.output_folder, None,
+               "the sweep's folder: one subfolder per run, and the tables", required=True)
+    flags.DEFINE_boolean("dry-run", False, "check the sweep and print each run's state and "
+                         "command; train nothing", flag_values=flag_values)
 
 
 def _outcome(workdir: Path, status: str, exit_code: int | None = None,
@@ -84,7 +84,7 @@ def _train(run: Run, base: str, workdir: Path, version: str) -> dict:
 
 
 def main(argv: list[str]) -> None:
-    args = _parser().parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__)
     sweep = load_sweep(args.sweep)
     root = Path(args.workdir)
     for run in sweep.runs:  # a folder holding another config stops the sweep before it trains

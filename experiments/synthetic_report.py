@@ -95,16 +95,18 @@ def print_poses(poses: dict) -> None:
                          rows))
 
 
+def define_flags(flag_values) -> None:
+    cli.define(flag_values, "frames", cli.positive_int, 20,
+               "frames to generate (seeds seed..seed+frames-1)")
+    cli.define(flag_values, "seed", cli.non_negative_int, 0, "the first frame's seed")
+    cli.define(flag_values, "pose-samples", cli.positive_int, 200,
+               "people sampled per activity for the pose summary")
+    cli.define(flag_values, "json", cli.output_file, None,
+               "also write the result as JSON to this path")
+
+
 def main(argv=None) -> dict:
-    parser = cli.ArgumentParser(__doc__, config=DEFAULT_CONFIG)
-    parser.add_argument("--frames", type=cli.positive_int, default=20,
-                        help="frames to generate (seeds seed..seed+frames-1)")
-    parser.add_argument("--seed", type=cli.non_negative_int, default=0)
-    parser.add_argument("--pose-samples", type=cli.positive_int, default=200,
-                        help="people sampled per activity for the pose summary")
-    parser.add_argument("--json", type=cli.output_file,
-                        help="also write the result as JSON to this path")
-    args = parser.parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
     result = measure(args.frames, args.seed, synthetic_config(args.config.input),
                      args.pose_samples)
     _print(result)

@@ -49,27 +49,29 @@ from voxelkp_jax.train.drops import DropWatch
 from voxelkp_jax.train.metric_log import MetricLog
 from voxelkp_jax.train.state import create_train_state
 
-_CONFIG = run_config.define_config_flag()
-_WORKDIR = flags.DEFINE_string("workdir", None, "the run's folder (created, or resumed)")
-_COORDINATOR = flags.DEFINE_string(
-    "coordinator_address", os.environ.get("JAX_COORDINATOR_ADDRESS"),
-    "host:port of process 0, to train with several processes")
-_NUM_PROCESSES = flags.DEFINE_integer("num_processes",
-                                      int(os.environ.get("JAX_NUM_PROCESSES", "1")),
-                                      "processes training together")
-_PROCESS_ID = flags.DEFINE_integer("process_id", int(os.environ.get("JAX_PROCESS_ID", "0")),
-                                   "this process's index, 0 to num_processes - 1")
-flags.mark_flags_as_required(["config", "workdir"])
+
+def define_flags(flag_values) -> None:
+    flags.DEFINE_string("workdir", None, "the run's folder (created, or resumed)", required=True,
+                        flag_values=flag_values)
+    flags.DEFINE_string("coordinator_address", os.environ.get("JAX_COORDINATOR_ADDRESS"),
+                        "host:port of process 0, to train with several processes",
+                        flag_values=flag_values)
+    flags.DEFINE_integer("num_processes", int(os.environ.get("JAX_NUM_PROCESSES", "1")),
+                         "processes training together", lower_bound=1, flag_values=flag_values)
+    flags.DEFINE_integer("process_id", int(os.environ.get("JAX_PROCESS_ID", "0")),
+                         "this process's index, 0 to num_processes - 1", lower_bound=0,
+                         flag_values=flag_values)
 
 
-def initialize_distributed() -> None:
+def initialize_distributed(coordinator_address: str | None, num_processes: int,
+                           process_id: int) -> None:
     """Joins the other processes when a coordinator is given; on CPU the collectives go over
     gloo."""
-    if not _COORDINATOR.value:
+    if not coordinator_address:
         return
     if jax.config.jax_platforms in (None, "", "cpu"):
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    jax.distributed.initialize(_COORDINATOR.value, _NUM_PROCESSES.value, _PROCESS_ID.value)
+    jax.distributed.initialize(coordinator_address, num_processes, process_id)
 
 
 def open_data(config):
@@ -116,7 +118,6 @@ def train(config, workdir: str) -> dict:
     """Trains to `config.train.num_steps` (resuming `workdir`), validating every `eval.every`
     steps and at the end; returns the final validation result. Process 0 holds the workdir's
     trainer lock throughout."""
-    initialize_distributed()
     root = run_dir.check(workdir, config)
     with run_dir.trainer_lock(root) if jax.process_index() == 0 else contextlib.nullcontext():
         return _train(config, root)
@@ -194,12 +195,12 @@ def _train(config, root) -> dict:
     return result
 
 
-def main(argv):
+def main(argv=None) -> dict:
+    args = cli.parse_flags(define_flags, argv, doc=__doc__, config=run_config.REQUIRED)
     logging.set_verbosity(logging.WARNING)  # orbax reports every file it writes at INFO
-    if len(argv) > 1:
-        raise ValueError(f"unexpected arguments {argv[1:]}; settings go in --config.KEY=VALUE")
-    train(_CONFIG.value, _WORKDIR.value)
+    initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
+    return train(args.config, args.workdir)
 
 
 if __name__ == "__main__":
-    cli.run_absl(main)
+    cli.run(main)

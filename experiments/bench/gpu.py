@@ -28,6 +28,8 @@ import json
 import os
 import time
 
+from absl import flags
+
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # peak memory = what is used
 
 import jax  # noqa: E402
@@ -195,13 +197,14 @@ def run(out_path: str, quick: bool) -> dict:
     return result
 
 
+def define_flags(flag_values) -> None:
+    cli.define(flag_values, "out", cli.output_file, "bench_gpu.json", "the JSON file to write")
+    flags.DEFINE_boolean("quick", False, "tiny inputs and model: checks the script end to end "
+                         "on a CPU", flag_values=flag_values)
+
+
 def main(argv=None) -> None:
-    parser = cli.ArgumentParser(__doc__.splitlines()[0])
-    parser.add_argument("--out", type=cli.output_file, default="bench_gpu.json",
-                        help="the JSON file to write")
-    parser.add_argument("--quick", action="store_true",
-                        help="tiny inputs and model: checks the script end to end on a CPU")
-    args = parser.parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__)
     result = run(args.out, args.quick)
     print(bench_sparse.format_report(result["sparse"]))
     print(bench_model.format_report(result["model"]))

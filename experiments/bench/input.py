@@ -31,11 +31,6 @@ from voxelkp_jax.data.frame import Dataset
 from voxelkp_jax.data.pipeline import InputIterator
 from voxelkp_jax.data.transforms import training_transform
 
-_CONFIG = run_config.define_config_flag(run_config.CONFIGS / "synthetic_demo.py")
-_FRAMES = flags.DEFINE_integer("frames", 16, "procedural frames to read")
-_BATCHES = flags.DEFINE_integer("batches", 8, "timed batches per measurement")
-_JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
-
 
 def project_pipeline(config, source, batcher, threads: int):
     """(iterator, save, restore) of InputIterator."""
@@ -96,17 +91,27 @@ def benchmark(config, frames: int, batches: int) -> dict:
                 for threads in (1, 2)}
 
 
-def main(argv):
-    del argv
-    results = benchmark(_CONFIG.value, _FRAMES.value, _BATCHES.value)
-    print(f"batch of {_CONFIG.value.train.batch_size} frames\n\n| pipeline | s / batch | "
+def define_flags(flag_values) -> None:
+    flags.DEFINE_integer("frames", 16, "procedural frames to read", lower_bound=1,
+                         flag_values=flag_values)
+    flags.DEFINE_integer("batches", 8, "timed batches per measurement", lower_bound=1,
+                         flag_values=flag_values)
+    cli.define(flag_values, "json", cli.output_file, None,
+               "also write the results to this JSON file")
+
+
+def main(argv=None):
+    args = cli.parse_flags(define_flags, argv, doc=__doc__,
+                           config=run_config.CONFIGS / "synthetic_demo.py")
+    results = benchmark(args.config, args.frames, args.batches)
+    print(f"batch of {args.config.train.batch_size} frames\n\n| pipeline | s / batch | "
           "deterministic | resumes |\n|---|---:|---|---|")
     for name, r in results.items():
         print(f"| {name} | {r['seconds_per_batch']:.3f} | {r['deterministic']} | "
               f"{r['resumes']} |")
-    if _JSON.value:
-        write_text_atomic(_JSON.value, json.dumps(results, indent=1))
+    if args.json:
+        write_text_atomic(args.json, json.dumps(results, indent=1))
 
 
 if __name__ == "__main__":
-    cli.run_absl(main)
+    cli.run(main)

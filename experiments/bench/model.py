@@ -35,14 +35,6 @@ from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.model import STAGE_NAMES, build_model
 from voxelkp_jax.synthetic import generate_frame
 
-_CONFIG = run_config.define_config_flag(run_config.CONFIGS / "voxelkp_waymo.py")
-_JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
-_BATCH = flags.DEFINE_integer("batch", 1, "frames per batch", lower_bound=1)
-_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1)
-_SEED = flags.DEFINE_integer("seed", 0, "procedural frame seed", lower_bound=0)
-_BACKWARD = flags.DEFINE_boolean("backward", True, "also measure forward+backward")
-_FLOPS = flags.DEFINE_boolean("flops", True, "count the forward's useful FLOP (one more compile)")
-
 COMPONENTS = {"stem": ("conv_input", "conv1", "conv2"), **{s: (s,) for s in STAGE_NAMES},
               "bev": ("bev",), "neck": ("neck",), "heads": ("heads",)}
 
@@ -147,16 +139,29 @@ def format_report(result: dict) -> str:
     return "\n\n".join(parts)
 
 
-def main(argv):
-    del argv
-    if _JSON.value:
-        cli.output_file(_JSON.value)
-    result = benchmark(_CONFIG.value, batch=_BATCH.value, repeats=_REPEATS.value, seed=_SEED.value,
-                       backward=_BACKWARD.value, flops=_FLOPS.value)
+def define_flags(flag_values) -> None:
+    cli.define(flag_values, "json", cli.output_file, None,
+               "also write the results to this JSON file")
+    flags.DEFINE_integer("batch", 1, "frames per batch", lower_bound=1, flag_values=flag_values)
+    flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1,
+                         flag_values=flag_values)
+    flags.DEFINE_integer("seed", 0, "procedural frame seed", lower_bound=0,
+                         flag_values=flag_values)
+    flags.DEFINE_boolean("backward", True, "also measure forward+backward",
+                         flag_values=flag_values)
+    flags.DEFINE_boolean("flops", True, "count the forward's useful FLOP (one more compile)",
+                         flag_values=flag_values)
+
+
+def main(argv=None):
+    args = cli.parse_flags(define_flags, argv, doc=__doc__,
+                           config=run_config.CONFIGS / "voxelkp_waymo.py")
+    result = benchmark(args.config, batch=args.batch, repeats=args.repeats, seed=args.seed,
+                       backward=args.backward, flops=args.flops)
     print(format_report(result))
-    if _JSON.value:
-        write_text_atomic(_JSON.value, json.dumps(result, indent=2))
+    if args.json:
+        write_text_atomic(args.json, json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":
-    cli.run_absl(main)
+    cli.run(main)

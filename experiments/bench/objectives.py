@@ -37,14 +37,6 @@ from voxelkp_jax.model.predictions import HEAD_WIDTHS, Predictions
 from voxelkp_jax.train.losses import total_loss
 from voxelkp_jax.train.targets import assign_targets
 
-_CONFIG = run_config.define_config_flag(run_config.CONFIGS / "voxelkp_waymo.py")
-_JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
-_BATCH = flags.DEFINE_integer("batch", 2, "samples per batch", lower_bound=1)
-_OBJECTS = flags.DEFINE_integer("objects", 32, "humans per sample: box-loss pairs and rows above "
-                                 "the decode threshold", lower_bound=1)
-_REPEATS = flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1)
-_SEED = flags.DEFINE_integer("seed", 0, "random input seed", lower_bound=0)
-
 
 def head_grid_shape(config) -> tuple[int, int]:
     """(H, W) of the head grid of `config.model`'s network on the voxels of `config.data`."""
@@ -182,21 +174,31 @@ def format_table(result: dict) -> str:
             + markdown_table(["measurement", "compile", "run"], rows, "lrr"))
 
 
-def main(argv):
-    del argv
-    if _JSON.value:
-        cli.output_file(_JSON.value)
-    config = _CONFIG.value
-    predictions = random_predictions(config, _BATCH.value, _OBJECTS.value, _SEED.value)
-    result = {"device": str(jax.devices()[0].device_kind), "batch": _BATCH.value,
-              **bench_decode(config, predictions, _REPEATS.value),
-              **bench_box_ops(config, _BATCH.value, _OBJECTS.value, _REPEATS.value, _SEED.value),
-              **bench_objectives(config, predictions, _OBJECTS.value, _REPEATS.value,
-                                 _SEED.value)}
+def define_flags(flag_values) -> None:
+    cli.define(flag_values, "json", cli.output_file, None,
+               "also write the results to this JSON file")
+    flags.DEFINE_integer("batch", 2, "samples per batch", lower_bound=1, flag_values=flag_values)
+    flags.DEFINE_integer("objects", 32, "humans per sample: box-loss pairs and rows above the "
+                         "decode threshold", lower_bound=1, flag_values=flag_values)
+    flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1,
+                         flag_values=flag_values)
+    flags.DEFINE_integer("seed", 0, "random input seed", lower_bound=0, flag_values=flag_values)
+
+
+def main(argv=None):
+    args = cli.parse_flags(define_flags, argv, doc=__doc__,
+                           config=run_config.CONFIGS / "voxelkp_waymo.py")
+    config = args.config
+    predictions = random_predictions(config, args.batch, args.objects, args.seed)
+    result = {"device": str(jax.devices()[0].device_kind), "batch": args.batch,
+              **bench_decode(config, predictions, args.repeats),
+              **bench_box_ops(config, args.batch, args.objects, args.repeats, args.seed),
+              **bench_objectives(config, predictions, args.objects, args.repeats,
+                                 args.seed)}
     print(format_table(result))
-    if _JSON.value:
-        write_text_atomic(_JSON.value, json.dumps(result, indent=2))
+    if args.json:
+        write_text_atomic(args.json, json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":
-    cli.run_absl(main)
+    cli.run(main)

@@ -34,6 +34,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
+from absl import flags
 
 from experiments import cli
 from experiments.bench.matmul_peak import matmul_peak_flops
@@ -245,18 +246,20 @@ def format_report(result: dict) -> str:
             f"(the bound column: useful FLOP at that rate); load average {load}\n" + table)
 
 
+def define_flags(flag_values) -> None:
+    flags.DEFINE_boolean("quick", False, "3x3x3 64-channel ops only, on both frames",
+                         flag_values=flag_values)
+    cli.define(flag_values, "json", cli.output_file, None,
+               "also write the results to this JSON file")
+    cli.define(flag_values, "seed", cli.non_negative_int, 4,
+               "procedural frame seed (4: about 82k voxels, the closest to Waymo)")
+    cli.define(flag_values, "repeats", cli.positive_int, 5, "timed runs per op")
+    cli.define(flag_values, "max-voxels", cli.positive_int, None,
+               "keep only each frame's N voxels nearest the sensor (smoke test)")
+
+
 def main(argv=None) -> None:
-    parser = cli.ArgumentParser(__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true",
-                        help="3x3x3 64-channel ops only, on both frames")
-    parser.add_argument("--json", type=cli.output_file,
-                        help="also write the results to this JSON file")
-    parser.add_argument("--seed", type=cli.non_negative_int, default=4,
-                        help="procedural frame seed (4: about 82k voxels, the closest to Waymo)")
-    parser.add_argument("--repeats", type=cli.positive_int, default=5, help="timed runs per op")
-    parser.add_argument("--max-voxels", type=cli.positive_int,
-                        help="keep only each frame's N voxels nearest the sensor (smoke test)")
-    args = parser.parse_args(argv)
+    args = cli.parse_flags(define_flags, argv, doc=__doc__)
     result = run(args.seed, args.repeats, args.quick, args.max_voxels)
     print(format_report(result))
     if args.json:

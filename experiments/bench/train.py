@@ -46,15 +46,6 @@ from voxelkp_jax.nn.remat import REMAT_KINDS
 from voxelkp_jax.train.state import create_train_state
 from voxelkp_jax.train.step import COMPUTE_DTYPES
 
-_CONFIG = run_config.define_config_flag(run_config.CONFIGS / "synthetic_demo.py")
-_STEPS = flags.DEFINE_integer("steps", 5, "timed train steps (and input batches)")
-_JSON = flags.DEFINE_string("json", None, "also write the results to this JSON file")
-_SETTINGS = flags.DEFINE_bool("settings", False, "also compile (not run) the step for every "
-                              "train.remat x train.compute_dtype: memory and compile time")
-_COMPONENTS = flags.DEFINE_bool("components", False, "also trace (not compile) the step's "
-                                "gradient and attribute what it keeps for the backward pass to "
-                                "the network's parts, for every train.remat")
-
 
 def settings_memory(config, batch) -> list[dict]:
     """XLA's buffer assignment (`compiled_memory`) and the compile seconds of the step on
@@ -139,9 +130,23 @@ def benchmark(config, steps: int, settings: bool = False, components: bool = Fal
                          if k.startswith(("overflow/", "dropped/"))}}
 
 
-def main(argv):
-    del argv
-    r = benchmark(_CONFIG.value, _STEPS.value, _SETTINGS.value, _COMPONENTS.value)
+def define_flags(flag_values) -> None:
+    flags.DEFINE_integer("steps", 5, "timed train steps (and input batches)", lower_bound=1,
+                         flag_values=flag_values)
+    cli.define(flag_values, "json", cli.output_file, None,
+               "also write the results to this JSON file")
+    flags.DEFINE_boolean("settings", False, "also compile (not run) the step for every "
+                         "train.remat x train.compute_dtype: memory and compile time",
+                         flag_values=flag_values)
+    flags.DEFINE_boolean("components", False, "also trace (not compile) the step's gradient "
+                         "and attribute what it keeps for the backward pass to the network's "
+                         "parts, for every train.remat", flag_values=flag_values)
+
+
+def main(argv=None):
+    args = cli.parse_flags(define_flags, argv, doc=__doc__,
+                           config=run_config.CONFIGS / "synthetic_demo.py")
+    r = benchmark(args.config, args.steps, args.settings, args.components)
     gib = 2 ** 30
     rows = [("init (jitted, compile included)", f"{r['init_s']:.1f} s"),
             ("compile of the step", f"{r['compile_s']:.1f} s"),
@@ -174,9 +179,9 @@ def main(argv):
     else:
         print("the step needs more memory than is available, so it was not run; use a device "
               "with more memory or smaller capacities (model.capacities, data.max_voxels)")
-    if _JSON.value:
-        write_text_atomic(_JSON.value, json.dumps(r, indent=1))
+    if args.json:
+        write_text_atomic(args.json, json.dumps(r, indent=1))
 
 
 if __name__ == "__main__":
-    cli.run_absl(main)
+    cli.run(main)

@@ -1,10 +1,10 @@
-"""experiments.cli: one-line errors, --debug, and the parse-time range and path checks."""
-
-import argparse
+"""experiments.cli: one-line errors, --debug, the flags of a command, and the parse-time range
+and path checks."""
 
 import pytest
+from absl import flags
 
-from experiments import cli
+from experiments import cli, run_config
 from voxelkp_jax.data.frame import FrameFileError
 
 
@@ -51,15 +51,62 @@ def test_run_returns_quietly_on_success(capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_parser_error_is_one_line(capsys):
-    parser = cli.ArgumentParser("doc")
-    parser.add_argument("--n", type=cli.positive_int, required=True)
+def _define(flag_values):
+    cli.define(flag_values, "n", cli.positive_int, None, "a count", required=True)
+    cli.define(flag_values, "items", cli.comma_list(cli.choice("a", "b")), "a", "some items")
+    flags.DEFINE_boolean("no-png", False, "no pictures", flag_values=flag_values)
+    flags.DEFINE_multi_string("workdir", [], "runs", flag_values=flag_values)
+
+
+def test_parse_flags_gives_the_values_by_name():
+    args = cli.parse_flags(_define, ["--n", "3", "--items=b,a", "--no-png", "--workdir=x",
+                                     "--workdir", "y"])
+    assert (args.n, args.items, args.no_png, args.workdir) == (3, ["b", "a"], True, ["x", "y"])
+    defaults = cli.parse_flags(_define, ["--n=1"])
+    assert (defaults.items, defaults.no_png, defaults.workdir) == (["a"], False, [])
+
+
+def test_parse_flags_can_be_called_again_in_one_process():
+    # Each call has flags of its own: absl's global FLAGS would refuse the second definition.
+    assert [cli.parse_flags(_define, [f"--n={n}"]).n for n in (1, 2)] == [1, 2]
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--n", "0"], "flag --n=0: expected a positive integer, got '0' (see --help)"),
+    (["--n=1", "--items=a,c"], "flag --items=a,c: expected one of a, b, got 'c' (see --help)"),
+    ([], "flag --n=None: Flag --n must have a value other than None. (see --help)"),
+    (["--n=1", "--bogus=2"], "Unknown command line flag 'bogus' (see --help)"),
+    (["--n=1", "stray"], "unexpected arguments ['stray']"),
+])
+def test_a_bad_command_line_is_one_line_with_status_2(capsys, argv, expected):
     with pytest.raises(SystemExit) as exit_info:
-        parser.parse_args(["--n", "0"])
+        cli.parse_flags(_define, argv)
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1
-    assert "error: argument --n: expected a positive integer, got '0' (see --help)" in err
+    assert err.count("\n") == 1 and ": error: " + expected in err
+
+
+def test_help_lists_every_flag_and_exits_0(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.parse_flags(_define, ["--help"], doc="Does a thing.")
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("Does a thing.\n\nflags:\n")
+    assert "--items: some items (default: a)" in out and "--n: a count\n" in out
+
+
+def test_the_config_flag_takes_overrides_and_is_checked(capsys):
+    args = cli.parse_flags(_define, ["--n=1", "--config.train.num_steps=7"],
+                           config="experiments/configs/synthetic_demo.py")
+    assert args.config.train.num_steps == 7
+    with pytest.raises(SystemExit):
+        cli.parse_flags(_define, ["--n=1", "--config.train.num_step=7"],
+                        config="experiments/configs/synthetic_demo.py")
+    assert "unknown setting config.train.num_step; did you mean config.train.num_steps?" in (
+        capsys.readouterr().err)
+    with pytest.raises(SystemExit):
+        cli.parse_flags(_define, ["--n=1"], config=run_config.REQUIRED)
+    assert "--config must have a value" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("kind, good, bad", [
@@ -74,7 +121,7 @@ def test_range_types(kind, good, bad):
     for text, value in good.items():
         assert kind(text) == value
     for text in bad:
-        with pytest.raises(argparse.ArgumentTypeError, match="expected"):
+        with pytest.raises(cli.FlagValueError, match="expected"):
             kind(text)
 
 
@@ -86,5 +133,5 @@ def test_output_paths(tmp_path):
     assert cli.output_file(str(a_file)) == str(a_file)
     for kind, text in [(cli.output_folder, a_file), (cli.output_folder, a_file / "sub"),
                        (cli.output_file, a_file / "x.png"), (cli.output_file, tmp_path)]:
-        with pytest.raises(argparse.ArgumentTypeError, match="choose another path"):
+        with pytest.raises(cli.FlagValueError, match="choose another path"):
             kind(str(text))

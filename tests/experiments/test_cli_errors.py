@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from absl import flags
 
 from experiments import (
     cli,
@@ -62,10 +61,10 @@ def places(tmp_path_factory):
 @pytest.mark.parametrize("name, argv, expected", [
     ("convert_waymo", ["--root", "corrupt", "--out", "o"], "lidar_box/"),
     ("make_synthetic", ["--config.input.data_dir=a_file"], "a_file is a file"),
-    ("show_frame", ["--data", "ds", "--out", "f.png", "--dpi", "0"], "argument --dpi"),
+    ("show_frame", ["--data", "ds", "--out", "f.png", "--dpi", "0"], "flag --dpi"),
     ("score", ["--gt", "ds", "--pred", "pred", "--out", "a_file/scores"], "a_file is a file"),
-    ("synthetic_report", ["--frames", "0"], "argument --frames"),
-    ("bench.sparse", ["--repeats", "0"], "argument --repeats"),
+    ("synthetic_report", ["--frames", "0"], "flag --frames"),
+    ("bench.sparse", ["--repeats", "0"], "flag --repeats"),
     ("bench.model", ["--batch", "0"], "flag --batch=0"),
     ("bench.objectives", ["--objects", "0"], "flag --objects=0"),
 ])
@@ -102,8 +101,8 @@ def test_debug_shows_the_traceback(places):
     (make_synthetic, ["--config.input.data_dir=x", "--config.input.train_frames=x"],
      "flag --config.input.train_frames=x"),
     (show_frame, ["--data", "ds", "--out", "a_file/f.png"], "a_file is a file"),
-    (show_frame, ["--data", "ds", "--out", "f.png", "--closeups", "-1"], "argument --closeups"),
-    (show_frame, ["--data", "ds", "--out", "f.png", "--extent", "-5"], "argument --extent"),
+    (show_frame, ["--data", "ds", "--out", "f.png", "--closeups", "-1"], "flag --closeups"),
+    (show_frame, ["--data", "ds", "--out", "f.png", "--extent", "-5"], "flag --extent"),
     (show_frame, ["--data", "ds", "--out", "f.png", "--index", "3"], "the dataset has 1 frames"),
     (show_frame, ["--data", "empty", "--out", "f.png"], "no dataset index"),
     (score, ["--gt", "ds", "--pred", "pred", "--out", "a_file"], "exists and is not a folder"),
@@ -138,10 +137,6 @@ def test_corrupt_parquet_is_one_line(places, monkeypatch, capsys):
 def test_bench_model_checks_its_json_path_first(places, monkeypatch, capsys):
     monkeypatch.chdir(places)
     monkeypatch.setattr(bench_model, "benchmark", pytest.fail)
-    flags.FLAGS(["bench_model", "--json=a_file/r.json"])
-    try:
-        with pytest.raises(SystemExit) as exit_info:
-            cli.run(bench_model.main, [])
-    finally:
-        flags.FLAGS.unparse_flags()
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(bench_model.main, ["--json=a_file/r.json"])
     _assert_one_line_error(exit_info.value.code, capsys.readouterr().err, "a_file is a file")
