@@ -39,8 +39,11 @@ def test_remat_keeps_parameters_and_gradients():
     grads = {}
     for remat in REMAT_KINDS:
         model = build_model(config.model, batch_size=2, remat=remat)
-        fresh = create_train_state(model, driver.optimizer, batch, jax.random.key(0))
-        assert jax.tree.structure(fresh.params) == jax.tree.structure(state.params), remat
+        # The parameters' paths and shapes, traced without compiling a second init.
+        fresh = jax.eval_shape(functools.partial(create_train_state, model, driver.optimizer),
+                               batch, jax.random.key(0))
+        assert jax.tree.map(lambda x: (x.shape, x.dtype), fresh.params) == jax.tree.map(
+            lambda x: (x.shape, x.dtype), state.params), remat
         loss = functools.partial(train_loss, batch_stats=state.batch_stats, batch=batch,
                                  model=model, grid=build.head_grid(config),
                                  loss_config=config.loss)
@@ -66,11 +69,16 @@ BFLOAT16_STEPS = 3
 def test_bfloat16_losses_finite_and_near_float32():
     config = tiny_config()
     batch = batch_of_scenes([0, 1])
-    losses = {}
+    losses, initial = {}, None
     for dtype in ("float32", "bfloat16"):
         config.train.compute_dtype = dtype
         driver = build.train_driver(config, devices=jax.devices()[:1])
-        state = driver.init_state(batch, jax.random.key(0))
+        # Both start from float32's initial state (parameters are float32 under either dtype):
+        # one init compile, and the first losses differ by the arithmetic alone. A host copy,
+        # since each step donates the state it is given.
+        if initial is None:
+            initial = jax.device_get(driver.init_state(batch, jax.random.key(0)))
+        state = driver.place_state(initial)
         placed = driver.place_batch(batch)
         losses[dtype] = []
         for _ in range(BFLOAT16_STEPS):
