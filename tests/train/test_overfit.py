@@ -13,7 +13,10 @@ from voxelkp_jax.model.voxelkp import build_model
 from voxelkp_jax.train.losses import total_loss
 from voxelkp_jax.train.targets import targets_for_batch
 
-STEPS = 200
+# The loss falls 5 x by step 25, 14 x by step 100 and 21 x by step 200 (measured 2026-12-24):
+# 100 steps and a 10 x fall keep a margin at half the steps.
+STEPS = 100
+FALL = 10
 
 
 def tiny_config():
@@ -69,4 +72,5 @@ def test_tiny_model_overfits_one_batch():
         losses.append(float(loss))
     assert int(np.sum(unassigned)) == 0, "every human should have a positive voxel"
     assert np.all(np.isfinite(losses))
-    assert losses[-1] * 5 <= losses[0], f"loss fell only from {losses[0]:.3f} to {losses[-1]:.3f}"
+    assert losses[-1] * FALL <= losses[0], (f"loss fell only from {losses[0]:.3f} to "
+                                            f"{losses[-1]:.3f}")
