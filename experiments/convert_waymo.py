@@ -28,7 +28,7 @@ import ml_collections
 from absl import flags
 from tqdm import tqdm
 
-from experiments import cli
+from experiments import cli, outputs
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import FrameRecord, check_dataset_target, write_dataset
@@ -70,7 +70,7 @@ def define_flags(flag_values) -> None:
     cli.define(flag_values, "json", cli.output_file, None,
                "also write the summary table as JSON here")
     flags.DEFINE_boolean("overwrite", False, "replace the dataset in --out (by default --out "
-                         "must be new or empty)", flag_values=flag_values)
+                         "must be new or empty) and the --json file", flag_values=flag_values)
 
 
 def waymo_options(waymo: ml_collections.ConfigDict) -> dict:
@@ -97,6 +97,8 @@ def format_counts(rows: dict[str, SegmentCounts]) -> str:
 def main(argv=None) -> dict:
     args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
     check_dataset_target(args.out, args.overwrite)
+    if args.json:
+        outputs.check_output_file(args.json, args.overwrite, inputs=[args.root])
     options = waymo_options(args.config.input.waymo)
     keypoint_frames_only = options["keypoint_frames_only"]
     names = list_segments(args.root, args.split)[:args.segments]

@@ -35,7 +35,7 @@ import numpy as np
 import optax
 from absl import flags
 
-from experiments import cli
+from experiments import cli, outputs, run_config
 from voxelkp_jax import inputs, sparse
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import rotate_z, world_to_box
@@ -67,6 +67,7 @@ def define_flags(flag_values) -> None:
                "in its head cell, as in full frames, for --shift 0.4 with 0.8 m cells)")
     cli.define(flag_values, "seed", cli.non_negative_int, 0, "seed of the crops and weights")
     cli.define(flag_values, "out", cli.output_file, None, "JSON file to write")
+    outputs.define_overwrite_flag(flag_values, "the --out file")
 
 
 def human_crops(dataset: Dataset, frames: int) -> list[np.ndarray]:
@@ -214,7 +215,9 @@ def format_table(result: dict) -> str:
 
 def main(argv=None) -> dict:
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
-                           config="experiments/configs/synthetic_demo.py")
+                           config=run_config.CONFIGS / "synthetic_demo.py")
+    if args.out:
+        outputs.check_output_file(args.out, args.overwrite)
     result = run(args.config, args.task, args.steps, args.crops, args.learning_rate, args.every,
                  args.train_frames, args.seed, args.shift)
     if args.out:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from absl import flags
 
-from experiments import cli
+from experiments import cli, outputs
 from voxelkp_jax.atomic import atomic_path
 
 METRICS_FILE = "metrics.jsonl"
@@ -26,6 +26,7 @@ def define_flags(flag_values) -> None:
     flags.DEFINE_multi_string("workdir", None, "a training run's folder (repeat for several)",
                               required=True, flag_values=flag_values)
     cli.define(flag_values, "out", cli.output_file, None, "PNG file to write", required=True)
+    outputs.define_overwrite_flag(flag_values, "the PNG")
 
 
 def validations(workdir: Path) -> list[dict]:
@@ -93,6 +94,7 @@ def plot(workdirs: list[Path], out: Path) -> None:
 
 def main(argv=None) -> None:
     args = cli.parse_flags(define_flags, argv, doc=__doc__)
+    outputs.check_output_file(args.out, args.overwrite, inputs=args.workdir)
     plot([Path(w) for w in args.workdir], Path(args.out))
     print(args.out)
 

@@ -33,7 +33,7 @@ import optax
 from absl import flags
 from tqdm import tqdm
 
-from experiments import cli, run_config
+from experiments import cli, outputs, run_config
 from voxelkp_jax import inputs, trained
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.boxes import world_to_box
@@ -64,6 +64,7 @@ def define_flags(flag_values) -> None:
     cli.define(flag_values, "steps", cli.positive_int, 1500, "full-batch Adam steps of each probe")
     cli.define(flag_values, "out", cli.output_file, None,
                "JSON file to write (default: DIR/probe.json)")
+    outputs.define_overwrite_flag(flag_values, "the JSON file")
 
 
 def point_histogram(points: np.ndarray) -> np.ndarray:
@@ -140,7 +141,7 @@ def collect(run: trained.TrainedRun, frames: list[FrameRecord], desc: str) -> Fe
     for frame in tqdm(frames, unit="frame", desc=desc, file=sys.stderr):
         frame = filters.remove_points_in_unlabelled_boxes(frame)
         cloud = run.predictor.prepare(frame.points)
-        outputs = jax.device_get(tensors(run.variables, cloud.points, cloud.mask))
+        found = jax.device_get(tensors(run.variables, cloud.points, cloud.mask))
         points = cloud.points[cloud.mask, :3]
         for box in frame.boxes[frame.box_class == HUMAN]:
             local = world_to_box(points, box)
@@ -148,7 +149,7 @@ def collect(run: trained.TrainedRun, frames: list[FrameRecord], desc: str) -> Fe
             if own.sum() < 3:
                 continue
             table.add("points histogram", point_histogram(points[own]))
-            for name, (features, coords, mask) in outputs.items():
+            for name, (features, coords, mask) in found.items():
                 stride = STRIDES[name]
                 cell = np.asarray(config.voxel_size) * stride
                 centres = row_centres(coords[mask], stride, config.point_range, config.voxel_size)
@@ -238,13 +239,14 @@ def format_table(result: dict) -> str:
 def main(argv=None) -> dict:
     overrides, argv = run_config.split_argv(argv)
     args = cli.parse_flags(define_flags, argv, doc=__doc__)
+    out = Path(args.out) if args.out else Path(args.workdir) / "probe.json"
+    outputs.check_output_file(out, args.overwrite)
     run = trained.load(args.workdir, args.step,
                       run_config.trained_config(args.workdir, overrides))
     splits = inputs.open_splits(run.config.input, make_missing=False)
     frames = {name: [splits[name][i] for i in range(min(count, len(splits[name])))]
               for name, count in (("train", args.train_frames), ("val", args.val_frames))}
     result = probe(run, frames["train"], frames["val"], args.steps)
-    out = Path(args.out) if args.out else Path(args.workdir) / "probe.json"
     write_text_atomic(out, json.dumps(result, indent=1))
     print(format_table(result), end="")
     return result

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from experiments import cli
+from experiments import cli, outputs
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.inputs import synthetic_config
@@ -103,10 +103,13 @@ def define_flags(flag_values) -> None:
                "people sampled per activity for the pose summary")
     cli.define(flag_values, "json", cli.output_file, None,
                "also write the result as JSON to this path")
+    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None) -> dict:
     args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
+    if args.json:
+        outputs.check_output_file(args.json, args.overwrite)
     result = measure(args.frames, args.seed, synthetic_config(args.config.input),
                      args.pose_samples)
     _print(result)

@@ -36,7 +36,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments import cli  # noqa: E402
+from experiments import cli, outputs  # noqa: E402
 from experiments.bench import (
     model as bench_model,  # noqa: E402
     sparse as bench_sparse,  # noqa: E402
@@ -201,10 +201,12 @@ def define_flags(flag_values) -> None:
     cli.define(flag_values, "out", cli.output_file, "bench_gpu.json", "the JSON file to write")
     flags.DEFINE_boolean("quick", False, "tiny inputs and model: checks the script end to end "
                          "on a CPU", flag_values=flag_values)
+    outputs.define_overwrite_flag(flag_values, "the --out file")
 
 
 def main(argv=None) -> None:
     args = cli.parse_flags(define_flags, argv, doc=__doc__)
+    outputs.check_output_file(args.out, args.overwrite)
     result = run(args.out, args.quick)
     print(bench_sparse.format_report(result["sparse"]))
     print(bench_model.format_report(result["model"]))

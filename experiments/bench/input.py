@@ -24,7 +24,7 @@ import jax
 import numpy as np
 from absl import flags
 
-from experiments import cli, run_config
+from experiments import cli, outputs, run_config
 from voxelkp_jax import build, inputs
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
@@ -98,11 +98,14 @@ def define_flags(flag_values) -> None:
                          flag_values=flag_values)
     cli.define(flag_values, "json", cli.output_file, None,
                "also write the results to this JSON file")
+    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "synthetic_demo.py")
+    if args.json:
+        outputs.check_output_file(args.json, args.overwrite)
     results = benchmark(args.config, args.frames, args.batches)
     print(f"batch of {args.config.train.batch_size} frames\n\n| pipeline | s / batch | "
           "deterministic | resumes |\n|---|---:|---|---|")

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import flags
 
-from experiments import cli, run_config
+from experiments import cli, outputs, run_config
 from experiments.bench.matmul_peak import matmul_peak_flops
 from experiments.bench.memory import peak_memory
 from experiments.bench.model_flops import flops_by_component, useful_flops
@@ -151,11 +151,14 @@ def define_flags(flag_values) -> None:
                          flag_values=flag_values)
     flags.DEFINE_boolean("flops", True, "count the forward's useful FLOP (one more compile)",
                          flag_values=flag_values)
+    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "voxelkp_waymo.py")
+    if args.json:
+        outputs.check_output_file(args.json, args.overwrite)
     result = benchmark(args.config, batch=args.batch, repeats=args.repeats, seed=args.seed,
                        backward=args.backward, flops=args.flops)
     print(format_report(result))

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import flags
 
-from experiments import cli, run_config
+from experiments import cli, outputs, run_config
 from experiments.bench.reporting import timed
 from voxelkp_jax import build
 from voxelkp_jax.atomic import write_text_atomic
@@ -183,11 +183,14 @@ def define_flags(flag_values) -> None:
     flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1,
                          flag_values=flag_values)
     flags.DEFINE_integer("seed", 0, "random input seed", lower_bound=0, flag_values=flag_values)
+    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "voxelkp_waymo.py")
+    if args.json:
+        outputs.check_output_file(args.json, args.overwrite)
     config = args.config
     predictions = random_predictions(config, args.batch, args.objects, args.seed)
     result = {"device": str(jax.devices()[0].device_kind), "batch": args.batch,

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from absl import flags
 
-from experiments import cli
+from experiments import cli, outputs
 from experiments.bench.matmul_peak import matmul_peak_flops
 from experiments.bench.reporting import Timing, timed
 from voxelkp_jax import sparse
@@ -256,10 +256,13 @@ def define_flags(flag_values) -> None:
     cli.define(flag_values, "repeats", cli.positive_int, 5, "timed runs per op")
     cli.define(flag_values, "max-voxels", cli.positive_int, None,
                "keep only each frame's N voxels nearest the sensor (smoke test)")
+    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None) -> None:
     args = cli.parse_flags(define_flags, argv, doc=__doc__)
+    if args.json:
+        outputs.check_output_file(args.json, args.overwrite)
     result = run(args.seed, args.repeats, args.quick, args.max_voxels)
     print(format_report(result))
     if args.json:

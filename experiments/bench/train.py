@@ -32,7 +32,7 @@ import jax
 import numpy as np
 from absl import flags
 
-from experiments import cli, run_config
+from experiments import cli, outputs, run_config
 from experiments.bench.memory import (
     available_memory,
     compiled_memory,
@@ -141,11 +141,14 @@ def define_flags(flag_values) -> None:
     flags.DEFINE_boolean("components", False, "also trace (not compile) the step's gradient "
                          "and attribute what it keeps for the backward pass to the network's "
                          "parts, for every train.remat", flag_values=flag_values)
+    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "synthetic_demo.py")
+    if args.json:
+        outputs.check_output_file(args.json, args.overwrite)
     r = benchmark(args.config, args.steps, args.settings, args.components)
     gib = 2 ** 30
     rows = [("init (jitted, compile included)", f"{r['init_s']:.1f} s"),

@@ -14,12 +14,21 @@ import pytest
 from experiments import (
     cli,
     convert_waymo,
+    crop_task,
     make_synthetic,
+    plot_curve,
+    probe,
     score,
     show_frame,
     synthetic_report,
 )
-from experiments.bench import model as bench_model, sparse as bench_sparse
+from experiments.bench import (
+    gpu as bench_gpu,
+    model as bench_model,
+    objectives as bench_objectives,
+    sparse as bench_sparse,
+    train as bench_train,
+)
 from support.waymo_v2_segment import SEG, write_segment
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -140,3 +149,28 @@ def test_bench_model_checks_its_json_path_first(places, monkeypatch, capsys):
     with pytest.raises(SystemExit) as exit_info:
         cli.run(bench_model.main, ["--json=a_file/r.json"])
     _assert_one_line_error(exit_info.value.code, capsys.readouterr().err, "a_file is a file")
+
+
+@pytest.mark.parametrize("command, argv", [
+    (plot_curve, ["--workdir", "empty", "--out"]),
+    (probe, ["--workdir", "empty", "--out"]),
+    (crop_task, ["--out"]),
+    (synthetic_report, ["--json"]),
+    (convert_waymo, ["--root", "waymo", "--out", "new_dataset", "--json"]),
+    (bench_sparse, ["--json"]),
+    (bench_model, ["--json"]),
+    (bench_objectives, ["--json"]),
+    (bench_train, ["--json"]),
+    (bench_gpu, ["--out"]),
+])
+def test_an_existing_output_file_is_replaced_only_with_overwrite(places, monkeypatch, capsys,
+                                                                 tmp_path, command, argv):
+    # Refused before any work: the file is the user's until they say otherwise.
+    monkeypatch.chdir(places)
+    mine = tmp_path / "mine.out"
+    mine.write_text("mine")
+    with pytest.raises(SystemExit) as exit_info:
+        cli.run(command.main, [*argv, str(mine)])
+    _assert_one_line_error(exit_info.value.code, capsys.readouterr().err,
+                           f"{mine} exists; give --overwrite to replace it")
+    assert mine.read_text() == "mine" and not (places / "new_dataset").exists()
