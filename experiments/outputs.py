@@ -18,6 +18,7 @@ from pathlib import Path
 
 from absl import flags
 
+from experiments import cli
 from voxelkp_jax.evaluation.scoring import EVAL_DIR
 from voxelkp_jax.train.checkpoint import CHECKPOINT_DIR
 from voxelkp_jax.train.metric_log import METRICS_FILE, TENSORBOARD_DIR
@@ -29,6 +30,20 @@ RUN_ENTRIES = (CONFIG_FILE, CHECKPOINT_DIR, METRICS_FILE, TENSORBOARD_DIR, EVAL_
 class OutputError(ValueError):
     """An output path would replace an input, a run's own file or, without `--overwrite`, an
     existing file."""
+
+
+def define_json_flags(flag_values: flags.FlagValues) -> None:
+    """`--json FILE` (also write the results there) and `--overwrite` for it, as the benchmarks
+    and reports take them; `check_json_flag` checks the path before any work."""
+    cli.define(flag_values, "json", cli.output_file, None,
+               "also write the results to this JSON file")
+    define_overwrite_flag(flag_values, "the --json file")
+
+
+def check_json_flag(args) -> None:
+    """Refuses `args.json` (see `define_json_flags`) where `check_output_file` would."""
+    if args.json:
+        check_output_file(args.json, args.overwrite)
 
 
 def define_overwrite_flag(flag_values: flags.FlagValues, what: str) -> None:

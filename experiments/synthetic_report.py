@@ -101,15 +101,12 @@ def define_flags(flag_values) -> None:
     cli.define(flag_values, "seed", cli.non_negative_int, 0, "the first frame's seed")
     cli.define(flag_values, "pose-samples", cli.positive_int, 200,
                "people sampled per activity for the pose summary")
-    cli.define(flag_values, "json", cli.output_file, None,
-               "also write the result as JSON to this path")
-    outputs.define_overwrite_flag(flag_values, "the --json file")
+    outputs.define_json_flags(flag_values)
 
 
 def main(argv=None) -> dict:
     args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
-    if args.json:
-        outputs.check_output_file(args.json, args.overwrite)
+    outputs.check_json_flag(args)
     result = measure(args.frames, args.seed, synthetic_config(args.config.input),
                      args.pose_samples)
     _print(result)

@@ -96,16 +96,13 @@ def define_flags(flag_values) -> None:
                          flag_values=flag_values)
     flags.DEFINE_integer("batches", 8, "timed batches per measurement", lower_bound=1,
                          flag_values=flag_values)
-    cli.define(flag_values, "json", cli.output_file, None,
-               "also write the results to this JSON file")
-    outputs.define_overwrite_flag(flag_values, "the --json file")
+    outputs.define_json_flags(flag_values)
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "synthetic_demo.py")
-    if args.json:
-        outputs.check_output_file(args.json, args.overwrite)
+    outputs.check_json_flag(args)
     results = benchmark(args.config, args.frames, args.batches)
     print(f"batch of {args.config.train.batch_size} frames\n\n| pipeline | s / batch | "
           "deterministic | resumes |\n|---|---:|---|---|")

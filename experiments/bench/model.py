@@ -140,8 +140,7 @@ def format_report(result: dict) -> str:
 
 
 def define_flags(flag_values) -> None:
-    cli.define(flag_values, "json", cli.output_file, None,
-               "also write the results to this JSON file")
+    outputs.define_json_flags(flag_values)
     flags.DEFINE_integer("batch", 1, "frames per batch", lower_bound=1, flag_values=flag_values)
     flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1,
                          flag_values=flag_values)
@@ -151,14 +150,12 @@ def define_flags(flag_values) -> None:
                          flag_values=flag_values)
     flags.DEFINE_boolean("flops", True, "count the forward's useful FLOP (one more compile)",
                          flag_values=flag_values)
-    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "voxelkp_waymo.py")
-    if args.json:
-        outputs.check_output_file(args.json, args.overwrite)
+    outputs.check_json_flag(args)
     result = benchmark(args.config, batch=args.batch, repeats=args.repeats, seed=args.seed,
                        backward=args.backward, flops=args.flops)
     print(format_report(result))

@@ -175,22 +175,19 @@ def format_table(result: dict) -> str:
 
 
 def define_flags(flag_values) -> None:
-    cli.define(flag_values, "json", cli.output_file, None,
-               "also write the results to this JSON file")
+    outputs.define_json_flags(flag_values)
     flags.DEFINE_integer("batch", 2, "samples per batch", lower_bound=1, flag_values=flag_values)
     flags.DEFINE_integer("objects", 32, "humans per sample: box-loss pairs and rows above the "
                          "decode threshold", lower_bound=1, flag_values=flag_values)
     flags.DEFINE_integer("repeats", 3, "timed runs per measurement", lower_bound=1,
                          flag_values=flag_values)
     flags.DEFINE_integer("seed", 0, "random input seed", lower_bound=0, flag_values=flag_values)
-    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "voxelkp_waymo.py")
-    if args.json:
-        outputs.check_output_file(args.json, args.overwrite)
+    outputs.check_json_flag(args)
     config = args.config
     predictions = random_predictions(config, args.batch, args.objects, args.seed)
     result = {"device": str(jax.devices()[0].device_kind), "batch": args.batch,

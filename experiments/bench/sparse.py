@@ -249,20 +249,17 @@ def format_report(result: dict) -> str:
 def define_flags(flag_values) -> None:
     flags.DEFINE_boolean("quick", False, "3x3x3 64-channel ops only, on both frames",
                          flag_values=flag_values)
-    cli.define(flag_values, "json", cli.output_file, None,
-               "also write the results to this JSON file")
+    outputs.define_json_flags(flag_values)
     cli.define(flag_values, "seed", cli.non_negative_int, 4,
                "procedural frame seed (4: about 82k voxels, the closest to Waymo)")
     cli.define(flag_values, "repeats", cli.positive_int, 5, "timed runs per op")
     cli.define(flag_values, "max-voxels", cli.positive_int, None,
                "keep only each frame's N voxels nearest the sensor (smoke test)")
-    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None) -> None:
     args = cli.parse_flags(define_flags, argv, doc=__doc__)
-    if args.json:
-        outputs.check_output_file(args.json, args.overwrite)
+    outputs.check_json_flag(args)
     result = run(args.seed, args.repeats, args.quick, args.max_voxels)
     print(format_report(result))
     if args.json:

@@ -133,22 +133,19 @@ def benchmark(config, steps: int, settings: bool = False, components: bool = Fal
 def define_flags(flag_values) -> None:
     flags.DEFINE_integer("steps", 5, "timed train steps (and input batches)", lower_bound=1,
                          flag_values=flag_values)
-    cli.define(flag_values, "json", cli.output_file, None,
-               "also write the results to this JSON file")
+    outputs.define_json_flags(flag_values)
     flags.DEFINE_boolean("settings", False, "also compile (not run) the step for every "
                          "train.remat x train.compute_dtype: memory and compile time",
                          flag_values=flag_values)
     flags.DEFINE_boolean("components", False, "also trace (not compile) the step's gradient "
                          "and attribute what it keeps for the backward pass to the network's "
                          "parts, for every train.remat", flag_values=flag_values)
-    outputs.define_overwrite_flag(flag_values, "the --json file")
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "synthetic_demo.py")
-    if args.json:
-        outputs.check_output_file(args.json, args.overwrite)
+    outputs.check_json_flag(args)
     r = benchmark(args.config, args.steps, args.settings, args.components)
     gib = 2 ** 30
     rows = [("init (jitted, compile included)", f"{r['init_s']:.1f} s"),
