@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import sys
 import textwrap
 import types
@@ -44,6 +45,9 @@ from experiments import run_config
 
 DEBUG_FLAG = "--debug"
 HELP_FLAGS = ("-h", "--help", "--helpshort", "--helpfull")
+# absl's words for a required flag left out
+MISSING_FLAG = re.compile(r"flag --([\w-]+)=None: Flag --[\w-]+ must have a value other than "
+                          r"None\.")
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130
 USER_ERRORS = (OSError, ValueError)
@@ -166,7 +170,7 @@ def parse_flags(define_flags: Callable[[flags.FlagValues], None],
     try:
         rest = flag_values([prog, *argv])[1:]
     except run_config.FLAG_ERRORS as e:
-        fail(f"{run_config.flag_error_text(e)} (see --help)")
+        fail(MISSING_FLAG.sub(r"--\1 is required", run_config.flag_error_text(e)) + " (see --help)")
     if rest:
         fail(f"unexpected arguments {rest}; every value goes with its flag, e.g. --workdir=DIR, "
              "and settings with --config.KEY=VALUE (see --help)")

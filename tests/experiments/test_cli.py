@@ -74,7 +74,7 @@ def test_parse_flags_can_be_called_again_in_one_process():
 @pytest.mark.parametrize("argv, expected", [
     (["--n", "0"], "flag --n=0: expected a positive integer, got '0' (see --help)"),
     (["--n=1", "--items=a,c"], "flag --items=a,c: expected one of a, b, got 'c' (see --help)"),
-    ([], "flag --n=None: Flag --n must have a value other than None. (see --help)"),
+    ([], "--n is required (see --help)"),
     (["--n=1", "--bogus=2"], "Unknown command line flag 'bogus' (see --help)"),
     (["--n=1", "stray"], "unexpected arguments ['stray']"),
 ])
@@ -106,7 +106,7 @@ def test_the_config_flag_takes_overrides_and_is_checked(capsys):
         capsys.readouterr().err)
     with pytest.raises(SystemExit):
         cli.parse_flags(_define, ["--n=1"], config=run_config.REQUIRED)
-    assert "--config must have a value" in capsys.readouterr().err
+    assert "error: --config is required (see --help)" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("kind, good, bad", [
