@@ -1,8 +1,10 @@
 """The released layout (experiments/configs/voxelkp_released.py) has the release's parameters:
 the counts the authors' modules give (tests/fixtures/released_state_dict.json) and, per variable,
-the shape the mapping fills from the released key (voxelkp_jax.model.released_weights)."""
+the shape the mapping fills from the released key (voxelkp_jax.model.released_weights); and the
+conversion's refusals, each naming the key."""
 
 import math
+import re
 
 import jax
 import numpy as np
@@ -55,3 +57,29 @@ def test_every_released_key_is_mapped_once_or_unused_for_a_reason():
     unmapped = set(fixture()["state_dict"]) - set(sources)
     assert unmapped and all(released_weights.unused_reason(k) for k in unmapped)
     assert {k.rsplit(".", 1)[-1] for k in unmapped} == {"global_step", "num_batches_tracked"}
+
+
+def zero_state_dict() -> dict[str, np.ndarray]:
+    """The fixture's keys at their shapes, all zeros (allocated lazily)."""
+    return {k: np.zeros(v["shape"], np.float32 if v["dtype"] == "float32" else np.int64)
+            for k, v in fixture()["state_dict"].items()}
+
+
+def test_convert_names_the_key_that_is_foreign_missing_or_mis_shaped_and_what_is_unfilled(
+        released):
+    state = zero_state_dict()
+    first = released_weights.mapping()[0].sources[0]
+    grown = (state[first].shape[0] + 1, *state[first].shape[1:])
+    cases = (({**state, "backbone_3d.extra.weight": np.zeros(3)},
+              "the checkpoint's backbone_3d.extra.weight (3,) maps to no variable"),
+             ({k: v for k, v in state.items() if k != first}, f"the checkpoint lacks {first} "),
+             ({**state, first: np.zeros(grown, np.float32)},
+              f"the checkpoint's {first} {grown} does not fit "))
+    for state_dict, message in cases:
+        with pytest.raises(ValueError, match=re.escape(message)):
+            released_weights.convert(state_dict, released)
+    # a variable of the model that no released key fills
+    extra = {**released, "params": {**released["params"],
+                                    "extra": {"kernel": jax.ShapeDtypeStruct((1,), np.float32)}}}
+    with pytest.raises(ValueError, match="no released key fills params/extra/kernel "):
+        released_weights.convert(state, extra)
