@@ -10,9 +10,9 @@ The ranges are those of `experiments/configs/default.py`, whose comments say wha
 means, and of the code that reads it: the choices of a string setting are the constants that code
 keeps (`inputs.DATASET_KINDS`, `step.DRIVERS`, `matching.MATCHERS`, ...); the procedural generator
 (`input.synthetic`), the augmentation (`input.augment`) and the block layout
-(`model.block_layout`) are checked by their own classes' checks (`SyntheticConfig`,
-`AugmentConfig`, `voxelkp.stage_blocks`). A new setting needs a rule in `RULES` (a test fails
-until it has one).
+(`model.block_layout`) are checked by the checks of the code that reads them
+(`check_synthetic_config`, `check_augment_config`, `voxelkp.stage_blocks`). A new setting needs a
+rule in `RULES` (a test fails until it has one).
 """
 
 from __future__ import annotations
@@ -23,13 +23,15 @@ from collections.abc import Callable
 
 import ml_collections
 
-from voxelkp_jax.inputs import DATASET_KINDS, augment_config, synthetic_config
+from voxelkp_jax.data.transforms import check_augment_config
+from voxelkp_jax.inputs import DATASET_KINDS
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics.matching import MATCHERS
 from voxelkp_jax.model.voxelkp import ATTENTION_KINDS, STAGE_NAMES, stage_blocks
 from voxelkp_jax.nn.bev import BEV_MODES
 from voxelkp_jax.nn.remat import REMAT_KINDS
 from voxelkp_jax.sparse.voxelize import POINT_FEATURES
+from voxelkp_jax.synthetic import check_synthetic_config
 from voxelkp_jax.train.losses import DIOU_KINDS, SKELETON_LOSSES
 from voxelkp_jax.train.step import COMPUTE_DTYPES, DRIVERS
 
@@ -247,10 +249,10 @@ def _relations(config: ml_collections.ConfigDict) -> list[str]:
 
 
 def _section_problems(config: ml_collections.ConfigDict) -> list[str]:
-    """The checks of the classes that read whole sections."""
+    """The checks of the code that reads whole sections."""
     wrong = []
-    sections = [("input.synthetic", lambda: synthetic_config(config.input)),
-                ("input.augment", lambda: augment_config(config.input))]
+    sections = [("input.synthetic", lambda: check_synthetic_config(config.input.synthetic)),
+                ("input.augment", lambda: check_augment_config(config.input.augment))]
     if config.model.attention in ATTENTION_KINDS:  # else reported on its own
         sections.append(("model.block_layout", lambda: stage_blocks(
             config.model.block_layout, ssk=config.model.ssk, attention=config.model.attention)))

@@ -15,14 +15,14 @@ from __future__ import annotations
 import json
 import time
 
+import ml_collections
 import numpy as np
 
 from experiments import cli, outputs
 from experiments.run_config import DEFAULT_CONFIG
 from voxelkp_jax.atomic import write_text_atomic
-from voxelkp_jax.inputs import synthetic_config
 from voxelkp_jax.markdown import markdown_table
-from voxelkp_jax.synthetic import SyntheticConfig, generate_synthetic_frame
+from voxelkp_jax.synthetic import generate_synthetic_frame
 from voxelkp_jax.synthetic.diversity import ANGLES, PERCENTILES, repertoire_summary
 from voxelkp_jax.synthetic.faithfulness import (
     WAYMO,
@@ -33,7 +33,8 @@ from voxelkp_jax.synthetic.faithfulness import (
 )
 
 
-def measure(frames: int, seed: int, config: SyntheticConfig, pose_samples: int = 200) -> dict:
+def measure(frames: int, seed: int, config: ml_collections.ConfigDict,
+            pose_samples: int = 200) -> dict:
     generated, seconds, per_frame = [], [], []
     for i in range(frames):
         start = time.perf_counter()
@@ -107,7 +108,7 @@ def define_flags(flag_values) -> None:
 def main(argv=None) -> dict:
     args = cli.parse_flags(define_flags, argv, doc=__doc__, config=DEFAULT_CONFIG)
     outputs.check_json_flag(args)
-    result = measure(args.frames, args.seed, synthetic_config(args.config.input),
+    result = measure(args.frames, args.seed, args.config.input.synthetic,
                      args.pose_samples)
     _print(result)
     if args.json:

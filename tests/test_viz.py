@@ -6,7 +6,7 @@ import pytest
 from experiments import show_frame
 from voxelkp_jax.data.frame import FrameFileError, write_dataset
 from voxelkp_jax.metrics.predictions import FramePrediction, PredictionFileError, write_prediction
-from voxelkp_jax.synthetic import LidarConfig, SyntheticConfig, generate_frame
+from voxelkp_jax.synthetic import generate_frame, synthetic_config
 from voxelkp_jax.viz import PREDICTION_COLOUR, Skeletons, frame_figure, save_png
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -14,7 +14,7 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 @pytest.fixture(scope="module")
 def frame():
-    config = SyntheticConfig(num_humans=(4, 6), lidar=LidarConfig(num_azimuths=500))
+    config = synthetic_config(num_humans=(4, 6), lidar=dict(num_azimuths=500))
     return generate_frame(3, config)
 
 

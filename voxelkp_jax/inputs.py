@@ -4,8 +4,9 @@ first use and cached, or by `experiments.make_synthetic`) and the training itera
 
     splits = voxelkp_jax.inputs.open_splits(config.input, make_missing=False)   # {"train", "val"}
 
-The dataclasses of the data package are built here from the one run config: `AugmentConfig` from
-`config.input.augment`, `SyntheticConfig` (with its `LidarConfig`) from `config.input.synthetic`.
+The generator and the augmentation read their sections of the run config as they are
+(`config.input.synthetic`, `config.input.augment`: `synthetic_config()` and `augment_config()`
+give the defaults), as the model reads `config.model`.
 """
 
 from __future__ import annotations
@@ -30,38 +31,38 @@ from voxelkp_jax.data.frame import (
     write_dataset,
 )
 from voxelkp_jax.data.pipeline import InputIterator
-from voxelkp_jax.data.transforms import AugmentConfig, filters, training_transform
-from voxelkp_jax.synthetic import SyntheticConfig, dataset_frame_seed, generate_frame
+from voxelkp_jax.data.transforms import check_augment_config, filters, training_transform
+from voxelkp_jax.synthetic import check_synthetic_config, dataset_frame_seed, generate_frame
 from voxelkp_jax.synthetic.given_poses import check_poses
 
 DATASET_KINDS = ("synthetic", "folder")
 SPLITS = ("train", "val")
 
 
-def augment_config(input_config: ml_collections.ConfigDict) -> AugmentConfig | None:
+def augmentation(input_config: ml_collections.ConfigDict) -> ml_collections.ConfigDict | None:
+    """The training augmentation's section `input.augment`, checked; None when
+    `input.augment_enabled` is off."""
     if not input_config.augment_enabled:
         return None
-    values = input_config.augment.to_dict()
-    return AugmentConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+    check_augment_config(input_config.augment)
+    return input_config.augment
 
 
-def synthetic_config(input_config: ml_collections.ConfigDict) -> SyntheticConfig:
-    return SyntheticConfig.from_dict(input_config.synthetic.to_dict())
-
-
-def _frame(index: int, seed: int, config: SyntheticConfig, poses: np.ndarray | None):
+def _frame(index: int, seed: int, config: ml_collections.ConfigDict, poses: np.ndarray | None):
     return generate_frame(dataset_frame_seed(seed, index), config, poses)
 
 
-def make_dataset(out: str, frames: int, seed: int, config: SyntheticConfig, workers: int = 1,
-                 poses: np.ndarray | None = None, poses_source: str | None = None,
-                 overwrite: bool = False) -> Dataset:
-    """Generates and writes `frames` procedural frames in `workers` processes (same result for any
-    count); frame i gets seed `seed * 2**32 + i`, so datasets of different seeds share no frame.
-    With `poses` ([P, 14, 3], read from `poses_source`) every person takes one of them. `out` must
-    be missing or empty unless `overwrite` (`write_dataset`)."""
+def make_dataset(out: str, frames: int, seed: int, config: ml_collections.ConfigDict,
+                 workers: int = 1, poses: np.ndarray | None = None,
+                 poses_source: str | None = None, overwrite: bool = False) -> Dataset:
+    """Generates and writes `frames` procedural frames of `config` (`synthetic_config()`, a run
+    config's `input.synthetic`) in `workers` processes (same result for any count); frame i gets
+    seed `seed * 2**32 + i`, so datasets of different seeds share no frame. With `poses`
+    ([P, 14, 3], read from `poses_source`) every person takes one of them. `out` must be missing
+    or empty unless `overwrite` (`write_dataset`)."""
     for name, value, low in (("frames", frames, 1), ("seed", seed, 0), ("workers", workers, 1)):
         check_integer(name, value, low)
+    check_synthetic_config(config)
     check_dataset_target(out, overwrite)  # before the workers start, not after the first frame
     info = {"source": "synthetic", "generator": "voxelkp_jax.synthetic",
             "version": voxelkp_jax.__version__, "seed": seed, "frames": frames,
@@ -103,7 +104,7 @@ def _split_spec(input_config: ml_collections.ConfigDict, split: str, poses=None)
     values: tuples are lists there)."""
     return json.loads(json.dumps({"seed": input_config[f"{split}_seed"],
                                   "frames": input_config[f"{split}_frames"],
-                                  "config": synthetic_config(input_config).to_dict(),
+                                  "config": input_config.synthetic.to_dict(),
                                   "poses": poses}))
 
 
@@ -118,6 +119,7 @@ def check_split_config(input_config: ml_collections.ConfigDict, split: str) -> N
     check_integer(f"input.{split}_frames", input_config[f"{split}_frames"], 1)
     check_integer(f"input.{split}_seed", input_config[f"{split}_seed"], 0)
     check_integer("input.generator_workers", input_config.generator_workers, 1)
+    check_synthetic_config(input_config.synthetic)
     if input_config.train_seed == input_config.val_seed:
         raise ValueError("input.train_seed and input.val_seed must differ, or validation frames "
                          "would repeat training frames")
@@ -174,7 +176,7 @@ def make_split(input_config: ml_collections.ConfigDict, split: str,
                overwrite: bool = False) -> Dataset:
     """Generates the procedural split (with a progress bar), its people in `poses` if given."""
     return make_dataset(str(split_folder(input_config, split)), input_config[f"{split}_frames"],
-                        input_config[f"{split}_seed"], synthetic_config(input_config),
+                        input_config[f"{split}_seed"], input_config.synthetic,
                         workers=input_config.generator_workers, poses=poses,
                         poses_source=poses_source, overwrite=overwrite)
 
@@ -203,7 +205,7 @@ def train_iterator(config: ml_collections.ConfigDict, source: Dataset, batcher: 
     """Endless shuffled, augmented batches of `batch_size` frames (this process's share) of the
     frames with keypoint labels."""
     c = config.input
-    transform = training_transform(config.data.point_range, augment_config(c))
+    transform = training_transform(config.data.point_range, augmentation(c))
     return InputIterator(source, batcher, batch_size=batch_size, seed=config.train.seed,
                          transform=transform, indices=filters.frames_with_keypoints(source),
                          process_index=process_index, process_count=process_count,

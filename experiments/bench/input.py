@@ -37,7 +37,7 @@ def project_pipeline(config, source, batcher, threads: int):
     iterator = InputIterator(source, batcher, batch_size=config.train.batch_size,
                              seed=config.train.seed,
                              transform=training_transform(config.data.point_range,
-                                                          inputs.augment_config(config.input)),
+                                                          inputs.augmentation(config.input)),
                              prefetch=config.input.prefetch, frame_workers=threads)
     return iterator, iterator.state, iterator.restore
 
@@ -45,7 +45,7 @@ def project_pipeline(config, source, batcher, threads: int):
 def grain_pipeline(config, source, batcher, threads: int):
     """(iterator, save, restore) of the same pipeline on Grain's MapDataset: shuffle, the
     training transform as a random map (Grain seeds each element), then the Batcher."""
-    transform = training_transform(config.data.point_range, inputs.augment_config(config.input))
+    transform = training_transform(config.data.point_range, inputs.augmentation(config.input))
     dataset = (grain.MapDataset.source(source).seed(config.train.seed).shuffle()
                .repeat().random_map(transform)
                .batch(config.train.batch_size, drop_remainder=True,
@@ -81,7 +81,7 @@ def measure(make, config, source, batcher, threads: int, batches: int) -> dict:
 def benchmark(config, frames: int, batches: int) -> dict:
     with tempfile.TemporaryDirectory() as folder:
         inputs.make_dataset(folder, frames, config.input.train_seed,
-                            inputs.synthetic_config(config.input),
+                            config.input.synthetic,
                             workers=config.input.generator_workers)
         source = Dataset(folder)
         batcher = build.batcher(config)

@@ -44,9 +44,7 @@ from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.markdown import markdown_table
 from voxelkp_jax.sparse.neighbors import kernel_map, output_shape, strided_output_sites
-from voxelkp_jax.synthetic import generate_frame
-from voxelkp_jax.synthetic.config import SyntheticConfig
-from voxelkp_jax.synthetic.lidar import LidarConfig
+from voxelkp_jax.synthetic import generate_frame, lidar_config, synthetic_config
 
 WAYMO = dict(point_range=WAYMO_POINT_RANGE, voxel_size=WAYMO_VOXEL_SIZE, max_points_per_voxel=5)
 MAX_VOXELS = 150_000
@@ -70,9 +68,9 @@ def dense_street_voxels(seed: int) -> tuple[sparse.SparseVoxels, dict]:
     """The street of `seed` swept from `DENSE_SWEEPS` positions `DENSE_STEP_M` apart along x (the
     street stays put, its people move with the sensor), its `DENSE_VOXELS` voxels nearest the
     first position."""
-    sensor = np.array(LidarConfig().position)
-    sweeps = [generate_frame(seed, SyntheticConfig(lidar=LidarConfig(
-        position=tuple(sensor + (i * DENSE_STEP_M, 0.0, 0.0))))).points
+    sensor = np.array(lidar_config().position)
+    sweeps = [generate_frame(seed, synthetic_config(lidar=dict(
+        position=tuple(float(v) for v in sensor + (i * DENSE_STEP_M, 0.0, 0.0))))).points
         for i in range(DENSE_SWEEPS)]
     voxels, stats = _voxels_of(np.concatenate(sweeps), 2 * MAX_VOXELS)
     return nearest_voxels(voxels, DENSE_VOXELS), stats

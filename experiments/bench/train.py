@@ -86,7 +86,7 @@ def benchmark(config, steps: int, settings: bool = False, components: bool = Fal
     driver = build.train_driver(config)
     with tempfile.TemporaryDirectory() as folder:
         inputs.make_dataset(folder, driver.frames_per_step * (steps + 1), config.input.train_seed,
-                            inputs.synthetic_config(config.input),
+                            config.input.synthetic,
                             workers=config.input.generator_workers)
         with inputs.train_iterator(config, Dataset(folder), build.batcher(config),
                                    batch_size=driver.frames_per_step, process_index=0,

@@ -8,14 +8,12 @@ model; docs/performance.md). As a training run it is `voxelkp_waymo.py` (that fi
 the command and the paper's expected result).
 """
 
-import dataclasses
-
 import ml_collections
 
-from voxelkp_jax.data.transforms import AugmentConfig
+from voxelkp_jax.data.transforms import augment_config
 from voxelkp_jax.data.waymo_grid import WAYMO_POINT_RANGE, WAYMO_VOXEL_SIZE
 from voxelkp_jax.metrics import DEFAULT_PCK_THRESHOLDS, PEM_PENALTY
-from voxelkp_jax.synthetic import SyntheticConfig
+from voxelkp_jax.synthetic import synthetic_config
 
 
 def data_config() -> ml_collections.ConfigDict:
@@ -131,11 +129,11 @@ def input_config() -> ml_collections.ConfigDict:
         train_seed=1,                     # synthetic: different seeds share no frame
         val_seed=2,
         generator_workers=1,              # processes generating procedural frames
-        synthetic=SyntheticConfig().to_dict(),   # the generator (SyntheticConfig, LidarConfig)
+        synthetic=synthetic_config(),     # the generator's settings, with its lidar's
         point_capacity=200_000,           # points per frame before voxelization; more are counted
         max_objects=32,                   # boxes per frame; more are counted
         augment_enabled=True,
-        augment=dataclasses.asdict(AugmentConfig()),  # the paper's numbers (AugmentConfig)
+        augment=augment_config(),         # the paper's numbers
         prefetch=2,                       # batches prepared ahead by the input thread
         frame_workers=1,                  # threads reading and augmenting a batch's frames
         waymo=waymo_config(),             # how experiments.convert_waymo reads Waymo segments

@@ -1,4 +1,3 @@
-import dataclasses
 
 import numpy as np
 import pytest
@@ -6,7 +5,7 @@ import pytest
 from support.tiny_scenes import make_scene
 from voxelkp_jax.boxes import first_box_of_point, points_in_boxes, world_to_box
 from voxelkp_jax.data.transforms import global_augment, object_augment
-from voxelkp_jax.data.transforms.augment import AugmentConfig, train_augmentation
+from voxelkp_jax.data.transforms.augment import augment_config, train_augmentation
 from voxelkp_jax.data.transforms.global_augment import MIRROR_SLOTS
 from voxelkp_jax.keypoints import LEFT_RIGHT_PAIRS, NAMES
 
@@ -200,12 +199,12 @@ def test_train_augmentation_is_deterministic_and_keeps_keypoints_in_their_boxes(
 
 def test_config_validation():
     with pytest.raises(ValueError, match="mirror_x_prob"):
-        AugmentConfig(mirror_x_prob=1.5)
+        augment_config(mirror_x_prob=1.5)
     with pytest.raises(ValueError, match="scale_range"):
-        AugmentConfig(scale_range=(1.1, 1.0))
-    off = dataclasses.replace(AugmentConfig(), mirror_x_prob=0, mirror_y_prob=0, max_rotation=0,
-                              scale_range=(1, 1), max_object_rotation=0, object_scale_range=(1, 1),
-                              frustum_dropout_prob=0, inter_object_noise_prob=0, jitter_prob=0)
+        augment_config(scale_range=(1.1, 1.0))
+    off = augment_config(mirror_x_prob=0, mirror_y_prob=0, max_rotation=0, scale_range=(1, 1),
+                         max_object_rotation=0, object_scale_range=(1, 1), frustum_dropout_prob=0,
+                         inter_object_noise_prob=0, jitter_prob=0)
     frame = make_scene(10)
     out = train_augmentation(off)(frame, np.random.default_rng(0))
     np.testing.assert_allclose(out.points, frame.points, atol=1e-5)

@@ -180,7 +180,7 @@ def test_opening_splits_checks_counts_before_writing(tmp_path, key, value):
 
 
 def test_make_dataset_checks_its_counts_before_writing(tmp_path):
-    config = inputs.synthetic_config(default.get_config().input)
+    config = default.get_config().input.synthetic
     with pytest.raises(ValueError, match="frames is 0; it must be an integer of at least 1"):
         inputs.make_dataset(str(tmp_path / "ds"), 0, 1, config)
     assert not (tmp_path / "ds").exists()

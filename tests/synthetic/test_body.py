@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from voxelkp_jax.keypoints import NAMES
-from voxelkp_jax.synthetic import SyntheticConfig
+from voxelkp_jax.synthetic import synthetic_config
 from voxelkp_jax.synthetic.body import (
     BodyShape,
     Pose,
@@ -26,7 +26,7 @@ LIMBS = {"thigh": ("hip", "knee"), "shank": ("knee", "ankle"), "upper_arm": ("sh
 def _people(kind, seeds=range(6)):
     for seed in seeds:
         rng = np.random.default_rng(seed)
-        shape = sample_shape(SyntheticConfig(child_fraction=0.5), rng)
+        shape = sample_shape(synthetic_config(child_fraction=0.5), rng)
         yield make_person(kind, shape, rng.uniform(-20, 20, 2), rng.uniform(-np.pi, np.pi),
                           rng.uniform(-1, 1),
                           rng)
@@ -44,7 +44,7 @@ def test_keypoints_lie_inside_the_body_and_its_box(kind):
 def test_every_pose_keeps_the_limb_lengths(kind):
     for seed in range(6):
         rng = np.random.default_rng(seed)
-        shape = sample_shape(SyntheticConfig(child_fraction=0.5), rng)
+        shape = sample_shape(synthetic_config(child_fraction=0.5), rng)
         joints = skeleton(shape, sample_pose(kind, shape, rng).pose)
         for limb, (a, b) in LIMBS.items():
             for side in ("left", "right"):

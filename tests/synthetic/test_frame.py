@@ -1,9 +1,9 @@
 """Procedural frames: determinism, record layout, labels consistent with the geometry, visibility on
 a constructed occlusion, faithfulness to Waymo's statistics, the dataset command."""
 
-import dataclasses
 import json
 
+import ml_collections
 import numpy as np
 import pytest
 
@@ -13,11 +13,11 @@ from voxelkp_jax import inputs
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, Dataset
 from voxelkp_jax.keypoints import PART_GROUPS, VIS_MISSING, VIS_OCCLUDED, VIS_VISIBLE
 from voxelkp_jax.synthetic import (
-    LidarConfig,
-    SyntheticConfig,
+    check_synthetic_config,
     dataset_frame_seed,
     generate_frame,
     generate_synthetic_frame,
+    synthetic_config,
 )
 from voxelkp_jax.synthetic.body import BodyShape
 from voxelkp_jax.synthetic.crowd import make_person
@@ -28,11 +28,17 @@ from voxelkp_jax.synthetic.faithfulness import (
     voxel_stats,
 )
 from voxelkp_jax.synthetic.labels import in_box, keypoint_visibility
-from voxelkp_jax.synthetic.lidar import scan
+from voxelkp_jax.synthetic.lidar import lidar_config, scan
 from voxelkp_jax.synthetic.primitives import Primitives
 from voxelkp_jax.synthetic.raycast import GROUND, Ground
 
-COARSE = SyntheticConfig(lidar=LidarConfig(num_azimuths=600))
+
+def coarse(**changes):
+    """The default generator with a coarse LiDAR (600 azimuth steps), `changes` applied."""
+    return synthetic_config(lidar=dict(num_azimuths=600), **changes)
+
+
+COARSE = coarse()
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +92,7 @@ def test_some_keypoints_are_missing_and_some_occluded(coarse_frames):
 
 
 def _wall_case(with_wall: bool):
-    lidar = LidarConfig(num_azimuths=2650, position=(0.0, 0.0, 2.2), drop_base=0.0, drop_far=0.0)
+    lidar = lidar_config(num_azimuths=2650, position=(0.0, 0.0, 2.2), drop_base=0.0, drop_far=0.0)
     rng = np.random.default_rng(0)
     person = make_person("standing", BodyShape(stature=1.75), (10.0, 0.0), np.pi, 0.0, rng)
     parts = [person.prims.with_owner(0)]
@@ -109,7 +115,7 @@ def test_a_wall_occludes_the_legs_but_not_the_head():
 
 
 def test_a_person_behind_another_is_occluded():
-    lidar = LidarConfig(num_azimuths=2650, position=(0.0, 0.0, 2.2))
+    lidar = lidar_config(num_azimuths=2650, position=(0.0, 0.0, 2.2))
     rng = np.random.default_rng(1)
     front = make_person("standing", BodyShape(stature=1.9, bulk=1.3), (6.0, 0.0), np.pi, 0.0, rng)
     back = make_person("standing", BodyShape(stature=1.6), (8.0, 0.0), np.pi, 0.0, rng)
@@ -124,7 +130,7 @@ def test_a_person_behind_another_is_occluded():
 
 def test_frames_are_waymo_like():
     """Full-resolution frames: points per frame and human, fall-off with distance, legs unseen."""
-    config = SyntheticConfig(num_humans=(10, 15))
+    config = synthetic_config(num_humans=(10, 15))
     frames = [generate_synthetic_frame(seed, config) for seed in range(5)]
     rows = human_rows(frames, config.lidar.position[:2])
     points = np.array([f.record.num_points for f in frames])
@@ -150,15 +156,22 @@ def test_voxel_stats_on_a_hand_made_cloud():
     assert voxel_stats(points, point_range=(0, 0, 0, 1, 1, 1)) == (4, 2.5)
 
 
-def test_config_round_trips_through_json_and_rejects_bad_values():
-    config = SyntheticConfig(num_humans=(2, 5), lidar=LidarConfig(max_range=50.0))
-    assert SyntheticConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+def test_a_config_read_back_from_json_makes_the_same_frame_and_bad_values_are_refused():
+    config = coarse(num_humans=(2, 5))
+    config.lidar.max_range = 50.0
+    # as a run's config.json and a dataset's index.json hold it: lists where tuples were
+    stored = ml_collections.ConfigDict(json.loads(json.dumps(config.to_dict())))
+    check_synthetic_config(stored)
+    np.testing.assert_array_equal(generate_frame(3, stored).points,
+                                  generate_frame(3, config).points)
+    with pytest.raises(ValueError, match="unknown setting synthetic.lidar.beams"):
+        synthetic_config(lidar=dict(beams=32))
     with pytest.raises(ValueError, match="num_humans"):
-        SyntheticConfig(num_humans=(5, 2))
+        synthetic_config(num_humans=(5, 2))
     with pytest.raises(ValueError, match="human_distance"):
-        SyntheticConfig(human_distance=(0.0, 10.0))
+        synthetic_config(human_distance=(0.0, 10.0))
     with pytest.raises(ValueError, match="pose kinds"):
-        generate_frame(0, dataclasses.replace(COARSE, pose_weights=(("flying", 1.0),)))
+        generate_frame(0, coarse(pose_weights=(("flying", 1.0),)))
     with pytest.raises(ValueError, match="seed"):
         generate_frame(-1, COARSE)
 
@@ -178,8 +191,8 @@ def test_make_synthetic_writes_the_splits_of_a_config(tmp_path):
     assert not (tmp_path / "data" / "val").exists()
     assert len(ds) == 3 and len(set(ds.frame_ids)) == 3
     assert ds.info["seed"] == 7 and ds.info["frames"] == 3
-    config = SyntheticConfig.from_dict(ds.info["config"])
-    assert config.num_humans == (1, 3) and config.lidar.num_azimuths == 300
+    config = ml_collections.ConfigDict(ds.info["config"])
+    assert config.num_humans == [1, 3] and config.lidar.num_azimuths == 300
     expected = generate_frame(dataset_frame_seed(7, 2), config)
     np.testing.assert_array_equal(ds[2].points, expected.points)
     # The split the trainer would open is this one; another seed is refused, not overwritten.
@@ -195,15 +208,15 @@ def test_make_synthetic_writes_the_splits_of_a_config(tmp_path):
 
 
 def test_an_empty_street_gives_ground_only():
-    bare = dataclasses.replace(COARSE, num_humans=(0, 0), curbs=False, buildings=False,
-                               vehicles=False, poles=False, vegetation=False)
+    bare = coarse(num_humans=(0, 0), curbs=False, buildings=False, vehicles=False, poles=False,
+                  vegetation=False)
     frame = generate_synthetic_frame(5, bare)
     assert frame.record.num_boxes == 0 and frame.record.num_points > 10000
     assert np.all(frame.scan.primitive == GROUND)
 
 
 def test_worker_processes_write_the_same_dataset(tmp_path):
-    config = SyntheticConfig(num_humans=(1, 2), lidar=LidarConfig(num_azimuths=200))
+    config = synthetic_config(num_humans=(1, 2), lidar=dict(num_azimuths=200))
     serial = inputs.make_dataset(str(tmp_path / "one"), 3, 4, config, workers=1)
     parallel = inputs.make_dataset(str(tmp_path / "two"), 3, 4, config, workers=2)
     assert serial.frame_ids == parallel.frame_ids and serial.info == parallel.info

@@ -9,20 +9,19 @@ from experiments import make_synthetic
 from voxelkp_jax.data.frame import HUMAN, Dataset
 from voxelkp_jax.keypoints import NAMES
 from voxelkp_jax.synthetic import (
-    LidarConfig,
-    SyntheticConfig,
     generate_synthetic_frame,
+    synthetic_config,
 )
 from voxelkp_jax.synthetic.body import BodyShape, Pose, keypoint_array, skeleton
 from voxelkp_jax.synthetic.crowd import GIVEN, make_person
 from voxelkp_jax.synthetic.diversity import sample_repertoire
 from voxelkp_jax.synthetic.given_poses import check_poses, given_skeleton
-from voxelkp_jax.synthetic.lidar import scan
+from voxelkp_jax.synthetic.lidar import lidar_config, scan
 from voxelkp_jax.synthetic.primitives import CAPSULE, ELLIPSOID, rot_z
 from voxelkp_jax.synthetic.raycast import Ground
 from voxelkp_jax.synthetic.solids import body_primitives
 
-COARSE = SyntheticConfig(num_humans=(5, 7), lidar=LidarConfig(num_azimuths=600))
+COARSE = synthetic_config(num_humans=(5, 7), lidar=dict(num_azimuths=600))
 LIMBS = ((1, 3), (3, 5), (2, 4), (4, 6), (7, 9), (9, 11), (8, 10), (10, 12))
 BONES_FOR_SCALE = LIMBS  # plus mid-hip to mid-shoulder
 
@@ -103,7 +102,7 @@ def test_points_lie_on_the_body_built_around_the_given_joints():
         ends = np.concatenate([prims.p0, prims.p1], axis=1)
         match = np.all(np.abs(ends - np.concatenate([kp[a], kp[b]])) < 1e-9, axis=1)
         assert np.sum(match & (prims.kind == CAPSULE)) == 1, (NAMES[a], NAMES[b])
-    lidar = LidarConfig(drop_base=0.0, drop_far=0.0)
+    lidar = lidar_config(drop_base=0.0, drop_far=0.0)
     result = scan(lidar, prims.with_owner(0), Ground(), rng)
     own = result.points[result.owner == 0, :3].astype(np.float64)
     assert len(own) > 300

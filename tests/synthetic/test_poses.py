@@ -6,7 +6,7 @@ import pytest
 
 from experiments import synthetic_report
 from voxelkp_jax.keypoints import NAMES
-from voxelkp_jax.synthetic import SyntheticConfig
+from voxelkp_jax.synthetic import synthetic_config
 from voxelkp_jax.synthetic.body import BodyShape, keypoint_array, skeleton
 from voxelkp_jax.synthetic.diversity import (
     angle_percentiles,
@@ -132,7 +132,7 @@ def test_the_repertoire_is_deterministic_and_varied():
 
 
 def test_synthetic_report_prints_the_pose_repertoire(capsys):
-    summary = repertoire_summary(SyntheticConfig(), count=20, seed=0)
+    summary = repertoire_summary(synthetic_config(), count=20, seed=0)
     synthetic_report.print_poses(summary)
     printed = capsys.readouterr().out
     assert set(summary) == set(POSE_KINDS)

@@ -6,8 +6,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from voxelkp_jax.synthetic import LidarConfig
-from voxelkp_jax.synthetic.lidar import culled_pairs, scan
+from voxelkp_jax.synthetic.lidar import (
+    azimuths,
+    culled_pairs,
+    directions,
+    inclinations,
+    lidar_config,
+    scan,
+)
 from voxelkp_jax.synthetic.primitives import (
     BOX,
     CAPSULE,
@@ -123,10 +129,10 @@ def _scene(rng) -> Primitives:
 
 
 def test_culled_pairs_give_exactly_the_brute_force_hits():
-    config = LidarConfig(num_beams=24, num_azimuths=360, position=(0.0, 0.0, 2.0))
+    config = lidar_config(num_beams=24, num_azimuths=360, position=(0.0, 0.0, 2.0))
     prims = _scene(np.random.default_rng(1))
     ground = Ground(0.0, 0.01, -0.02)
-    origin, dirs = np.asarray(config.position), config.directions()
+    origin, dirs = np.asarray(config.position), directions(config)
     brute = nearest_hits(origin, dirs, prims, ground)
     ray, prim = culled_pairs(config, prims)
     culled = nearest_hits(origin, dirs, prims, ground, ray, prim)
@@ -137,8 +143,8 @@ def test_culled_pairs_give_exactly_the_brute_force_hits():
 
 
 def test_noiseless_scan_returns_lie_on_the_surface():
-    config = LidarConfig(num_beams=32, num_azimuths=720, position=(0.0, 0.0, 2.0), range_noise=0.0,
-                         drop_base=0.0, drop_far=0.0)
+    config = lidar_config(num_beams=32, num_azimuths=720, position=(0.0, 0.0, 2.0),
+                          range_noise=0.0, drop_base=0.0, drop_far=0.0)
     sphere = Primitives.ellipsoid((8.0, 2.0, 1.0), (1.0, 1.0, 1.0), reflectivity=0.5).with_owner(3)
     result = scan(config, sphere, Ground(), np.random.default_rng(0))
     on_sphere = result.owner == 3
@@ -154,11 +160,11 @@ def test_noiseless_scan_returns_lie_on_the_surface():
 
 
 def test_ray_drop_and_porosity_remove_about_their_share():
-    config = LidarConfig(num_beams=32, num_azimuths=720, position=(0.0, 0.0, 2.0), drop_base=0.1,
-                         drop_far=0.0)
+    config = lidar_config(num_beams=32, num_azimuths=720, position=(0.0, 0.0, 2.0),
+                          drop_base=0.1, drop_far=0.0)
     bush = Primitives.ellipsoid((6.0, 0.0, 1.0), (1.0, 3.0, 1.5), porosity=0.5).with_owner(1)
     result = scan(config, bush, Ground(), np.random.default_rng(0))
-    hits = nearest_hits(np.asarray(config.position), config.directions(), bush, Ground())
+    hits = nearest_hits(np.asarray(config.position), directions(config), bush, Ground())
     assert result.num_dropped / np.isfinite(hits.distance).sum() == pytest.approx(0.1, abs=0.02)
     solid = scan(config, dataclasses.replace(bush, porosity=np.zeros(1, np.float32)), Ground(),
                  np.random.default_rng(0))
@@ -166,12 +172,12 @@ def test_ray_drop_and_porosity_remove_about_their_share():
 
 
 def test_beam_layout_is_waymo_like():
-    config = LidarConfig()
-    inc = np.rad2deg(config.inclinations())
+    config = lidar_config()
+    inc = np.rad2deg(inclinations(config))
     assert inc.shape == (64,) and inc[0] == pytest.approx(2.4) and inc[-1] == pytest.approx(-17.6)
     gaps = -np.diff(inc)
     assert np.all(np.diff(gaps) > 0)
     assert gaps[-1] / gaps[0] == pytest.approx(config.beam_spacing_ratio, rel=0.1)
-    az = config.azimuths()
+    az = azimuths(config)
     assert az.shape == (2650,) and az[0] < np.pi and np.all(np.diff(az) < 0)
-    np.testing.assert_allclose(np.linalg.norm(config.directions(), axis=1), 1.0)
+    np.testing.assert_allclose(np.linalg.norm(directions(config), axis=1), 1.0)

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
-from typing import Any
+import ml_collections
 
-from voxelkp_jax.synthetic.lidar import LidarConfig
+from voxelkp_jax import settings
+from voxelkp_jax.synthetic.lidar import check_lidar_config, lidar_config
 
 DEFAULT_POSE_WEIGHTS = (("standing", 0.12), ("walking", 0.26), ("running", 0.08), ("cycling", 0.1),
                         ("crouching", 0.04), ("sitting", 0.08), ("arms_folded", 0.03),
@@ -14,11 +14,11 @@ DEFAULT_POSE_WEIGHTS = (("standing", 0.12), ("walking", 0.26), ("running", 0.08)
                         ("jumping", 0.02), ("playing", 0.03))
 
 
-@dataclasses.dataclass(frozen=True)
-class SyntheticConfig:
-    """Scene, people, sensor and labelling parameters of `generate_frame`.
+def synthetic_config(**overrides) -> ml_collections.ConfigDict:
+    """Scene, people, sensor and labelling settings of `generate_frame`, `overrides` applied
+    (`lidar=dict(...)` for the sensor's) and checked.
 
-    Attributes:
+    Settings:
       num_humans: (min, max) people placed per frame, inclusive.
       human_distance: (min, max) horizontal distance of a person from the sensor, metres.
       distance_skew: distances are `min * (max / min) ** (u ** distance_skew)`, u ~ U[0, 1]: 1 is
@@ -36,61 +36,48 @@ class SyntheticConfig:
       min_points_for_keypoints: people with fewer returns inside their box get a box but no
       keypoints.
       depth_tolerance, near_radius: visibility test parameters (see `labels.keypoint_visibility`).
-      lidar: the sensor (its `max_range` is the frame's range).
+      lidar: the sensor, `lidar.lidar_config` (its `max_range` is the frame's range).
     """
+    config = settings.section(dict(
+        num_humans=(1, 15),
+        human_distance=(3.0, 50.0),
+        distance_skew=1.3,
+        group_probability=0.3,
+        pose_weights=DEFAULT_POSE_WEIGHTS,
+        child_fraction=0.12,
+        max_slope=0.03,
+        curbs=True,
+        buildings=True,
+        vehicles=True,
+        poles=True,
+        vegetation=True,
+        missing_keypoint_rate=0.03,
+        min_points_for_box=1,
+        min_points_for_keypoints=10,
+        depth_tolerance=0.15,
+        near_radius=0.25,
+        lidar=lidar_config(),
+    ), overrides, "synthetic")
+    check_synthetic_config(config)
+    return config
 
-    num_humans: tuple[int, int] = (1, 15)
-    human_distance: tuple[float, float] = (3.0, 50.0)
-    distance_skew: float = 1.3
-    group_probability: float = 0.3
-    pose_weights: tuple[tuple[str, float], ...] = DEFAULT_POSE_WEIGHTS
-    child_fraction: float = 0.12
-    max_slope: float = 0.03
-    curbs: bool = True
-    buildings: bool = True
-    vehicles: bool = True
-    poles: bool = True
-    vegetation: bool = True
-    missing_keypoint_rate: float = 0.03
-    min_points_for_box: int = 1
-    min_points_for_keypoints: int = 10
-    depth_tolerance: float = 0.15
-    near_radius: float = 0.25
-    lidar: LidarConfig = LidarConfig()
 
-    def __post_init__(self):
-        lo, hi = self.num_humans
-        if not 0 <= lo <= hi:
-            raise ValueError(f"num_humans must be (min, max) with 0 <= min <= max, "
-                             f"got {self.num_humans}")
-        d_lo, d_hi = self.human_distance
-        if not 0 < d_lo <= d_hi:
-            raise ValueError(f"human_distance must be (min, max) with 0 < min <= max, got "
-                             f"{self.human_distance}")
-        if self.distance_skew <= 0:
-            raise ValueError(f"distance_skew must be positive, got {self.distance_skew}")
-        weights = [w for _, w in self.pose_weights]
-        if min(weights, default=-1) < 0 or sum(weights) <= 0:
-            raise ValueError("pose_weights need non-negative weights with a positive sum")
-        for name in ("group_probability", "child_fraction", "missing_keypoint_rate"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dictionary (tuples become lists); `from_dict` reads it back."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> SyntheticConfig:
-        values = dict(values)
-        if "lidar" in values:
-            lidar = dict(values["lidar"])
-            if "position" in lidar:
-                lidar["position"] = tuple(lidar["position"])
-            values["lidar"] = LidarConfig(**lidar)
-        for name in ("num_humans", "human_distance"):
-            if name in values:
-                values[name] = tuple(values[name])
-        if "pose_weights" in values:
-            values["pose_weights"] = tuple((str(k), float(w)) for k, w in values["pose_weights"])
-        return cls(**values)
+def check_synthetic_config(config: ml_collections.ConfigDict) -> None:
+    """Raises ValueError naming the first setting the generator cannot use."""
+    lo, hi = config.num_humans
+    if not 0 <= lo <= hi:
+        raise ValueError(f"num_humans must be (min, max) with 0 <= min <= max, "
+                         f"got {tuple(config.num_humans)}")
+    d_lo, d_hi = config.human_distance
+    if not 0 < d_lo <= d_hi:
+        raise ValueError(f"human_distance must be (min, max) with 0 < min <= max, got "
+                         f"{tuple(config.human_distance)}")
+    if config.distance_skew <= 0:
+        raise ValueError(f"distance_skew must be positive, got {config.distance_skew}")
+    weights = [w for _, w in config.pose_weights]
+    if min(weights, default=-1) < 0 or sum(weights) <= 0:
+        raise ValueError("pose_weights need non-negative weights with a positive sum")
+    for name in ("group_probability", "child_fraction", "missing_keypoint_rate"):
+        if not 0.0 <= config[name] <= 1.0:
+            raise ValueError(f"{name} must lie in [0, 1], got {config[name]}")
+    check_lidar_config(config.lidar)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 
+import ml_collections
 import numpy as np
 
 from voxelkp_jax.synthetic.body import BodyShape, keypoint_array, skeleton
-from voxelkp_jax.synthetic.config import SyntheticConfig
 from voxelkp_jax.synthetic.given_poses import given_skeleton
 from voxelkp_jax.synthetic.labels import tight_box
 from voxelkp_jax.synthetic.poses import CHILD_KINDS, POSE_KINDS, sample_pose
@@ -42,7 +42,7 @@ class Person:
     pose_index: int = -1
 
 
-def sample_shape(config: SyntheticConfig, rng: np.random.Generator,
+def sample_shape(config: ml_collections.ConfigDict, rng: np.random.Generator,
                  child: bool = False) -> BodyShape:
     """A random body; a child's for `child`, else a child's with `config.child_fraction`."""
     child = rng.random() < config.child_fraction or child
@@ -85,8 +85,9 @@ def _footprint(person: Person) -> tuple:
     return (box[0], box[1], box[3], box[4], box[6])
 
 
-def place_people(street: Street, config: SyntheticConfig, sensor_xy, rng: np.random.Generator,
-                 poses: np.ndarray | None = None, tries: int = 200) -> list[Person]:
+def place_people(street: Street, config: ml_collections.ConfigDict, sensor_xy,
+                 rng: np.random.Generator, poses: np.ndarray | None = None,
+                 tries: int = 200) -> list[Person]:
     """Places `num_humans` people at skewed log-uniform distances, some in groups.
 
     With `poses` ([P, 14, 3], checked by `given_poses.check_poses`) every person takes one of

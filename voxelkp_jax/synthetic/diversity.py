@@ -10,11 +10,12 @@ Angles are in degrees and use the keypoints only, so they apply to any pose in a
 
 from __future__ import annotations
 
+import ml_collections
 import numpy as np
 
 from voxelkp_jax.keypoints import NAMES, NUM_KEYPOINTS
 from voxelkp_jax.synthetic.body import keypoint_array, skeleton
-from voxelkp_jax.synthetic.config import SyntheticConfig
+from voxelkp_jax.synthetic.config import synthetic_config
 from voxelkp_jax.synthetic.crowd import sample_shape
 from voxelkp_jax.synthetic.poses import CHILD_KINDS, sample_pose
 
@@ -54,9 +55,9 @@ def angle_percentiles(keypoints: np.ndarray, percentiles=PERCENTILES) -> dict[st
 
 
 def sample_repertoire(kind: str, count: int, seed: int,
-                      config: SyntheticConfig | None = None) -> np.ndarray:
+                      config: ml_collections.ConfigDict | None = None) -> np.ndarray:
     """[count, 14, 3] body-frame keypoints of `count` people drawn in activity `kind`."""
-    config = SyntheticConfig() if config is None else config
+    config = synthetic_config() if config is None else config
     rng = np.random.default_rng(seed)
     poses = []
     for _ in range(count):
@@ -65,7 +66,7 @@ def sample_repertoire(kind: str, count: int, seed: int,
     return np.stack(poses).reshape(count, NUM_KEYPOINTS, 3)
 
 
-def repertoire_summary(config: SyntheticConfig, count: int, seed: int) -> dict[str, dict]:
+def repertoire_summary(config: ml_collections.ConfigDict, count: int, seed: int) -> dict[str, dict]:
     """Per activity of `config.pose_weights`: its share of people and the `PERCENTILES` of each
     angle over `count` sampled people."""
     weights = dict(config.pose_weights)

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import ml_collections
 import numpy as np
 
 from voxelkp_jax.data.frame import HUMAN, VEHICLE, FrameRecord
 from voxelkp_jax.keypoints import NUM_KEYPOINTS, VIS_MISSING
-from voxelkp_jax.synthetic.config import SyntheticConfig
+from voxelkp_jax.synthetic.config import check_synthetic_config, synthetic_config
 from voxelkp_jax.synthetic.crowd import place_people
 from voxelkp_jax.synthetic.given_poses import check_poses
 from voxelkp_jax.synthetic.labels import count_points_in_boxes, keypoint_visibility
@@ -58,9 +59,11 @@ def dataset_frame_seed(dataset_seed: int, index: int) -> int:
     return dataset_seed * 2 ** 32 + index
 
 
-def generate_frame(seed: int, config: SyntheticConfig | None = None,
+def generate_frame(seed: int, config: ml_collections.ConfigDict | None = None,
                    poses: np.ndarray | None = None) -> FrameRecord:
     """A Waymo-like LiDAR frame with labelled humans and vehicles; same seed, same frame.
+
+    `config`: `synthetic_config()` or a run config's `input.synthetic` (the defaults when None).
 
     `poses` ([P, 14, 3] keypoints in the project order, metres, any position and heading), when
     given, replace the sampled activities: each person is drawn in one of them (at random, scaled
@@ -70,10 +73,11 @@ def generate_frame(seed: int, config: SyntheticConfig | None = None,
     return generate_synthetic_frame(seed, config, poses).record
 
 
-def generate_synthetic_frame(seed: int, config: SyntheticConfig | None = None,
+def generate_synthetic_frame(seed: int, config: ml_collections.ConfigDict | None = None,
                              poses: np.ndarray | None = None) -> SyntheticFrame:
     """`generate_frame` with the generator's extra knowledge (see `SyntheticFrame`)."""
-    config = SyntheticConfig() if config is None else config
+    config = synthetic_config() if config is None else config
+    check_synthetic_config(config)  # a section read from a run's config.json is checked here
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     poses = None if poses is None else check_poses(poses)

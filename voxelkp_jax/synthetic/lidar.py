@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 
+import ml_collections
 import numpy as np
 
+from voxelkp_jax import settings
 from voxelkp_jax.synthetic.primitives import BACKGROUND, Primitives
 from voxelkp_jax.synthetic.raycast import (
     GROUND,
@@ -22,60 +24,68 @@ from voxelkp_jax.synthetic.raycast import (
 )
 
 
-@dataclasses.dataclass(frozen=True)
-class LidarConfig:
-    """Sensor parameters (defaults: Waymo TOP-like).
+def lidar_config(**overrides) -> ml_collections.ConfigDict:
+    """The sensor's settings (defaults: Waymo TOP-like), `overrides` applied and checked.
 
     `beam_spacing_ratio` is the bottom beam gap over the top beam gap: beams are denser near the
     horizon. Range noise is Gaussian along the ray; a return is dropped with probability
     `drop_base + drop_far * (range / max_range)^2`. Returns from porous primitives (foliage) come
     from an exponentially distributed depth (mean `foliage_depth`) inside the surface.
     """
+    config = settings.section(dict(
+        num_beams=64,
+        num_azimuths=2650,
+        max_inclination_deg=2.4,
+        min_inclination_deg=-17.6,
+        beam_spacing_ratio=3.0,
+        max_range=75.0,
+        position=(1.43, 0.0, 2.184),
+        range_noise=0.02,
+        drop_base=0.02,
+        drop_far=0.08,
+        foliage_depth=0.3,
+    ), overrides, "lidar")
+    check_lidar_config(config)
+    return config
 
-    num_beams: int = 64
-    num_azimuths: int = 2650
-    max_inclination_deg: float = 2.4
-    min_inclination_deg: float = -17.6
-    beam_spacing_ratio: float = 3.0
-    max_range: float = 75.0
-    position: tuple[float, float, float] = (1.43, 0.0, 2.184)
-    range_noise: float = 0.02
-    drop_base: float = 0.02
-    drop_far: float = 0.08
-    foliage_depth: float = 0.3
 
-    def __post_init__(self):
-        if self.num_beams < 2 or self.num_azimuths < 1:
-            raise ValueError("LidarConfig needs at least 2 beams and 1 azimuth step")
-        if not self.min_inclination_deg < self.max_inclination_deg:
-            raise ValueError("min_inclination_deg must be below max_inclination_deg")
-        if self.beam_spacing_ratio <= 0 or self.max_range <= 0:
-            raise ValueError("beam_spacing_ratio and max_range must be positive")
+def check_lidar_config(config: ml_collections.ConfigDict) -> None:
+    """Raises ValueError naming the first sensor setting that cannot scan."""
+    if config.num_beams < 2 or config.num_azimuths < 1:
+        raise ValueError("lidar needs num_beams >= 2 and num_azimuths >= 1, got "
+                         f"{config.num_beams} and {config.num_azimuths}")
+    if not config.min_inclination_deg < config.max_inclination_deg:
+        raise ValueError("lidar.min_inclination_deg must be below max_inclination_deg")
+    if config.beam_spacing_ratio <= 0 or config.max_range <= 0:
+        raise ValueError("lidar.beam_spacing_ratio and lidar.max_range must be positive")
 
-    def inclinations(self) -> np.ndarray:
-        """[num_beams] beam inclinations in radians, highest first; gaps grow linearly downwards."""
-        u = np.linspace(0.0, 1.0, self.num_beams)
-        a = 2.0 / (1.0 + self.beam_spacing_ratio)  # gap(u) proportional to a + 2 (1 - a) u
-        frac = a * u + (1.0 - a) * u ** 2
-        span = self.max_inclination_deg - self.min_inclination_deg
-        return np.deg2rad(self.max_inclination_deg - span * frac)
 
-    def azimuths(self) -> np.ndarray:
-        """[num_azimuths] column azimuths in radians, Waymo order: `(1 - (2w + 1) / W) pi`."""
-        w = np.arange(self.num_azimuths)
-        return np.pi * (1.0 - (2.0 * w + 1.0) / self.num_azimuths)
+def inclinations(config: ml_collections.ConfigDict) -> np.ndarray:
+    """[num_beams] beam inclinations in radians, highest first; gaps grow linearly downwards."""
+    u = np.linspace(0.0, 1.0, config.num_beams)
+    a = 2.0 / (1.0 + config.beam_spacing_ratio)  # gap(u) proportional to a + 2 (1 - a) u
+    frac = a * u + (1.0 - a) * u ** 2
+    span = config.max_inclination_deg - config.min_inclination_deg
+    return np.deg2rad(config.max_inclination_deg - span * frac)
 
-    def directions(self) -> np.ndarray:
-        """[num_beams * num_azimuths, 3] unit ray directions, row-major (beam, azimuth)."""
-        inc, az = self.inclinations()[:, None], self.azimuths()[None, :]
-        d = np.stack(np.broadcast_arrays(np.cos(inc) * np.cos(az), np.cos(inc) * np.sin(az),
-                                         np.sin(inc)),
-                     axis=-1)
-        return d.reshape(-1, 3)
+
+def azimuths(config: ml_collections.ConfigDict) -> np.ndarray:
+    """[num_azimuths] column azimuths in radians, Waymo order: `(1 - (2w + 1) / W) pi`."""
+    w = np.arange(config.num_azimuths)
+    return np.pi * (1.0 - (2.0 * w + 1.0) / config.num_azimuths)
+
+
+def directions(config: ml_collections.ConfigDict) -> np.ndarray:
+    """[num_beams * num_azimuths, 3] unit ray directions, row-major (beam, azimuth)."""
+    inc, az = inclinations(config)[:, None], azimuths(config)[None, :]
+    d = np.stack(np.broadcast_arrays(np.cos(inc) * np.cos(az), np.cos(inc) * np.sin(az),
+                                     np.sin(inc)),
+                 axis=-1)
+    return d.reshape(-1, 3)
 
 
 def _column_of(azimuth, num_azimuths):
-    """Fractional column of an azimuth, the inverse of `LidarConfig.azimuths` (not wrapped)."""
+    """Fractional column of an azimuth, the inverse of `azimuths` (not wrapped)."""
     return num_azimuths * (np.pi - azimuth) / (2 * np.pi) - 0.5
 
 
@@ -121,7 +131,8 @@ def direction_bounds(origin: np.ndarray, prims: Primitives):
             np.where(use_box, box_c, az_c), np.where(use_box, box_half, half_az))
 
 
-def culled_pairs(config: LidarConfig, prims: Primitives) -> tuple[np.ndarray, np.ndarray]:
+def culled_pairs(config: ml_collections.ConfigDict, prims: Primitives
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """(ray [K], primitive [K]) pairs: every beam/column direction inside a primitive's direction
     bounds.
 
@@ -129,7 +140,7 @@ def culled_pairs(config: LidarConfig, prims: Primitives) -> tuple[np.ndarray, np
     out.
     """
     el_lo, el_hi, az, half_az = direction_bounds(np.asarray(config.position, float), prims)
-    inc_ascending = config.inclinations()[::-1]
+    inc_ascending = inclinations(config)[::-1]
     nb, nw = config.num_beams, config.num_azimuths
     lo = np.searchsorted(inc_ascending, el_lo, side="left")
     hi = np.searchsorted(inc_ascending, el_hi, side="right")
@@ -176,11 +187,11 @@ class Scan:
     num_dropped: int
 
 
-def scan(config: LidarConfig, prims: Primitives, ground: Ground | None,
+def scan(config: ml_collections.ConfigDict, prims: Primitives, ground: Ground | None,
          rng: np.random.Generator) -> Scan:
     """Casts the full range image and turns the nearest hits into noisy returns with features."""
     origin = np.asarray(config.position, float)
-    dirs = config.directions()
+    dirs = directions(config)
     pair_ray, pair_prim = culled_pairs(config, prims)
     hits: Hits = nearest_hits(origin, dirs, prims, ground, pair_ray, pair_prim, rng=rng)
     in_range = hits.distance <= config.max_range

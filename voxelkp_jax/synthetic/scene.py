@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 
+import ml_collections
 import numpy as np
 
-from voxelkp_jax.synthetic.config import SyntheticConfig
 from voxelkp_jax.synthetic.footprints import Footprints
 from voxelkp_jax.synthetic.labels import tight_box
 from voxelkp_jax.synthetic.primitives import Primitives, rot_z
@@ -81,7 +81,7 @@ def _tilt(ground: Ground) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z], axis=1)
 
 
-def build_street(config: SyntheticConfig, rng: np.random.Generator) -> Street:
+def build_street(config: ml_collections.ConfigDict, rng: np.random.Generator) -> Street:
     ground = Ground(0.0, *rng.uniform(-config.max_slope, config.max_slope, 2),
                     reflectivity=rng.uniform(0.06, 0.16))
     half = rng.uniform(4.0, 12.0)

@@ -8,8 +8,9 @@ Data).
 """
 
 from voxelkp_jax.data.transforms.augment import (
-    AugmentConfig,
     Transform,
+    augment_config,
+    check_augment_config,
     compose,
     train_augmentation,
 )
@@ -21,5 +22,6 @@ from voxelkp_jax.data.transforms.gt_database import (
 )
 from voxelkp_jax.data.transforms.training_transform import training_transform
 
-__all__ = ["AugmentConfig", "GTDatabase", "GroundTruthSampler", "Transform", "build_gt_database",
-           "compose", "frames_with_keypoints", "train_augmentation", "training_transform"]
+__all__ = ["GTDatabase", "GroundTruthSampler", "Transform", "augment_config", "build_gt_database",
+           "check_augment_config", "compose", "frames_with_keypoints", "train_augmentation",
+           "training_transform"]

@@ -8,48 +8,53 @@ identity) switches a step off.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from collections.abc import Callable, Sequence
 
+import ml_collections
 import numpy as np
 
+from voxelkp_jax import settings
 from voxelkp_jax.data.frame import FrameRecord
 from voxelkp_jax.data.transforms import global_augment, object_augment
 
 Transform = Callable[[FrameRecord, np.random.Generator], FrameRecord]
 
 
-@dataclasses.dataclass(frozen=True)
-class AugmentConfig:
-    """Probabilities and ranges of the training augmentation (angles in radians)."""
+def augment_config(**overrides) -> ml_collections.ConfigDict:
+    """Probabilities and ranges of the training augmentation (angles in radians; the paper's
+    numbers), `overrides` applied and checked."""
+    config = settings.section(dict(
+        mirror_x_prob=0.5,
+        mirror_y_prob=0.5,
+        max_rotation=float(np.pi / 4),
+        scale_range=(0.95, 1.05),
+        max_object_rotation=float(np.pi / 20),
+        object_scale_range=(0.95, 1.05),
+        frustum_dropout_prob=0.05,
+        frustum_dropout_max_fraction=0.2,
+        inter_object_noise_prob=0.3,
+        inter_object_noise_fraction=0.1,
+        jitter_prob=0.3,
+        jitter_fraction=0.2,
+        jitter_sigma=0.2,
+    ), overrides, "augment")
+    check_augment_config(config)
+    return config
 
-    mirror_x_prob: float = 0.5
-    mirror_y_prob: float = 0.5
-    max_rotation: float = np.pi / 4
-    scale_range: tuple[float, float] = (0.95, 1.05)
-    max_object_rotation: float = np.pi / 20
-    object_scale_range: tuple[float, float] = (0.95, 1.05)
-    frustum_dropout_prob: float = 0.05
-    frustum_dropout_max_fraction: float = 0.2
-    inter_object_noise_prob: float = 0.3
-    inter_object_noise_fraction: float = 0.1
-    jitter_prob: float = 0.3
-    jitter_fraction: float = 0.2
-    jitter_sigma: float = 0.2
 
-    def __post_init__(self):
-        for name in ("mirror_x_prob", "mirror_y_prob", "frustum_dropout_prob",
-                     "inter_object_noise_prob", "jitter_prob", "frustum_dropout_max_fraction",
-                     "inter_object_noise_fraction", "jitter_fraction"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"AugmentConfig.{name} must lie in [0, 1], "
-                                 f"got {getattr(self, name)}")
-        for name in ("scale_range", "object_scale_range"):
-            low, high = getattr(self, name)
-            if not 0 < low <= high:
-                raise ValueError(f"AugmentConfig.{name} must be (low, high) with 0 < low <= high, "
-                                 f"got {getattr(self, name)}")
+def check_augment_config(config: ml_collections.ConfigDict) -> None:
+    """Raises ValueError naming the first augmentation setting out of its range."""
+    for name in ("mirror_x_prob", "mirror_y_prob", "frustum_dropout_prob",
+                 "inter_object_noise_prob", "jitter_prob", "frustum_dropout_max_fraction",
+                 "inter_object_noise_fraction", "jitter_fraction"):
+        if not 0.0 <= config[name] <= 1.0:
+            raise ValueError(f"{name} must lie in [0, 1], got {config[name]}")
+    for name in ("scale_range", "object_scale_range"):
+        low, high = config[name]
+        if not 0 < low <= high:
+            raise ValueError(f"{name} must be (low, high) with 0 < low <= high, "
+                             f"got {tuple(config[name])}")
 
 
 def compose(transforms: Sequence[Transform]) -> Transform:
@@ -64,14 +69,16 @@ def compose(transforms: Sequence[Transform]) -> Transform:
     return apply
 
 
-def train_augmentation(config: AugmentConfig = AugmentConfig()) -> Transform:
-    """The augmentation of docs/design.md, Data, with `config`'s numbers.
+def train_augmentation(config: ml_collections.ConfigDict | None = None) -> Transform:
+    """The augmentation of docs/design.md, Data, with `config`'s numbers (`augment_config()`
+    or a run config's `input.augment`; the paper's when None).
 
     Order: object rotation, object scaling, frustum dropout, inter-object noise, point jitter
     (while the objects stand where the labels put them), then mirror, rotation and scaling of the
     whole scene.
     """
-    c = config
+    c = augment_config() if config is None else config
+    check_augment_config(c)
     return compose([
         functools.partial(object_augment.random_object_rotation, max_angle=c.max_object_rotation),
         functools.partial(object_augment.random_object_scaling, low=c.object_scale_range[0],

@@ -15,16 +15,18 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 
+import ml_collections
+
 from voxelkp_jax.data.transforms import filters
 from voxelkp_jax.data.transforms.augment import (
-    AugmentConfig,
     Transform,
+    augment_config,
     compose,
     train_augmentation,
 )
 from voxelkp_jax.data.transforms.gt_database import GroundTruthSampler, GTDatabase
 
-DEFAULT_AUGMENT = AugmentConfig()
+DEFAULT_AUGMENT = ml_collections.FrozenConfigDict(augment_config())  # the paper's numbers
 
 
 def _without_rng(step):
@@ -32,14 +34,15 @@ def _without_rng(step):
 
 
 def training_transform(point_range: Sequence[float],
-                       augment: AugmentConfig | None = DEFAULT_AUGMENT,
+                       augment: ml_collections.ConfigDict | None = DEFAULT_AUGMENT,
                        database: GTDatabase | None = None, *, max_pasted: int = 10,
                        min_pasted_points: int = 5) -> Transform:
     """The training transform for frames voxelized over `point_range`.
 
     Args:
       point_range: (x0, y0, z0, x1, y1, z1) of the voxelizer; boxes whose centre leaves it go.
-      augment: augmentation numbers, or None for none (filters and pasting only).
+      augment: augmentation numbers (`augment_config()`, a run config's `input.augment`), or
+        None for none (filters and pasting only).
       database: ground-truth database for pasting, or None to paste nothing.
       max_pasted: humans pasted per frame at most.
       min_pasted_points: fewest points a database human needs to be pasted.
