@@ -27,7 +27,7 @@ from voxelkp_jax.data.transforms import check_augment_config
 from voxelkp_jax.inputs import DATASET_KINDS
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics.matching import MATCHERS
-from voxelkp_jax.model.voxelkp import ATTENTION_KINDS, STAGE_NAMES, stage_blocks
+from voxelkp_jax.model.voxelkp import ATTENTION_KINDS, SQUEEZE_NORMS, STAGE_NAMES, stage_blocks
 from voxelkp_jax.nn.bev import BEV_MODES
 from voxelkp_jax.nn.remat import REMAT_KINDS
 from voxelkp_jax.sparse.voxelize import POINT_FEATURES
@@ -126,6 +126,7 @@ RULES: dict[str, Rule] = {
     "model.ssk": _boolean,
     "model.squeeze_ratio": _range(0.0, 1.0, low_open=True),
     "model.attention": _one_of(ATTENTION_KINDS),
+    "model.squeeze_norm": _one_of(SQUEEZE_NORMS),
     "model.attention_heads": _at_least(1),
     "model.box_size": _each(_at_least(1), 3, "integers"),
     "model.stratified_window": _each(_at_least(1), 3, "integers"),

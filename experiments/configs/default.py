@@ -75,6 +75,8 @@ def model_config() -> ml_collections.ConfigDict:
         # which the release builds with PyTorch's defaults (RELEASED_MODEL); the paper names none.
         plain_bn_momentum=0.99,
         plain_bn_epsilon=1e-3,
+        squeeze_norm="batch",             # SSK squeeze: "batch" over the frames (paper, released)
+                                          # or "layer": each frame alone (no 2-frame statistics)
         block_conv_bias=False,            # bias in the residual / SSK blocks' SubM convs
         hybrid_bias=False,                # bias in the hybrid branch's Linears
     ))

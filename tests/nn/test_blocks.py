@@ -8,7 +8,7 @@ import numpy as np
 
 from voxelkp_jax import sparse
 from voxelkp_jax.nn.blocks import ResidualBlock, SSKBlock
-from voxelkp_jax.nn.norm import MaskedBatchNorm
+from voxelkp_jax.nn.norm import MaskedBatchNorm, MaskedLayerNorm
 from voxelkp_jax.sparse import SparseVoxels
 
 
@@ -24,9 +24,9 @@ def voxels(seed, n_per_sample, capacity, channels=8, shape=(6, 10, 10), batch_si
                                     capacity=capacity)
 
 
-def apply_ssk(x, variables=None, train=True, squeeze_ratio=0.25):
+def apply_ssk(x, variables=None, train=True, squeeze_ratio=0.25, squeeze_norm=None):
     """(output, mutated state, variables) of an SSK block, jitted (eager dispatch is far slower)."""
-    block = SSKBlock(squeeze_ratio)
+    block = SSKBlock(squeeze_ratio, squeeze_norm=squeeze_norm)
 
     @jax.jit
     def run(variables, x):
@@ -124,3 +124,38 @@ def test_sk_squeeze_of_a_lone_sample_ignores_the_input():
     _, other, _ = apply_ssk(second, variables)
     np.testing.assert_allclose(other["intermediates"]["sk"]["branch_weights"][0],
                                state["intermediates"]["sk"]["branch_weights"][0], atol=1e-6)
+
+
+def test_layer_norm_normalises_each_valid_row_alone():
+    rng = np.random.default_rng(4)
+    features = rng.normal(2.0, 3.0, (5, 6)).astype(np.float32)
+    mask = np.array([True, True, False, True, True])
+    norm = MaskedLayerNorm(epsilon=1e-5)
+    variables = norm.init(jax.random.key(0), features, mask)
+    variables = {"params": {"scale": jnp.arange(1.0, 7.0), "bias": jnp.full(6, 0.5)}}
+    out = np.asarray(norm.apply(variables, features, mask, train=True))
+    mean, var = features.mean(-1, keepdims=True), features.var(-1, keepdims=True)
+    expected = (features - mean) / np.sqrt(var + 1e-5) * np.arange(1.0, 7.0) + 0.5
+    np.testing.assert_allclose(out[mask], expected[mask], rtol=1e-5, atol=1e-5)
+    assert np.all(out[~mask] == 0)
+    # a row's output is its own: changing another row changes nothing
+    other = features.copy()
+    other[0] *= 10
+    np.testing.assert_allclose(np.asarray(norm.apply(variables, other, mask))[1:], out[1:],
+                               rtol=1e-6)
+
+
+def test_a_layer_norm_squeeze_weighs_the_branches_by_the_input_of_a_single_frame():
+    # With one frame a batch-norm squeeze normalises to its bias: the branch weights are the
+    # same whatever the input. A LayerNorm squeeze reads the frame.
+    # 32 channels, so the squeeze has 8 (a LayerNorm of 2 channels only keeps their order)
+    x = voxels(5, 40, 60, channels=32, batch_size=1)
+    scaled = x.replace(features=x.features * jnp.linspace(0.1, 3.0, 32))
+    weights = {}
+    for name, norm in (("batch", None), ("layer", MaskedLayerNorm)):
+        _, state, variables = apply_ssk(x, squeeze_norm=norm)
+        _, scaled_state, _ = apply_ssk(scaled, variables, squeeze_norm=norm)
+        weights[name] = [np.asarray(s["intermediates"]["sk"]["branch_weights"][0])
+                         for s in (state, scaled_state)]
+    np.testing.assert_allclose(*weights["batch"], atol=1e-6)
+    assert np.max(np.abs(weights["layer"][0] - weights["layer"][1])) > 1e-3

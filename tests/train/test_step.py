@@ -72,8 +72,10 @@ def test_drivers_train_as_one_device_without_recompiling_and_skip_non_finite(tmp
 def test_one_frame_in_all_is_refused_with_ssk_blocks():
     with pytest.raises(ValueError, match="SSK squeeze batch norm"):
         make_driver(batch_size=1, devices=[jax.devices()[0]])
-    # Without SSK blocks, or with two devices sharing the batch norms, one frame each is fine.
+    # Without SSK blocks, with a LayerNorm squeeze, or with two devices sharing the batch norms,
+    # one frame each is fine.
     make_driver(batch_size=1, devices=jax.devices()[:1], ssk=False)
+    make_driver(batch_size=1, devices=jax.devices()[:1], squeeze_norm="layer")
     for kind in DRIVERS:
         make_driver(kind, batch_size=1)
 

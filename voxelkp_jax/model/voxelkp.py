@@ -29,7 +29,7 @@ from voxelkp_jax.model.neck import Neck
 from voxelkp_jax.model.predictions import Predictions
 from voxelkp_jax.nn.bev import BEV_MODES, BEVFusion
 from voxelkp_jax.nn.blocks import SubMBN
-from voxelkp_jax.nn.norm import MaskedBatchNorm, norm_by_name
+from voxelkp_jax.nn.norm import MaskedBatchNorm, MaskedLayerNorm, norm_by_name
 from voxelkp_jax.nn.remat import REMAT_KINDS, checkpointed
 from voxelkp_jax.nn.stage import Stage
 from voxelkp_jax.sparse import SparseVoxels
@@ -45,6 +45,8 @@ BLOCK_LAYOUTS = {
     "paper": ("ssk,ssk", "ssk,ssk", "res,attn,res,attn", "res,attn,res,attn"),
 }
 ATTENTION_KINDS = ("none", "box", "stratified")
+# The SSK squeeze's norm: a batch norm over the frames (paper, released) or a per-frame LayerNorm.
+SQUEEZE_NORMS = ("batch", "layer")
 STAGE_NAMES = ("conv3", "conv4", "conv5", "conv6")
 NUM_FUSED = 3  # the last three stages feed the BEV fusion
 
@@ -65,6 +67,8 @@ class VoxelKP(nn.Module):
     plain_bn_momentum, plain_bn_epsilon: the batch norms the release builds with PyTorch's
       defaults (eps 1e-5, momentum 0.1): the SK squeeze, the hybrid branch, the neck's SubM and
       the heads.
+    squeeze_norm: the SK squeeze's norm, one of SQUEEZE_NORMS: "batch" (a plain batch norm, as
+      released) or "layer" (`MaskedLayerNorm`, each frame on its own, eps `plain_bn_epsilon`).
     bn_axis_name: the mapped axis (pmap / shard_map) whose replicas share batch statistics.
     remat: what the backward pass recomputes instead of keeping, one of REMAT_KINDS
       (`voxelkp_jax.nn.remat`); parameters and values are those of "none".
@@ -97,6 +101,7 @@ class VoxelKP(nn.Module):
     bn_epsilon: float = 1e-3
     plain_bn_momentum: float = 0.99
     plain_bn_epsilon: float = 1e-3
+    squeeze_norm: str = "batch"
     bn_axis_name: str | None = None
     remat: str = "none"
 
@@ -119,6 +124,11 @@ class VoxelKP(nn.Module):
         bias = self.block_conv_bias
         if self.remat not in REMAT_KINDS:
             raise ValueError(f"remat must be one of {REMAT_KINDS}, got {self.remat!r}")
+        if self.squeeze_norm not in SQUEEZE_NORMS:
+            raise ValueError(f"squeeze_norm must be one of {SQUEEZE_NORMS}, got "
+                             f"{self.squeeze_norm!r}")
+        squeeze_norm = (functools.partial(MaskedLayerNorm, epsilon=self.plain_bn_epsilon)
+                        if self.squeeze_norm == "layer" else None)
         # "blocks" reaches into the stages; both settings rematerialise the parts after them
         by_stage, by_block, by_part = (self.remat == "stages", self.remat == "blocks",
                                        self.remat != "none")
@@ -144,8 +154,8 @@ class VoxelKP(nn.Module):
                 squeeze_ratio=self.squeeze_ratio, attention_heads=self.attention_heads,
                 box_size=tuple(self.box_size), window_size=tuple(self.stratified_window),
                 pool_stride=self.stratified_pool_stride, norm=norm, conv_bias=bias,
-                hybrid_bias=self.hybrid_bias, plain_norm=plain_norm, remat_blocks=by_block,
-                name=name), x, train=train)
+                hybrid_bias=self.hybrid_bias, plain_norm=plain_norm, squeeze_norm=squeeze_norm,
+                remat_blocks=by_block, name=name), x, train=train)
             outputs.append(x)
 
         fused, overflow["bev"] = checkpointed(
@@ -170,7 +180,7 @@ MODEL_KEYS = frozenset({
     "stratified_window", "stratified_pool_stride", "hybrid", "hybrid_layers", "bev",
     "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
     "head_channels", "direction_classifier", "capacities", "block_conv_bias", "hybrid_bias",
-    "bn_momentum", "bn_epsilon", "plain_bn_momentum", "plain_bn_epsilon"})
+    "bn_momentum", "bn_epsilon", "plain_bn_momentum", "plain_bn_epsilon", "squeeze_norm"})
 CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
 
 
@@ -258,6 +268,7 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
         bn_epsilon=config.bn_epsilon,
         plain_bn_momentum=config.plain_bn_momentum,
         plain_bn_epsilon=config.plain_bn_epsilon,
+        squeeze_norm=config.squeeze_norm,
         bn_axis_name=bn_axis_name,
         remat=remat,
     )

@@ -52,6 +52,32 @@ def masked_moments(features: jax.Array, mask: jax.Array, axis_name: str | None =
     return mean, var, count
 
 
+class MaskedLayerNorm(nn.Module):
+    """LayerNorm of each valid row over its channels (scale and bias per channel); padding rows
+    stay zero. The same call as MaskedBatchNorm, `(features [n, C], mask [n], train=)`, but no
+    statistics across rows: a row's output depends on that row alone, in training as at eval.
+
+    The SSK squeeze's alternative to its batch norm (`model.squeeze_norm`), whose rows are the
+    frames of a batch: with 2 frames a batch norm maps each channel to about +-1, which frame is
+    larger, and at eval to running statistics of that.
+    """
+
+    epsilon: float = 1e-5
+
+    @nn.compact
+    def __call__(self, features: jax.Array, mask: jax.Array, *, train: bool = False) -> jax.Array:
+        del train  # no statistics to update
+        chex.assert_rank(features, 2)
+        chex.assert_shape(mask, features.shape[:1])
+        channels = features.shape[-1]
+        scale = self.param("scale", nn.initializers.ones, (channels,))
+        bias = self.param("bias", nn.initializers.zeros, (channels,))
+        mean = jnp.mean(features, axis=-1, keepdims=True)
+        var = jnp.mean(jnp.square(features - mean), axis=-1, keepdims=True)
+        out = (features - mean) * jax.lax.rsqrt(var + self.epsilon) * scale + bias
+        return jnp.where(mask[:, None], out, 0)
+
+
 class MaskedBatchNorm(nn.Module):
     """BatchNorm whose statistics come from valid rows only; padding rows stay zero.
 

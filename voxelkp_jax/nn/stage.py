@@ -44,6 +44,7 @@ class Stage(nn.Module):
       hybrid_bias: the MLP branch's Linears carry a bias, as released.
       plain_norm: the norm of the SK squeeze and the MLP branch, which the release builds with
         PyTorch's BatchNorm1d defaults rather than the backbone's (None: `norm`).
+      squeeze_norm: the SK squeeze's norm when not `plain_norm` (`model.squeeze_norm`).
       remat_blocks: rematerialise the downsampling conv, its batch norm, each block and the MLP
         branch, each as its own part (`voxelkp_jax.nn.remat`).
     """
@@ -63,6 +64,7 @@ class Stage(nn.Module):
     conv_bias: bool = False
     hybrid_bias: bool = False
     plain_norm: NormFactory | None = None
+    squeeze_norm: NormFactory | None = None
     remat_blocks: bool = False
 
     @nn.compact
@@ -109,7 +111,8 @@ class Stage(nn.Module):
                           split_rngs={"params": True}, in_axes=nn.broadcast, length=repeats)
         plain_norm = self.plain_norm or self.norm
         y, _ = scanned(unit, train, self.squeeze_ratio, self.attention_heads, self.norm,
-                       self.conv_bias, plain_norm, self.remat_blocks, name="blocks")(
+                       self.conv_bias, self.squeeze_norm or plain_norm, self.remat_blocks,
+                       name="blocks")(
             x, (neighbors3, neighbors5, boxes, strata))
         if self.hybrid:
             branch = checkpointed(self.remat_blocks,

@@ -44,6 +44,7 @@ SETTINGS_ADDED: dict[str, object] = {
     "train.compute_dtype": "float32",             # activation, compute in float32
     "decode.peak_cell": 0.2,                      # 6467e23: read only with decode.peak_filter
     "decode.peak_kernel": 3,
+    "model.squeeze_norm": "batch",                # the SSK squeeze's batch norm, as released
 }
 
 

@@ -144,14 +144,17 @@ def check_batch_norm_groups(model: VoxelKP, frames_per_group: int) -> None:
 
     The squeeze normalises the per-sample pooled features over the samples of its batch-norm
     group (docs/design.md, Network); with one sample the normalised value is the bias whatever
-    the input, so the branch weights ignore the input and the squeeze gets no gradient.
+    the input, so the branch weights ignore the input and the squeeze gets no gradient. A
+    LayerNorm squeeze (`model.squeeze_norm = "layer"`) normalises each frame alone and trains on
+    one.
     """
-    if frames_per_group < 2 and any("ssk" in blocks for blocks in model.stage_blocks):
+    if frames_per_group < 2 and model.squeeze_norm == "batch" and any(
+            "ssk" in blocks for blocks in model.stage_blocks):
         raise ValueError(
             "one frame per batch-norm group: the SSK squeeze batch norm would normalise a single "
             "sample, so its branch weights would ignore the input; train with at least 2 frames "
             "in all (train.batch_size >= 2, or several devices with the pmap / shard_map / jit "
-            "drivers, whose batch norms span every device)")
+            "drivers, whose batch norms span every device), or set model.squeeze_norm=layer")
 
 
 class TrainDriver:
