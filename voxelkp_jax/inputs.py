@@ -31,7 +31,7 @@ from voxelkp_jax.data.frame import (
     write_dataset,
 )
 from voxelkp_jax.data.pipeline import InputIterator
-from voxelkp_jax.data.transforms import check_augment_config, filters, training_transform
+from voxelkp_jax.data.transforms import filters, training_transform
 from voxelkp_jax.synthetic import check_synthetic_config, dataset_frame_seed, generate_frame
 from voxelkp_jax.synthetic.given_poses import check_poses
 
@@ -40,12 +40,9 @@ SPLITS = ("train", "val")
 
 
 def augmentation(input_config: ml_collections.ConfigDict) -> ml_collections.ConfigDict | None:
-    """The training augmentation's section `input.augment`, checked; None when
-    `input.augment_enabled` is off."""
-    if not input_config.augment_enabled:
-        return None
-    check_augment_config(input_config.augment)
-    return input_config.augment
+    """The training augmentation's section `input.augment` (`train_augmentation` checks it); None
+    when `input.augment_enabled` is off."""
+    return input_config.augment if input_config.augment_enabled else None
 
 
 def _frame(index: int, seed: int, config: ml_collections.ConfigDict, poses: np.ndarray | None):
