@@ -5,10 +5,12 @@ from __future__ import annotations
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from voxelkp_jax.model.predictions import HEAD_WIDTHS, HEATMAP_BIAS, OPTIONAL_HEAD_WIDTHS
 from voxelkp_jax.nn.conv import Initializer, SubMConv, kaiming_normal, map_rows
 from voxelkp_jax.nn.norm import MaskedBatchNorm, NormFactory
+from voxelkp_jax.nn.remat import POLICY as REMAT_POLICY
 from voxelkp_jax.sparse import SparseVoxels
 
 
@@ -34,30 +36,67 @@ class Heads(nn.Module):
     norm is per channel, one BN over the concatenation is each head's own BN. Head i owns output
     channels [i * C, (i + 1) * C) in HEAD_WIDTHS order. Initialisation as released: the heatmap
     output's bias is -2.19; the other heads are Kaiming normal with zero bias in both layers.
+
+    remat_each (`train.remat` blocks and stages): the heads one at a time instead, a loop over
+    head i's slice of the same conv and BN, each step rematerialised: the same parameters and
+    values, and the backward holds one head's [cap, C] activations instead of all heads' [cap,
+    8 * C] (the train step's largest arrays), for eight gathers instead of one.
     """
 
     features: int
     extra: tuple[str, ...] = ()
     norm: NormFactory = MaskedBatchNorm
+    remat_each: bool = False
 
-    @nn.compact
+    def setup(self):
+        # setup, not compact: the loop of `remat_each` reaches the layers through the module
+        self.widths = {**HEAD_WIDTHS, **{name: OPTIONAL_HEAD_WIDTHS[name] for name in self.extra}}
+        self.conv = SubMConv(self.features * len(self.widths), 3, use_bias=True,
+                             kernel_init=fused_head_init(tuple(self.widths)))
+        self.bn = self.norm()
+        for name, width in self.widths.items():
+            setattr(self, name, nn.Dense(
+                width, kernel_init=nn.initializers.lecun_normal() if name == "hm"
+                else kaiming_normal, bias_init=nn.initializers.constant(HEATMAP_BIAS)
+                if name == "hm" else nn.initializers.zeros))
+
     def __call__(self, x: SparseVoxels, neighbors: jax.Array, *, train: bool
                  ) -> dict[str, jax.Array]:
-        widths = {**HEAD_WIDTHS, **{name: OPTIONAL_HEAD_WIDTHS[name] for name in self.extra}}
-        names = tuple(widths)
-        y = SubMConv(self.features * len(names), 3, use_bias=True,
-                     kernel_init=fused_head_init(names), name="conv")(x, neighbors)
-        y = y.replace(features=nn.relu(self.norm(name="bn")(y.features, y.mask, train=train)))
-        outputs = {}
+        names = tuple(self.widths)
+        # init takes the fused path: the same variables, created outside any loop
+        if self.remat_each and not self.is_initializing():
+            return self._one_at_a_time(x, neighbors, train)
+        y = self.conv(x, neighbors)
+        y = y.replace(features=nn.relu(self.bn(y.features, y.mask, train=train)))
         # One split rather than eight slices: the gradient of a split is one concatenate, while
         # each slice's gradient is a zero-padded copy of the whole [cap, 8 * C] tensor.
-        for name, own_features in zip(names, jnp.split(y.features, len(names), axis=1),
-                                      strict=True):
-            own = y.replace(features=own_features)
-            out = nn.Dense(widths[name],
-                           kernel_init=nn.initializers.lecun_normal() if name == "hm"
-                           else kaiming_normal,
-                           bias_init=nn.initializers.constant(HEATMAP_BIAS) if name == "hm"
-                           else nn.initializers.zeros, name=name)
-            outputs[name] = map_rows(own, out).features
-        return outputs
+        return {name: map_rows(y.replace(features=own), getattr(self, name)).features
+                for name, own in zip(names, jnp.split(y.features, len(names), axis=1),
+                                     strict=True)}
+
+    def _one_at_a_time(self, x: SparseVoxels, neighbors: jax.Array, train: bool
+                       ) -> dict[str, jax.Array]:
+        names, groups = tuple(self.widths), len(self.widths)
+        widths = [self.widths[name] for name in names]
+        owner = jnp.repeat(jnp.arange(groups), np.array(widths))   # [sum(widths)] head of a column
+
+        def head(module, outputs, index, x, neighbors):
+            y = module.conv(x, neighbors, group=(index, groups))
+            y = y.replace(features=nn.relu(module.bn(y.features, y.mask, train=train,
+                                                     group=(index, groups))))
+            # every Linear on head `index`'s features, kept where it owns the column: the Linears
+            # are a 50th of the conv's cost, and the loop's step stays one program
+            every = jnp.concatenate([map_rows(y, getattr(module, name)).features
+                                     for name in names], axis=1)
+            return outputs + jnp.where(owner == index, every, 0).astype(outputs.dtype), None
+
+        # A loop, not eight rematerialised calls: XLA orders independent parts freely and ran all
+        # eight recomputations at once (measured: 3.5 of 3.6 GiB kept), a loop's backward runs
+        # one step at a time. Inside a loop the CSE barriers are not needed (nn.remat's docs).
+        loop = nn.scan(nn.remat(head, policy=REMAT_POLICY, prevent_cse=False),
+                       variable_broadcast="params", variable_carry="batch_stats",
+                       split_rngs={"params": False}, in_axes=(0, nn.broadcast, nn.broadcast),
+                       length=groups)
+        outputs, _ = loop(self, jnp.zeros((x.capacity, sum(widths)), x.features.dtype),
+                          jnp.arange(groups), x, neighbors)
+        return dict(zip(names, jnp.split(outputs, np.cumsum(widths)[:-1], axis=1), strict=True))

@@ -166,9 +166,8 @@ class VoxelKP(nn.Module):
             by_part, Neck(self.neck_channels, caps["neck"],
                           norm=norm_by_name(norm, subm_bn=plain_norm), name="neck"),
             fused, train=train)
-        heads = checkpointed(
-            by_part, Heads(self.head_channels, extra=("dir",) if self.direction_classifier else (),
-                           norm=plain_norm, name="heads"), x, neighbors, train=train)
+        heads = Heads(self.head_channels, extra=("dir",) if self.direction_classifier else (),
+                      norm=plain_norm, remat_each=by_part, name="heads")(x, neighbors, train=train)
         return Predictions(heads=heads, coords=x.coords, mask=x.mask,
                            overflow={k: jnp.asarray(v, jnp.int32) for k, v in overflow.items()},
                            spatial_shape=x.spatial_shape, batch_size=x.batch_size)

@@ -28,12 +28,26 @@ class SubMConv(nn.Module):
     bias_init: Initializer = nn.initializers.zeros
 
     @nn.compact
-    def __call__(self, x: SparseVoxels, neighbors: jax.Array | None = None) -> SparseVoxels:
-        """x: [cap, C_in]; neighbors: optional shared `sparse.neighbor_table(x, kernel_size)`."""
+    def __call__(self, x: SparseVoxels, neighbors: jax.Array | None = None, *,
+                 group: tuple[int, int] | None = None) -> SparseVoxels:
+        """x: [cap, C_in]; neighbors: optional shared `sparse.neighbor_table(x, kernel_size)`.
+
+        group: (i, g): only output channels [i * F / g, (i + 1) * F / g) of the F = `features`
+        (the same kernel and bias; the conv of one group costs a g-th of the whole); i may be
+        traced (a loop over the groups).
+        """
         shape = (*as_tuple(self.kernel_size, x.num_dims, "kernel_size"), x.num_channels,
                  self.features)
         weight = self.param("kernel", self.kernel_init, shape)
         bias = self.param("bias", self.bias_init, (self.features,)) if self.use_bias else None
+        if group is not None:
+            index, groups = group
+            if self.features % groups:
+                raise ValueError(f"{self.features} output channels do not split into {groups} "
+                                 f"groups")
+            size = self.features // groups
+            weight = jax.lax.dynamic_slice_in_dim(weight, index * size, size, axis=-1)
+            bias = None if bias is None else jax.lax.dynamic_slice_in_dim(bias, index * size, size)
         return sparse.subm_conv(x, weight, bias, neighbors=neighbors)
 
 

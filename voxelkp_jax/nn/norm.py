@@ -93,12 +93,19 @@ class MaskedBatchNorm(nn.Module):
     axis_name: str | None = None
 
     @nn.compact
-    def __call__(self, features: jax.Array, mask: jax.Array, *, train: bool) -> jax.Array:
-        """features: [n, C]; mask: [n] bool -> [n, C], zero where mask is False."""
+    def __call__(self, features: jax.Array, mask: jax.Array, *, train: bool,
+                 group: tuple[int, int] | None = None) -> jax.Array:
+        """features: [n, C]; mask: [n] bool -> [n, C], zero where mask is False.
+
+        group: (i, g): `features` are channels [i * C, (i + 1) * C) of a norm over g * C channels,
+        whose variables hold all g * C (one call per group normalises as one call over all
+        would: the statistics are per channel); i may be traced (a loop over the groups).
+        """
         # The variables keep the path Flax's nn.BatchNorm gave them (`BatchNorm_0/scale`, ...),
         # so parameter trees and checkpoints are those of earlier versions.
         return _MaskedBatchNormCore(self.momentum, self.epsilon, self.axis_name,
-                                    name="BatchNorm_0")(features, jnp.asarray(mask), train=train)
+                                    name="BatchNorm_0")(features, jnp.asarray(mask), train=train,
+                                                        group=group)
 
 
 class _MaskedBatchNormCore(nn.Module):
@@ -107,25 +114,32 @@ class _MaskedBatchNormCore(nn.Module):
     axis_name: str | None
 
     @nn.compact
-    def __call__(self, features: jax.Array, mask: jax.Array, *, train: bool) -> jax.Array:
+    def __call__(self, features: jax.Array, mask: jax.Array, *, train: bool,
+                 group: tuple[int, int] | None) -> jax.Array:
         channels = features.shape[-1]
-        scale = self.param("scale", nn.initializers.ones, (channels,))
-        bias = self.param("bias", nn.initializers.zeros, (channels,))
-        running_mean = self.variable("batch_stats", "mean", jnp.zeros, (channels,), jnp.float32)
-        running_var = self.variable("batch_stats", "var", jnp.ones, (channels,), jnp.float32)
+        index, groups = group or (0, 1)
+        width = (groups * channels,)
+
+        def own(values):  # this group's channels
+            return jax.lax.dynamic_slice_in_dim(values, index * channels, channels)
+
+        scale = own(self.param("scale", nn.initializers.ones, width))
+        bias = own(self.param("bias", nn.initializers.zeros, width))
+        running_mean = self.variable("batch_stats", "mean", jnp.zeros, width, jnp.float32)
+        running_var = self.variable("batch_stats", "var", jnp.ones, width, jnp.float32)
         if train:
             # float32 statistics of bfloat16 features too (sums over many rows)
             mean, var, count = masked_moments(features.astype(jnp.promote_types(
                 features.dtype, jnp.float32)), mask, self.axis_name)
             if not self.is_initializing():
                 seen = count > 0
-                running_mean.value = jnp.where(
-                    seen, self.momentum * running_mean.value + (1 - self.momentum) * mean,
-                    running_mean.value)
-                running_var.value = jnp.where(
-                    seen, self.momentum * running_var.value + (1 - self.momentum) * var,
-                    running_var.value)
+                for running, batch in ((running_mean, mean), (running_var, var)):
+                    old = own(running.value)
+                    running.value = jax.lax.dynamic_update_slice_in_dim(
+                        running.value, jnp.where(seen, self.momentum * old
+                                                 + (1 - self.momentum) * batch, old),
+                        index * channels, 0)
         else:
-            mean, var = running_mean.value, running_var.value
+            mean, var = own(running_mean.value), own(running_var.value)
         out = (features - mean) * (scale * jax.lax.rsqrt(var + self.epsilon)) + bias
         return jnp.where(mask[:, None], out, 0).astype(features.dtype)

@@ -5,8 +5,8 @@ A rematerialised part keeps only its inputs for the backward pass and recomputes
 there, so the step holds one part's activations at a time instead of every part's: more compute
 (about one more forward), far less memory. "blocks" rematerialises each stage's downsampling conv
 and its batch norm, each residual, SSK and attention block, each stage's hybrid MLP branch, the
-BEV fusion, the neck and the heads; "stages" each whole
-stage (conv1..conv6, with its downsampling conv and neighbour tables) and the same top parts.
+BEV fusion, the neck and each head apart (`Heads.remat_each`); "stages" each whole stage
+(conv1..conv6, with its downsampling conv and neighbour tables) and the same top parts.
 """
 
 from __future__ import annotations
