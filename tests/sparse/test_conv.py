@@ -91,6 +91,21 @@ def test_sparse_conv_matches_dense_conv_and_its_active_set(shape, kernel, stride
     assert not out.features[n:].any() and not out.coords[n:].any()
 
 
+@pytest.mark.parametrize("kernel,stride,dilation", [(5, 2, 1), (3, 2, 2), (3, 1, 1)])
+def test_sparse_conv_on_a_full_grid_has_every_pair(kernel, stride, dilation):
+    # every site active and no spare row: the pairs are as many as the bound the schedule is
+    # sized by allows (each input reaches its full `strided_reach` outputs)
+    shape = (6, 7, 8)
+    x = _inputs(shape, num_active=int(np.prod(shape)), capacity=2 * int(np.prod(shape)))
+    geometry = dict(stride=(stride,) * 3, padding=(kernel // 2,) * 3, dilation=(dilation,) * 3)
+    weight = _weight(4, (kernel,) * 3, 3, 2)
+    dense = dense_conv(x, x.features, weight, **geometry)
+    every_site = 2 * int(np.prod(dense.shape[1:-1]))
+    out, overflow = sparse_conv(x, weight, **geometry, out_capacity=every_site)
+    assert int(overflow) == 0 and bool(out.mask.all())
+    np.testing.assert_allclose(out.features, read_sites(dense, out.coords), rtol=1e-5, atol=1e-5)
+
+
 def test_height_collapse_puts_every_output_on_z_zero():
     x = _inputs((8, 6, 7))
     out, _ = sparse_conv(x, _weight(4, (8, 1, 1), 3, 2), stride=1, padding=0, out_capacity=200)
@@ -205,7 +220,8 @@ def test_chunks_are_an_eighth_of_the_rows_as_a_power_of_two(rows, chunk, backwar
 
 
 @pytest.mark.parametrize("chunk", [32, (64, 16), (256, 64), None])
-def test_gather_matmul_matches_a_dense_gather_with_its_own_backward_chunks(chunk):
+@pytest.mark.parametrize("tight", [False, True])
+def test_gather_matmul_matches_a_dense_gather_with_its_own_backward_chunks(chunk, tight):
     rng = np.random.default_rng(5)
     n, m, k, c_in, c_out = 300, 200, 9, 5, 6
     kmap = np.where(rng.random((m, k)) < 0.4, rng.integers(0, n, (m, k)), n).astype(np.int32)
@@ -216,13 +232,37 @@ def test_gather_matmul_matches_a_dense_gather_with_its_own_backward_chunks(chunk
     def dense(f, w):
         return jnp.einsum("mki,kio->mo", jnp.take(f, kmap, axis=0, mode="fill", fill_value=0), w)
 
+    # tight: the schedule holds no more positions than the pairs need (the exact count as the
+    # bound), so every tap's region starts right after the one before
+    max_pairs = int((kmap < n).sum()) if tight else None
+
     def chunked(f, w):
-        return sparse.gather_matmul.gather_matmul(f, jnp.asarray(kmap), w, chunk=chunk)
+        return sparse.gather_matmul.gather_matmul(f, jnp.asarray(kmap), w, chunk=chunk,
+                                                  max_pairs=max_pairs)
 
     (want, want_vjp), (got, got_vjp) = (jax.vjp(fn, features, weight) for fn in (dense, chunked))
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
     for g, w in zip(got_vjp(cotangent), want_vjp(cotangent), strict=True):
         np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-4)
+
+
+def test_a_pair_bound_shrinks_the_schedule_to_the_pairs_plus_a_chunk_per_tap():
+    rng = np.random.default_rng(6)
+    n, m, k, chunk = 50, 400, 27, 16
+    kmap = np.full((m, k), n, np.int32)
+    kmap[rng.integers(0, m, 60), rng.integers(0, k, 60)] = rng.integers(0, n, 60)
+    pairs = int((kmap < n).sum())
+    full, bounded = (sparse.gather_matmul._schedule(jnp.asarray(kmap), n, tuple(range(k)), chunk,
+                                                    bound) for bound in (None, pairs))
+    assert full.out_rows.shape == (k * m,)
+    assert pairs <= bounded.out_rows.shape[0] < pairs + k * chunk
+    np.testing.assert_array_equal(bounded.counts, (kmap < n).sum(axis=0))
+
+
+def test_a_strided_conv_bounds_its_pairs_by_the_outputs_an_input_reaches():
+    assert sparse.neighbors.strided_reach((5, 5, 5), (2, 2, 2), (1, 1, 1)) == (3, 3, 3)
+    assert sparse.neighbors.strided_reach((3, 1, 1), (1, 1, 1), (1, 1, 1)) == (3, 1, 1)
+    assert sparse.neighbors.strided_reach((3, 3), (2, 2), (2, 2)) == (3, 3)
 
 
 def test_a_forward_chunk_must_be_a_multiple_of_the_backward_chunk():

@@ -16,6 +16,7 @@ from voxelkp_jax.sparse.neighbors import (
     kernel_map,
     output_shape,
     strided_output_sites,
+    strided_reach,
 )
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
@@ -95,5 +96,9 @@ def sparse_conv(x: SparseVoxels, weight: jax.Array, *, stride: int | Sequence[in
     coords, mask, overflow = strided_output_sites(x, **geometry, out_shape=out_shape,
                                                   out_capacity=out_capacity)
     kmap = kernel_map(x, coords, mask, **geometry)
-    out = gather_matmul(x.features, kmap, weight.reshape(kmap.shape[-1], *weight.shape[-2:]))
+    # each input row reaches a few outputs (27 for k5 s2, against 125 taps per output row): the
+    # bound shrinks the pair schedule about as much, its largest arrays in a training step
+    out = gather_matmul(x.features, kmap, weight.reshape(kmap.shape[-1], *weight.shape[-2:]),
+                        max_pairs=math.prod(strided_reach(kernel, stride, dilation))
+                        * x.capacity)
     return SparseVoxels(_finish(out, bias, mask), coords, mask, out_shape, x.batch_size), overflow

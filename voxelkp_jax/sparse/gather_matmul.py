@@ -5,11 +5,14 @@ On LiDAR frames only about a quarter of the 27 taps of a 3x3x3 kernel find a nei
 per-tap gather + matmul over all M rows wastes most of its work. Instead each tap's active pairs are
 compacted and cut into fixed-size chunks of `chunk` pairs that all belong to one tap; a loop runs
 over the chunks that exist (a data-dependent trip count, static shapes): gather the chunk's input
-rows, multiply by that tap's weight, scatter-add into its output rows. Each tap can hold every row,
-so no pair can be lost. The backward pass is the same loop with the roles of input and output
-swapped, plus a per-chunk weight-gradient product, written as a custom VJP because loops with a
-data-dependent trip count are not reverse-differentiable. It cuts the same compacted pairs into
-chunks of its own size (by default no larger, and smaller on large tensors: `default_chunk`).
+rows, multiply by that tap's weight, scatter-add into its output rows. The schedule has room for
+every pair the kernel map can hold (M * K), so no pair can be lost, or for a bound the caller
+knows: a strided conv's input row reaches few outputs (27 for k5 s2 against 125 taps), so its
+schedule, the largest arrays of a training step, shrinks about as much. The backward pass is the
+same loop with the roles of input and output swapped, plus a per-chunk weight-gradient product,
+written as a custom VJP because loops with a data-dependent trip count are not
+reverse-differentiable. It cuts the same compacted pairs into chunks of its own size (by default
+no larger, and smaller on large tensors: `default_chunk`).
 
 A submanifold kernel map is symmetric: tap K - 1 - r holds the pairs of tap r reversed and the
 centre tap maps every row to itself. So `symmetric_gather_matmul` schedules only the taps before
@@ -38,23 +41,27 @@ class _Schedule(NamedTuple):
     """Active pairs of a kernel map, compacted per tap.
 
     Attributes:
-      out_rows: [T * L] int32; tap t's output rows (ascending) fill [t * L, t * L + counts[t]),
-        M after; L = M rounded up to a multiple of every chunk size that will cut it.
-      in_rows: [T * L] int32, the input row each position's output row reads at its tap;
+      out_rows: [P] int32; tap t's output rows (ascending) fill [starts[t], starts[t] +
+        counts[t]), M in the rest of its region, which ends where tap t + 1's starts. Each region
+        is its count rounded up to a multiple of every chunk size that will cut it. P is T * M
+        rounded up the same way (room for every pair), or less where the caller knows a bound.
+      in_rows: [P] int32, the input row each position's output row reads at its tap;
         `_NO_ROW` where `out_rows` is M.
       counts: [T] int32, the active pairs of each tap.
+      starts: [T] int32, the first position of each tap's region.
     """
 
     out_rows: jax.Array
     in_rows: jax.Array
     counts: jax.Array
+    starts: jax.Array
 
 
 class _Chunks(NamedTuple):
     """The schedule cut into chunks of one size, each within one tap.
 
     Attributes:
-      tap, start: [T * L / chunk] int32, for chunk i < count its tap (index into the scheduled
+      tap, start: [P / chunk] int32, for chunk i < count its tap (index into the scheduled
         taps) and its first position in the schedule.
       count: int32 scalar, the chunks that hold pairs.
     """
@@ -120,37 +127,43 @@ def _inclusive_count(active: jax.Array, block: int = 64) -> jax.Array:
     return count.reshape(padded, num_columns)[:m]
 
 
-def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int) -> _Schedule:
-    """The schedule of `kmap`'s first len(taps) columns, laid out for chunks dividing `chunk`."""
-    m = kmap.shape[0]
-    length = -(-m // chunk) * chunk
+def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int,
+              max_pairs: int | None = None) -> _Schedule:
+    """The schedule of `kmap`'s first len(taps) columns, laid out for chunks dividing `chunk`;
+    `max_pairs`: a bound on its active pairs, if the caller knows one."""
+    m, num_taps = kmap.shape[0], len(taps)
+    size = num_taps * -(-m // chunk) * chunk
+    if max_pairs is not None:
+        # each region wastes less than a chunk
+        size = min(size, -(-(max_pairs + num_taps * (chunk - 1)) // chunk) * chunk)
     # taps is always a leading range of columns: a slice, where a list index would be a gather
-    active = kmap[:, :len(taps)] < num_inputs                                      # [M, T]
+    active = kmap[:, :num_taps] < num_inputs                                       # [M, T]
     position = _inclusive_count(active) - 1
+    counts = position[-1] + 1
+    regions = -(-counts // chunk) * chunk
+    starts = jnp.cumsum(regions) - regions
     # inactive pairs go to one in-bounds trash slot (out-of-bounds drops make the scatter slower)
-    trash = len(taps) * length
-    flat = jnp.where(active, jnp.arange(len(taps), dtype=jnp.int32) * length + position, trash)
+    flat = jnp.where(active, starts + position, size)
     rows = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32)[:, None], active.shape)
 
     def compacted(values, fill):
-        return jnp.full((trash + 1,), fill, jnp.int32).at[flat.reshape(-1)].set(
-            values.reshape(-1), mode="promise_in_bounds")[:trash]
+        return jnp.full((size + 1,), fill, jnp.int32).at[flat.reshape(-1)].set(
+            values.reshape(-1), mode="promise_in_bounds")[:size]
 
     # One scatter of the input rows here, rather than a gather from the kernel map per chunk in
     # both passes of the forward and the backward (7 ms of gathers against a 2 ms scatter, in
     # the profile of a forward on an 85k-row dense frame).
-    return _Schedule(compacted(rows, m), compacted(kmap[:, :len(taps)], _NO_ROW),
-                     position[-1] + 1)
+    return _Schedule(compacted(rows, m), compacted(kmap[:, :num_taps], _NO_ROW), counts,
+                     starts.astype(jnp.int32))
 
 
 def _chunks(schedule: _Schedule, chunk: int) -> _Chunks:
     num_taps = schedule.counts.shape[0]
-    length = schedule.out_rows.shape[0] // num_taps
     chunks = -(-schedule.counts // chunk)                                          # [T]
     chunk_end = jnp.cumsum(chunks)
-    index = jnp.arange(num_taps * length // chunk, dtype=jnp.int32)
+    index = jnp.arange(schedule.out_rows.shape[0] // chunk, dtype=jnp.int32)
     tap = jnp.minimum(jnp.searchsorted(chunk_end, index, side="right"), num_taps - 1)
-    start = tap * length + (index - (chunk_end - chunks)[tap]) * chunk
+    start = schedule.starts[tap] + (index - (chunk_end - chunks)[tap]) * chunk
     return _Chunks(tap.astype(jnp.int32), start.astype(jnp.int32), chunk_end[-1])
 
 
@@ -263,7 +276,8 @@ _conv.defvjp(_conv_fwd, _conv_bwd)
 
 
 def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
-                  chunk: int | tuple[int, int] | None = None) -> jax.Array:
+                  chunk: int | tuple[int, int] | None = None, max_pairs: int | None = None
+                  ) -> jax.Array:
     """`out[q] = sum_r features[kmap[q, r]] @ weight[r]`, skipping `kmap[q, r] == N`.
 
     Args:
@@ -273,6 +287,10 @@ def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
       chunk: pairs per chunk, or (forward, backward) pairs per chunk, the forward a multiple of
         the backward (static; default `default_chunk(M)` and `default_chunk(M, backward=True)`):
         larger chunks mean fewer loop steps but more padding per tap.
+      max_pairs: a bound (static) on the entries of `kmap` other than N, if the caller knows
+        one tighter than M * K (a strided conv's: each input row reaches few outputs); the
+        schedule then holds about that many pairs instead of M * K, and a kernel map with more
+        gives undefined results.
     Returns:
       [M, C_out] in the operands' dtype, accumulated in float32 (bfloat16 operands too);
       differentiable w.r.t. features and weight.
@@ -282,7 +300,7 @@ def gather_matmul(features: jax.Array, kmap: jax.Array, weight: jax.Array, *,
         raise ValueError(f"kernel map has {num_taps} taps, weight {weight.shape[0]}")
     chunk_sizes = _chunk_sizes(chunk, kmap.shape[0])
     taps = tuple(range(num_taps))
-    schedule = _schedule(kmap, features.shape[0], taps, chunk_sizes[0])
+    schedule = _schedule(kmap, features.shape[0], taps, chunk_sizes[0], max_pairs)
     return _conv(features, weight, schedule, taps, False, kmap.shape[0], chunk_sizes)
 
 

@@ -133,6 +133,13 @@ def output_shape(spatial_shape, kernel_size, stride, padding, dilation) -> tuple
     return shape
 
 
+def strided_reach(kernel_size, stride, dilation) -> tuple[int, ...]:
+    """Per axis, the most outputs of a regular sparse conv one input site reaches (one tap
+    each): `(k - 1) * d // s + 1`. Their product bounds the conv's pairs per input row."""
+    return tuple(int(r) for r in (np.array(kernel_size) - 1) * np.array(dilation)
+                 // np.array(stride) + 1)
+
+
 def strided_output_sites(x: SparseVoxels, *, kernel_size, stride, padding, dilation,
                          out_shape: Sequence[int], out_capacity: int
                          ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -147,9 +154,9 @@ def strided_output_sites(x: SparseVoxels, *, kernel_size, stride, padding, dilat
       mask: [out_capacity] bool.
       overflow: int32 scalar, active output sites that did not fit `out_capacity`.
     """
+    reach = strided_reach(kernel_size, stride, dilation)
     kernel, stride, padding, dilation = (np.array(v) for v in
                                          (kernel_size, stride, padding, dilation))
-    reach = (kernel - 1) * dilation // stride + 1
     steps = np.array(list(itertools.product(*(range(j) for j in reach))), np.int32)  # [J, D]
     shifted = x.coords[:, None, 1:] + padding                                       # [cap, 1, D]
     q = shifted // stride - steps                                                    # [cap, J, D]
