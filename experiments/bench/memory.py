@@ -5,6 +5,7 @@ import functools
 import os
 import re
 import resource
+from pathlib import Path
 
 import jax
 import jax.extend
@@ -128,3 +129,118 @@ def memory_by_component(config, batch, remats: tuple[str, ...] = REMAT_KINDS) ->
     # The state is the same under every setting (rematerialisation keeps the parameter paths).
     return dict(parameters=_bytes(state.params), optimizer_state=_bytes(state.opt_state),
                 batch_stats=_bytes(state.batch_stats), batch=_bytes(batch), saved=saved)
+
+
+def dump_flags(folder: str | os.PathLike, module: str = "traced_step") -> str:
+    """XLA_FLAGS that make XLA write the optimized HLO and its buffer live ranges of the modules
+    named `jit_<module>` into `folder` (read by `peak_by_component`). They act only when set
+    before JAX starts its backend."""
+    return f"--xla_dump_to={folder} --xla_dump_hlo_module_re=.*jit_{module}.*"
+
+
+_LIVE_AT_PEAK = re.compile(r"Live ranges at (\d+) \(peak\):\n(.*?)(?:\n\S|\n\s*Stack trace|\Z)",
+                           re.S)
+_LIVE_BUFFER = re.compile(r"^\s+(%?[\w.\-]+)\{[^}]*\}: (\d+) bytes", re.M)
+_DEFINITION = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = (.*)$", re.M)
+_OP_NAME = re.compile(r'op_name="([^"]*)"')
+def _instruction(text: str) -> tuple[str, str, str]:
+    """An HLO instruction's text after "name = " -> (opcode, operands, the rest)."""
+    depth = 0
+    # the result type ends at the first space outside parentheses (a tuple type holds spaces)
+    ends = (i for i, char in enumerate(text)
+            if (depth := depth + (char == "(") - (char == ")")) == 0 and char in " )")
+    opcode, _, rest = text[next(ends, len(text)) + 1:].lstrip().partition("(")
+    operands, _, rest = rest.partition(")")
+    return opcode, operands, rest
+
+
+_NOT_SCOPES = {"checkpoint", "rematted_computation", "while", "body", "cond", "closed_call"}
+
+
+def _network_part(op_name: str, depth: int) -> str:
+    """The network part of an operation's op_name, `depth` scopes below the model: "jit(step)/
+    transpose(jvp(VoxelKP))/conv2/jvp(VoxelKP)/conv2/checkpoint/rematted_computation/down/conv/
+    dot_general" -> "conv2/down" at depth 2 (a rematerialised part's path repeats inside its
+    backward). Operations outside the network count under their first scope below the step."""
+    # the first scope is the jitted function, the last the operation's own primitive
+    scopes = [s for s in (re.sub(r"^(?:\w+\()+|\)+$|\.<lambda>$", "", s)
+                          for s in op_name.split("/")[1:-1]) if s and s not in _NOT_SCOPES]
+    scopes = [s for i, s in enumerate(scopes) if i == 0 or s != scopes[i - 1]]
+    if "VoxelKP" in scopes:
+        below = scopes[len(scopes) - scopes[::-1].index("VoxelKP"):]
+        return "/".join(below[:depth]) or "VoxelKP"
+    if scopes and scopes[0] == "blocks":  # inside a stage's loop over its blocks, named from it
+        return "/".join(scopes[:depth])
+    return f"(outside the network: {scopes[0]})" if scopes else "(no name)"
+
+
+def peak_by_component(folder: str | os.PathLike, depth: int = 2) -> dict:
+    """Where the compiled train step's memory peaks, from XLA's own buffer assignment: the first
+    `jit_traced_step` module dumped into `folder` (`dump_flags`). Returns {"peak_bytes": the
+    bytes live at the peak instruction, "instruction": its position in the schedule of
+    "instructions", "parts": {part: bytes}}, each buffer live there counted under the network
+    part (`depth` scopes deep) of the operation that defines it. A buffer XLA made without a name
+    (a copy, a broadcast constant, a loop's tuple) counts under the nearest named operation that
+    reads it, else the one it reads; parameters under "(arguments)", what XLA copies from them
+    without a name (into loops) under "(copies of the arguments)". Operations inside a stage's
+    loop over its blocks are named from the loop ("blocks/block0_ssk"), not from the stage."""
+    dumps = sorted(Path(folder).glob("*jit_traced_step*-live-range.txt"))
+    if not dumps:
+        raise FileNotFoundError(f"no train-step live ranges in {folder}: XLA_FLAGS must hold "
+                                f"dump_flags({str(folder)!r}) before JAX starts")
+    live_ranges = dumps[0].read_text()
+    hlo = dumps[0].with_name(dumps[0].name.replace("-live-range.txt", ".txt")).read_text()
+    match = _LIVE_AT_PEAK.search(live_ranges)
+    instructions = {}
+    for name, text in _DEFINITION.findall(hlo):
+        kind, operands, rest = _instruction(text)
+        instructions[name] = (kind, operands, _OP_NAME.search(rest))
+    total = int(re.search(r"HloLiveRange \(max (\d+)\)", live_ranges).group(1))
+
+    reads = {name: re.findall(r"%([\w.\-]+)", operands)
+             for name, (_, operands, _) in instructions.items()}
+    readers: dict[str, list[str]] = {}
+    for name, operands in reads.items():
+        for operand in operands:
+            readers.setdefault(operand, []).append(name)
+
+    def named(name: str, neighbours: dict[str, list[str]]) -> str | None:
+        """The op_name of the nearest named instruction along `neighbours` (breadth first)."""
+        frontier, seen = [name], {name}
+        for _ in range(8):
+            frontier = [n for f in frontier for n in neighbours.get(f, ()) if n not in seen]
+            seen.update(frontier)
+            for n in frontier:
+                if n in instructions and instructions[n][2]:
+                    return instructions[n][2].group(1)
+        return None
+
+    def copies_a_parameter(name: str) -> bool:
+        """Whether `name` reads a parameter through unnamed instructions only (a loop's copy)."""
+        frontier, seen = [name], {name}
+        while frontier:
+            if any(instructions.get(n, ("",))[0] == "parameter" for n in frontier):
+                return True
+            frontier = [n for f in frontier for n in reads.get(f, ()) if n not in seen and (
+                n not in instructions or instructions[n][0] == "parameter"
+                or not instructions[n][2])]
+            seen.update(frontier)
+        return False
+
+    def part(name: str) -> str:
+        kind, _, op_name = instructions.get(name, ("?", "", None))
+        if kind == "parameter":
+            return "(arguments)"
+        if op_name:
+            return _network_part(op_name.group(1), depth)
+        if copies_a_parameter(name):
+            return "(copies of the arguments)"
+        op = named(name, readers) or named(name, reads)
+        return _network_part(op, depth) if op else f"(unnamed {kind})"
+
+    parts: dict[str, int] = {}
+    for name, size in _LIVE_BUFFER.findall(match.group(2)):
+        where = part(name.lstrip("%"))
+        parts[where] = parts.get(where, 0) + int(size)
+    return dict(peak_bytes=sum(parts.values()), instruction=int(match.group(1)),
+                instructions=total, parts=dict(sorted(parts.items(), key=lambda kv: -kv[1])))

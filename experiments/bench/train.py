@@ -19,12 +19,16 @@ running it, for every `train.remat` x `train.compute_dtype` and reports each one
 compile time (docs/performance.md, Training memory). `--components` traces (does not compile) the
 step's gradient for every `train.remat` and attributes what it keeps for the backward pass to the
 network's parts (`memory_by_component`), beside the parameters, optimizer state and batch.
+`--peak` has XLA dump the compiled step and says which network parts' buffers are live at its
+memory peak (`peak_by_component`): where a lever has to act.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
+import os
 import tempfile
 import time
 
@@ -36,7 +40,9 @@ from experiments import cli, outputs, run_config
 from experiments.bench.memory import (
     available_memory,
     compiled_memory,
+    dump_flags,
     memory_by_component,
+    peak_by_component,
     peak_memory,
 )
 from voxelkp_jax import build, inputs
@@ -82,7 +88,10 @@ def _component_table(memory: dict) -> str:
             + "|---|" + "---:|" * len(saved) + "\n" + "\n".join(rows) + f"\n\n{kinds}\n")
 
 
-def benchmark(config, steps: int, settings: bool = False, components: bool = False) -> dict:
+def benchmark(config, steps: int, settings: bool = False, components: bool = False,
+              peak_dump: str | None = None) -> dict:
+    """peak_dump: the folder XLA dumps the compiled step into (`dump_flags`, set before JAX
+    started): the result then says where the step's memory peaks, by network part."""
     driver = build.train_driver(config)
     with tempfile.TemporaryDirectory() as folder:
         inputs.make_dataset(folder, driver.frames_per_step * (steps + 1), config.input.train_seed,
@@ -109,6 +118,8 @@ def benchmark(config, steps: int, settings: bool = False, components: bool = Fal
               "available_memory_bytes": available, "available_memory_source": available_source,
               "fits": needed["needed"] <= available, "input_s_per_batch": input_s,
               "remat": config.train.remat, "compute_dtype": config.train.compute_dtype}
+    if peak_dump is not None:
+        result["peak"] = peak_by_component(peak_dump)
     if settings:
         result["settings"] = settings_memory(config, host_batches[0])
     if components:
@@ -140,13 +151,32 @@ def define_flags(flag_values) -> None:
     flags.DEFINE_boolean("components", False, "also trace (not compile) the step's gradient "
                          "and attribute what it keeps for the backward pass to the network's "
                          "parts, for every train.remat", flag_values=flag_values)
+    flags.DEFINE_boolean("peak", False, "also say where the compiled step's memory peaks, by "
+                         "network part, from XLA's buffer assignment (XLA dumps the step into "
+                         "a temporary folder)", flag_values=flag_values)
+
+
+def _peak_table(peak: dict, rows: int = 15) -> str:
+    mib = 2 ** 20
+    parts = list(peak["parts"].items())
+    shown = parts[:rows] + ([("(the rest)", sum(v for _, v in parts[rows:]))] if parts[rows:]
+                            else [])
+    return (f"live at the memory peak (instruction {peak['instruction']} of "
+            f"{peak['instructions']}, XLA's buffer assignment): {peak['peak_bytes'] / mib:.1f} "
+            "MiB\n\n| part | MiB |\n|---|---:|\n"
+            + "".join(f"| {name} | {size / mib:.1f} |\n" for name, size in shown))
 
 
 def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "synthetic_demo.py")
     outputs.check_json_flag(args)
-    r = benchmark(args.config, args.steps, args.settings, args.components)
+    with contextlib.ExitStack() as stack:
+        peak_dump = None
+        if args.peak:  # read when JAX starts its backend, which parsing the flags does not
+            peak_dump = stack.enter_context(tempfile.TemporaryDirectory())
+            os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {dump_flags(peak_dump)}"
+        r = benchmark(args.config, args.steps, args.settings, args.components, peak_dump)
     gib = 2 ** 30
     rows = [("init (jitted, compile included)", f"{r['init_s']:.1f} s"),
             ("compile of the step", f"{r['compile_s']:.1f} s"),
@@ -173,6 +203,8 @@ def main(argv=None):
                         f"{s['compile_s']:.1f} s |\n" for s in r["settings"]))
     if "components" in r:
         print(_component_table(r["components"]))
+    if "peak" in r:
+        print(_peak_table(r["peak"]))
     if r["fits"]:
         print("input-bound" if r["input_bound"] else "not input-bound", "; drops and overflow of "
               "the last batch:", {k: v for k, v in r["overflow"].items() if v})

@@ -1,12 +1,23 @@
 """The benchmarks' memory attribution (`experiments.bench.memory.saved_for_backward`, and
 `experiments.bench.memory.memory_by_component` on the tiny config): what the backward keeps, by
-the module that made it, against hand-counted arrays."""
+the module that made it, against hand-counted arrays; and `peak_by_component`, what is live at
+a compiled step's memory peak, from XLA's dump."""
+
+import os
+import subprocess
+import sys
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import pytest
 
-from experiments.bench.memory import memory_by_component, saved_for_backward
+from experiments.bench.memory import (
+    dump_flags,
+    memory_by_component,
+    peak_by_component,
+    saved_for_backward,
+)
 from support.train_cases import batch_of_scenes, tiny_config
 
 ROWS, CHANNELS = 1000, 8
@@ -55,7 +66,60 @@ def test_the_train_steps_memory_by_component_and_kind():
     for stage, width in channels.items():
         rows = 2 * config.model.capacities[stage]
         assert saved[f"VoxelKP/{stage}"] == rows * (4 * width + 4 * 4 + 1), stage
-    assert not any(name.startswith(("VoxelKP/heads", "VoxelKP/bev/")) for name in saved)
+    # The heads loop keeps its head indices (a few int32), nothing per row; its input, the
+    # neck's output, counts under the neck.
+    assert saved.get("VoxelKP/heads", 0) <= 4 * 16
+    assert not any(name.startswith(("VoxelKP/heads/", "VoxelKP/bev/")) for name in saved)
     # The parameters, their two Adam moments and the batch are counted apart, once.
     assert memory["optimizer_state"] >= 2 * memory["parameters"] > 0
     assert memory["batch"] > 0 and memory["batch_stats"] > 0
+
+
+_PEAK_SCRIPT = """
+import sys
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from experiments.bench.memory import peak_by_component
+
+
+class Wide(nn.Module):
+    @nn.compact
+    def __call__(self, x):  # keeps a [2048, 8192] float32 (64 MiB) for its backward
+        return jnp.tanh(nn.Dense(8192, use_bias=False)(x)).sum()
+
+
+class VoxelKP(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+        return Wide(name="wide")(jnp.tanh(nn.Dense(16, name="narrow")(x)))
+
+
+x = jnp.ones((2048, 16))
+model = VoxelKP()
+params = model.init(jax.random.key(0), x)
+
+
+def traced_step(params, x):
+    return jax.grad(lambda p: model.apply(p, x))(params)
+
+
+jax.jit(traced_step).lower(params, x).compile()
+peak = peak_by_component(sys.argv[1])
+print(peak["peak_bytes"], max(peak["parts"], key=peak["parts"].get))
+"""
+
+
+def test_the_compiled_steps_peak_is_found_in_the_part_that_holds_it(tmp_path):
+    # XLA's dump flags act only when JAX starts its backend: a fresh process
+    env = {**os.environ, "XLA_FLAGS": dump_flags(tmp_path)}
+    done = subprocess.run([sys.executable, "-c", _PEAK_SCRIPT, str(tmp_path)], env=env,
+                          capture_output=True, text=True, check=True)
+    peak_bytes, largest = done.stdout.split()
+    assert largest == "wide"
+    assert int(peak_bytes) >= 2048 * 8192 * 4
+
+
+def test_a_missing_dump_is_one_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="XLA_FLAGS must hold dump_flags"):
+        peak_by_component(tmp_path)

@@ -77,26 +77,30 @@ class Heads(nn.Module):
     def _one_at_a_time(self, x: SparseVoxels, neighbors: jax.Array, train: bool
                        ) -> dict[str, jax.Array]:
         names, groups = tuple(self.widths), len(self.widths)
-        widths = [self.widths[name] for name in names]
-        owner = jnp.repeat(jnp.arange(groups), np.array(widths))   # [sum(widths)] head of a column
+        widths = np.array([self.widths[name] for name in names])
+        # head i's outputs are columns [first[i], first[i] + widths[i]) of all heads' side by side
+        first, widest = np.concatenate([[0], np.cumsum(widths)[:-1]]), int(widths.max())
 
-        def head(module, outputs, index, x, neighbors):
+        def head(module, carry, index, x, neighbors):
             y = module.conv(x, neighbors, group=(index, groups))
             y = y.replace(features=nn.relu(module.bn(y.features, y.mask, train=train,
                                                      group=(index, groups))))
-            # every Linear on head `index`'s features, kept where it owns the column: the Linears
-            # are a 50th of the conv's cost, and the loop's step stays one program
+            # every Linear on head `index`'s features, and its own columns taken out: the
+            # Linears are a 50th of the conv's cost, and the loop's step stays one program
             every = jnp.concatenate([map_rows(y, getattr(module, name)).features
                                      for name in names], axis=1)
-            return outputs + jnp.where(owner == index, every, 0).astype(outputs.dtype), None
+            own = jax.lax.dynamic_slice_in_dim(jnp.pad(every, ((0, 0), (0, widest))),
+                                               jnp.asarray(first)[index], widest, axis=1)
+            return carry, own
 
         # A loop, not eight rematerialised calls: XLA orders independent parts freely and ran all
         # eight recomputations at once (measured: 3.5 of 3.6 GiB kept), a loop's backward runs
-        # one step at a time. Inside a loop the CSE barriers are not needed (nn.remat's docs).
+        # one step at a time. Its outputs are [heads, cap, widest] (no carry to keep per step).
+        # Inside a loop the CSE barriers are not needed (nn.remat's docs).
         loop = nn.scan(nn.remat(head, policy=REMAT_POLICY, prevent_cse=False),
                        variable_broadcast="params", variable_carry="batch_stats",
                        split_rngs={"params": False}, in_axes=(0, nn.broadcast, nn.broadcast),
                        length=groups)
-        outputs, _ = loop(self, jnp.zeros((x.capacity, sum(widths)), x.features.dtype),
-                          jnp.arange(groups), x, neighbors)
-        return dict(zip(names, jnp.split(outputs, np.cumsum(widths)[:-1], axis=1), strict=True))
+        _, outputs = loop(self, (), jnp.arange(groups), x, neighbors)
+        return {name: outputs[i, :, :width] for i, (name, width) in enumerate(zip(
+            names, widths, strict=True))}
