@@ -94,8 +94,9 @@ class Heads(nn.Module):
             return carry, own
 
         # A loop, not eight rematerialised calls: XLA orders independent parts freely and ran all
-        # eight recomputations at once (measured: 3.5 of 3.6 GiB kept), a loop's backward runs
-        # one step at a time. Its outputs are [heads, cap, widest] (no carry to keep per step).
+        # eight recomputations at once (the heads' gradient at 60k rows: 3.48 GiB of temporaries
+        # against the fused heads' 3.56; the loop's 0.75), a loop's backward runs one step at a
+        # time. Its outputs are [heads, cap, widest] (no carry to keep per step).
         # Inside a loop the CSE barriers are not needed (nn.remat's docs).
         loop = nn.scan(nn.remat(head, policy=REMAT_POLICY, prevent_cse=False),
                        variable_broadcast="params", variable_carry="batch_stats",
