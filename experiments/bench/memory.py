@@ -143,6 +143,8 @@ _LIVE_AT_PEAK = re.compile(r"Live ranges at (\d+) \(peak\):\n(.*?)(?:\n\S|\n\s*S
 _LIVE_BUFFER = re.compile(r"^\s+(%?[\w.\-]+)\{[^}]*\}: (\d+) bytes", re.M)
 _DEFINITION = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = (.*)$", re.M)
 _OP_NAME = re.compile(r'op_name="([^"]*)"')
+
+
 def _instruction(text: str) -> tuple[str, str, str]:
     """An HLO instruction's text after "name = " -> (opcode, operands, the rest)."""
     depth = 0
@@ -204,28 +206,24 @@ def peak_by_component(folder: str | os.PathLike, depth: int = 2) -> dict:
         for operand in operands:
             readers.setdefault(operand, []).append(name)
 
-    def named(name: str, neighbours: dict[str, list[str]]) -> str | None:
-        """The op_name of the nearest named instruction along `neighbours` (breadth first)."""
-        frontier, seen = [name], {name}
-        for _ in range(8):
-            frontier = [n for f in frontier for n in neighbours.get(f, ()) if n not in seen]
-            seen.update(frontier)
-            for n in frontier:
-                if n in instructions and instructions[n][2]:
-                    return instructions[n][2].group(1)
-        return None
-
-    def copies_a_parameter(name: str) -> bool:
-        """Whether `name` reads a parameter through unnamed instructions only (a loop's copy)."""
+    def nearest(name: str, neighbours: dict[str, list[str]], found, through=lambda n: True):
+        """The nearest instruction (breadth first along `neighbours`, stepping only onto those
+        `through` accepts) for which `found` holds, or None."""
         frontier, seen = [name], {name}
         while frontier:
-            if any(instructions.get(n, ("",))[0] == "parameter" for n in frontier):
-                return True
-            frontier = [n for f in frontier for n in reads.get(f, ()) if n not in seen and (
-                n not in instructions or instructions[n][0] == "parameter"
-                or not instructions[n][2])]
+            frontier = [n for f in frontier for n in neighbours.get(f, ())
+                        if n not in seen and through(n)]
             seen.update(frontier)
-        return False
+            hit = next((n for n in frontier if found(n)), None)
+            if hit is not None:
+                return hit
+        return None
+
+    def has_name(n: str) -> bool:
+        return n in instructions and instructions[n][2] is not None
+
+    def is_parameter(n: str) -> bool:
+        return instructions.get(n, ("",))[0] == "parameter"
 
     def part(name: str) -> str:
         kind, _, op_name = instructions.get(name, ("?", "", None))
@@ -233,10 +231,12 @@ def peak_by_component(folder: str | os.PathLike, depth: int = 2) -> dict:
             return "(arguments)"
         if op_name:
             return _network_part(op_name.group(1), depth)
-        if copies_a_parameter(name):
+        # a copy of a parameter through unnamed instructions only (into a loop, say)
+        if nearest(name, reads, is_parameter, lambda n: is_parameter(n) or not has_name(n)):
             return "(copies of the arguments)"
-        op = named(name, readers) or named(name, reads)
-        return _network_part(op, depth) if op else f"(unnamed {kind})"
+        op = nearest(name, readers, has_name) or nearest(name, reads, has_name)
+        return (_network_part(instructions[op][2].group(1), depth) if op
+                else f"(unnamed {kind})")
 
     parts: dict[str, int] = {}
     for name, size in _LIVE_BUFFER.findall(match.group(2)):

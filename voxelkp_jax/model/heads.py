@@ -62,10 +62,10 @@ class Heads(nn.Module):
 
     def __call__(self, x: SparseVoxels, neighbors: jax.Array, *, train: bool
                  ) -> dict[str, jax.Array]:
-        names = tuple(self.widths)
         # init takes the fused path: the same variables, created outside any loop
         if self.remat_each and not self.is_initializing():
             return self._one_at_a_time(x, neighbors, train)
+        names = tuple(self.widths)
         y = self.conv(x, neighbors)
         y = y.replace(features=nn.relu(self.bn(y.features, y.mask, train=train)))
         # One split rather than eight slices: the gradient of a split is one concatenate, while
