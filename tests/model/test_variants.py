@@ -1,4 +1,11 @@
-"""Every ablation variant builds, runs, and has gradients for all its parameters; no retracing."""
+"""The ablations' switches build, run, and have gradients for all their parameters; no retracing.
+
+Each case is one whole-model compile (a minute of CPU), so the cases cover every value of every
+switch of the paper's ablation table (docs/design.md, Ablations) rather than every row (ten
+compiles before, 2026-12-24): the rows between the baseline and the full model (spatial BEV
+alone, + SSK, + box attention, the full model without attention) only combine switch values the
+cases below run, and `python -m experiments.sweep --sweep=experiments/sweeps/cpu_components.py`
+trains each row."""
 
 import chex
 import jax
@@ -16,20 +23,19 @@ from voxelkp_jax.sparse import SparseVoxels
 SHAPE = (29, 64, 64)
 CAPACITY = 300
 
-# The rows of the paper's table (docs/design.md, Ablations), as overrides of the full model.
+# Overrides of the full model. Together they set every switch to each of its values: SSK,
+# attention (none / box / stratified), the hybrid branch and channel compensation on and off, the
+# three BEV modes, the optional direction head.
 VARIANTS = {
     "voxelnext_baseline": dict(ssk=False, attention="none", hybrid=False, bev="voxelnext"),
-    "spatial_bev": dict(ssk=False, attention="none", hybrid=False),
-    "spatial_bev_ssk": dict(attention="none", hybrid=False),
-    "spatial_bev_ssk_box": dict(hybrid=False),
     "full": dict(),
     "no_channel_compensation": dict(channel_compensation=False),
     # Staying 3D keeps every conv4..conv6 voxel (and the neck dilates in 3D): larger capacities.
     "naive3d": dict(bev="naive3d", capacities=dict(conv2=350, conv3=250, conv4=100, conv5=50,
                                                    conv6=25, bev=200, neck=400)),
-    "no_attention": dict(attention="none"),
-    "stratified_attention": dict(attention="stratified", stratified_window=(4, 4, 4)),
-    "direction_classifier": dict(direction_classifier=True),
+    "stratified_attention_direction_head": dict(attention="stratified",
+                                                stratified_window=(4, 4, 4),
+                                                direction_classifier=True),
 }
 
 
