@@ -1,4 +1,4 @@
-"""`python -m experiments.sweep` end to end on the tiny config: two runs of two steps and their
+"""`python -m experiments.sweep` end to end on the tiny config: two runs of six steps and their
 table, a rerun that trains nothing, an unfinished run resumed, a failing run reported, and the
 checks that fail before anything trains. No fixture shares a trained sweep between tests: under
 pytest-xdist each worker would train it again."""
@@ -29,7 +29,10 @@ from voxelkp_jax.train.metric_log import read_metrics
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = "tests/configs/tiny_train.py"
-NUM_STEPS = 2
+# tests/configs/tiny_train.py's own: the runs then compile the programs tests/experiments/
+# test_train.py's runs do (the learning-rate schedule is part of the step), and the compilation
+# cache serves whichever test comes second.
+NUM_STEPS, CHECKPOINT_EVERY = 6, 2
 
 
 @pytest.fixture(autouse=True)
@@ -45,7 +48,7 @@ def _env() -> dict:
 
 
 def _write_sweep(path: Path, runs: dict, data_dir: Path) -> Path:
-    overrides = {"train.num_steps": NUM_STEPS, "train.checkpoint_every": 1,
+    overrides = {"train.num_steps": NUM_STEPS, "train.checkpoint_every": CHECKPOINT_EVERY,
                  "input.data_dir": str(data_dir)}
     path.write_text(f"def get_sweep():\n    return dict(base={CONFIG!r}, caption='Tiny runs.', "
                     f"overrides={overrides!r}, runs={runs!r},\n"
@@ -99,18 +102,20 @@ def test_a_sweep_tabulates_resumes_an_unfinished_run_and_skips_finished_ones(tmp
     assert first.returncode == 0, first.stderr[-3000:]
     table = _check_table(workdir, first.stdout)
 
-    # What a kill of box_iou after its first checkpoint leaves: no final checkpoint, no scores.
-    # The rerun resumes it from there and leaves the finished run alone.
+    # What a kill of box_iou after its next-to-last checkpoint leaves: no final checkpoint, no
+    # scores. The rerun resumes it from there and leaves the finished run alone.
     unfinished = workdir / "box_iou"
     (unfinished / "eval" / "scores.json").unlink()
     shutil.rmtree(unfinished / "checkpoints" / str(NUM_STEPS))
     log = (workdir / "mean_error" / "stderr.log").read_bytes()
     resumed = _sweep(sweep_file, workdir)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "box_iou: resuming from checkpoint 1" in resumed.stdout
+    last_kept = NUM_STEPS - CHECKPOINT_EVERY
+    assert f"box_iou: resuming from checkpoint {last_kept}" in resumed.stdout
     assert resumed.stdout.count("finished, skipped") == 1
-    assert [launch["resumed_from"] for launch in _launches(unfinished)] == [None, 1]
-    assert [r["step"] for r in read_metrics(unfinished) if r["split"] == "train"] == [1, 2]
+    assert [launch["resumed_from"] for launch in _launches(unfinished)] == [None, last_kept]
+    assert [r["step"] for r in read_metrics(unfinished) if r["split"] == "train"] == list(
+        range(1, NUM_STEPS + 1))
     assert len(_launches(workdir / "mean_error")) == 1
     assert (workdir / "mean_error" / "stderr.log").read_bytes() == log
     rows = _check_table(workdir, resumed.stdout)["rows"]
