@@ -34,6 +34,7 @@ from voxelkp_jax.sparse.voxelize import POINT_FEATURES
 from voxelkp_jax.synthetic import check_synthetic_config
 from voxelkp_jax.train.losses import DIOU_KINDS, SKELETON_LOSSES
 from voxelkp_jax.train.step import COMPUTE_DTYPES, DRIVERS
+from voxelkp_jax.train.targets import GAUSSIAN_CENTRES
 
 Rule = Callable[[object], str | None]  # a value -> what is wrong with it, or None
 
@@ -192,6 +193,7 @@ RULES: dict[str, Rule] = {
     "eval.pck_thresholds": _each(_POSITIVE),
     "loss.gaussian_overlap": _range(0.0, 1.0, low_open=True, high_open=True),
     "loss.gaussian_min_radius": _at_least(0),
+    "loss.gaussian_centre": _one_of(GAUSSIAN_CENTRES),
     "loss.focal_alpha": _NON_NEGATIVE,
     "loss.focal_beta": _NON_NEGATIVE,
     "loss.heatmap_clamp": _range(0.0, 0.5, low_open=True, high_open=True),

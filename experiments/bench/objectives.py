@@ -35,7 +35,7 @@ from voxelkp_jax.model.decode import decode
 from voxelkp_jax.model.grid import HeadGrid, head_stride
 from voxelkp_jax.model.predictions import HEAD_WIDTHS, Predictions
 from voxelkp_jax.train.losses import total_loss
-from voxelkp_jax.train.targets import assign_targets
+from voxelkp_jax.train.targets import assign_targets, target_options
 
 
 def head_grid_shape(config) -> tuple[int, int]:
@@ -134,8 +134,7 @@ def bench_objectives(config, predictions: Predictions, objects: int, repeats: in
     """Target assignment, the total loss, and the loss's value and gradient in the head outputs."""
     grid = build.head_grid(config)
     humans = humans_at_rows(predictions, grid, objects, seed)
-    options = dict(min_overlap=config.loss.gaussian_overlap,
-                   min_radius=config.loss.gaussian_min_radius)
+    options = target_options(config.loss)
     timing = timed(lambda h, p: assign_targets(*h, p, grid, **options), humans, predictions,
                    repeats=repeats)
     targets = timing.result

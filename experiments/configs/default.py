@@ -185,6 +185,9 @@ def loss_config() -> ml_collections.ConfigDict:
     return ml_collections.ConfigDict(dict(
         gaussian_overlap=0.1,             # CenterNet gaussian_radius min_overlap
         gaussian_min_radius=2,            # head cells, after flooring
+        gaussian_centre="centre_and_positive",   # each Gaussian around the exact centre and
+                                          # the positive voxel (released); "positive": around
+                                          # the positive voxel alone (CenterPoint's)
         focal_alpha=2.0,
         focal_beta=4.0,
         heatmap_clamp=1e-4,               # sigmoid clamped to [clamp, 1 - clamp]

@@ -16,11 +16,13 @@ from support.objective_cases import (
 )
 from voxelkp_jax.train.targets import assign_targets, gaussian_radius, heatmap_radius
 
-assign = jax.jit(assign_targets, static_argnums=5)
+assign = jax.jit(assign_targets, static_argnums=5, static_argnames=("gaussian_centre",))
 
 
-def numpy_targets(boxes, box_mask, keypoints, visibility, coords, mask, grid, min_radius=2):
-    """Brute force over objects and rows; radius from the hand-checked `gaussian_radius`."""
+def numpy_targets(boxes, box_mask, keypoints, visibility, coords, mask, grid, min_radius=2,
+                  around_centre=True):
+    """Brute force over objects and rows; radius from the hand-checked `gaussian_radius`.
+    around_centre: each Gaussian drawn around the exact centre too, not only the positive."""
     origin, cell = np.asarray(grid.origin), np.asarray(grid.cell_size)
     b, m = box_mask.shape
     heatmap = np.zeros(len(mask))
@@ -44,8 +46,9 @@ def numpy_targets(boxes, box_mask, keypoints, visibility, coords, mask, grid, mi
             index[s, o], positive[s, o] = nearest, True
             sigma = (2 * radius + 1) / 6
             for i in rows:
-                g = max(np.exp(-d2[i] / (2 * sigma ** 2)),
-                        np.exp(-np.sum((xy[i] - xy[nearest]) ** 2) / (2 * sigma ** 2)))
+                g = np.exp(-np.sum((xy[i] - xy[nearest]) ** 2) / (2 * sigma ** 2))
+                if around_centre:
+                    g = max(g, np.exp(-d2[i] / (2 * sigma ** 2)))
                 heatmap[i] = max(heatmap[i], g)
             points = np.concatenate([boxes[s, o, None, :2], keypoints[s, o, :, :2]])
             offsets[s, o] = (points - origin) / cell - xy[nearest]
@@ -93,19 +96,27 @@ def test_gaussian_values_on_a_hand_made_grid():
                                rtol=1e-6)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_random_case_matches_numpy_brute_force(seed):
+# (seed, valid rows, gaussian_centre): the positive-only case needs rows dense enough that some
+# lie nearer an exact centre than its positive voxel, where the two kinds differ.
+@pytest.mark.parametrize("seed, valid, gaussian_centre", [
+    (0, 20, "centre_and_positive"), (1, 20, "centre_and_positive"), (2, 60, "positive")])
+def test_random_case_matches_numpy_brute_force(seed, valid, gaussian_centre):
     rng = np.random.default_rng(seed)
-    predictions = random_predictions(rng, valid=20)
+    predictions = random_predictions(rng, valid=valid)
     boxes, box_mask, keypoints, visibility = random_humans(rng)
     # One object far outside the grid has no voxel within its radius.
     boxes[0, 1, :2] = (40.0, 40.0)
-    targets = assign(boxes, box_mask, keypoints, visibility, predictions, GRID)
-    heatmap, index, positive, offsets = numpy_targets(boxes, box_mask, keypoints, visibility,
-                                                      predictions.coords, predictions.mask, GRID)
+    targets = assign(boxes, box_mask, keypoints, visibility, predictions, GRID,
+                     gaussian_centre=gaussian_centre)
+    heatmap, index, positive, offsets = numpy_targets(
+        boxes, box_mask, keypoints, visibility, predictions.coords, predictions.mask, GRID,
+        around_centre=gaussian_centre == "centre_and_positive")
     np.testing.assert_array_equal(targets.positive, positive)
     np.testing.assert_array_equal(targets.positive_index, index)
     np.testing.assert_allclose(targets.heatmap, heatmap, rtol=1e-5, atol=1e-7)
+    if gaussian_centre == "positive":
+        both = assign(boxes, box_mask, keypoints, visibility, predictions, GRID).heatmap
+        assert np.any(np.asarray(both) > np.asarray(targets.heatmap) + 0.01)
     assert np.all(np.asarray(targets.heatmap)[index[positive]] == 1.0)
     np.testing.assert_array_equal(targets.positive_rows,
                                   np.isin(np.arange(len(heatmap)), index[positive]))
@@ -162,6 +173,8 @@ def test_compiles_once_and_rejects_bad_input():
     flat = dataclasses.replace(random_predictions(rng), coords=np.zeros((64, 2), np.int32))
     with pytest.raises(ValueError, match="coords"):
         assign_targets(*case, flat, GRID)
+    with pytest.raises(ValueError, match="gaussian_centre must be one of"):
+        assign_targets(*case, random_predictions(rng), GRID, gaussian_centre="exact")
 
 
 def test_dense_targets_match_a_brute_force_owner_per_row():

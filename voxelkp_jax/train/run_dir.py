@@ -45,6 +45,7 @@ SETTINGS_ADDED: dict[str, object] = {
     "decode.peak_cell": 0.2,                      # 6467e23: read only with decode.peak_filter
     "decode.peak_kernel": 3,
     "model.squeeze_norm": "batch",                # the SSK squeeze's batch norm, as released
+    "loss.gaussian_centre": "centre_and_positive",  # the heatmap's two Gaussians, as before
 }
 
 

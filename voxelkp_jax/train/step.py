@@ -33,7 +33,7 @@ from voxelkp_jax.model.voxelkp import VoxelKP, build_model
 from voxelkp_jax.train.losses import total_loss
 from voxelkp_jax.train.optim import current_hyperparams
 from voxelkp_jax.train.state import TrainState, create_train_state
-from voxelkp_jax.train.targets import targets_for_batch
+from voxelkp_jax.train.targets import target_options, targets_for_batch
 
 DATA_AXIS = "data"
 DRIVERS = ("jit", "pmap", "shard_map")
@@ -72,9 +72,7 @@ def train_loss(params, batch_stats, batch: Batch, *, model: VoxelKP, grid: HeadG
                                        train=True, mutable=["batch_stats"])
     predictions = dataclasses.replace(
         predictions, heads={k: v.astype(jnp.float32) for k, v in predictions.heads.items()})
-    targets = targets_for_batch(batch, predictions, grid,
-                                min_overlap=loss_config.gaussian_overlap,
-                                min_radius=loss_config.gaussian_min_radius)
+    targets = targets_for_batch(batch, predictions, grid, **target_options(loss_config))
     total, terms = total_loss(predictions, targets, grid, loss_config, axis_name=axis_name)
     return total, (terms, updates["batch_stats"], predictions, targets)
 

@@ -4,8 +4,10 @@ Every object gets one positive: the valid head-grid voxel of its own sample near
 centre, provided that voxel lies within the object's Gaussian radius; an object without one is
 counted in `Targets.objects_without_positive` and contributes nothing to any loss. The heatmap
 target of a valid voxel is the largest Gaussian of its sample's objects, each drawn around the
-exact centre and around the positive voxel (so the positive is exactly 1). Regression targets use
-the heads' encodings (docs/design.md, Heads).
+exact centre and around the positive voxel (so the positive is exactly 1), or, with
+`gaussian_centre="positive"`, around the positive voxel alone (CenterPoint's one Gaussian at the
+centre's own cell, here the nearest voxel: a steeper peak, lower targets on the neighbours).
+Regression targets use the heads' encodings (docs/design.md, Heads).
 
 Distances are measured in head cells in the (x, y) plane between the exact centre and the voxel's
 index (a voxel at index ix stands for x = origin_x + ix * cell_x, the point decoding starts from).
@@ -36,6 +38,9 @@ MIN_RADIUS = 2      # cells, after flooring
 # Sizes below this (metres) are clamped before the log so that degenerate boxes stay finite.
 MIN_BOX_SIZE = 1e-3
 REGRESSED_HEADS = ("dim", "rot", "loc_x", "loc_y", "loc_z", "vis")
+# Where an object's Gaussian is drawn around: its exact centre and its positive voxel (the larger
+# of the two), or the positive voxel alone.
+GAUSSIAN_CENTRES = ("centre_and_positive", "positive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,7 +121,8 @@ def bev_coords(coords: jax.Array) -> jax.Array:
 
 def assign_targets(boxes: jax.Array, box_mask: jax.Array, keypoints: jax.Array,
                    visibility: jax.Array, predictions: Predictions, grid: HeadGrid, *,
-                   min_overlap: float = MIN_OVERLAP, min_radius: int = MIN_RADIUS) -> Targets:
+                   min_overlap: float = MIN_OVERLAP, min_radius: int = MIN_RADIUS,
+                   gaussian_centre: str = "centre_and_positive") -> Targets:
     """Targets of B samples' objects on the predictions' head grid.
 
     Args:
@@ -127,7 +133,11 @@ def assign_targets(boxes: jax.Array, box_mask: jax.Array, keypoints: jax.Array,
       predictions: only its coords [cap, 3 or 4], mask [cap] and batch_size are read.
       grid: where the head cells lie.
       min_overlap, min_radius: the Gaussian radius (`heatmap_radius`).
+      gaussian_centre: one of GAUSSIAN_CENTRES.
     """
+    if gaussian_centre not in GAUSSIAN_CENTRES:
+        raise ValueError(f"gaussian_centre must be one of {GAUSSIAN_CENTRES}, got "
+                         f"{gaussian_centre!r}")
     b, m = box_mask.shape
     chex.assert_shape(boxes, (b, m, 7))
     chex.assert_shape(keypoints, (b, m, NUM_KEYPOINTS, 3))
@@ -157,13 +167,15 @@ def assign_targets(boxes: jax.Array, box_mask: jax.Array, keypoints: jax.Array,
     positive_d2 = jnp.sum((row_xy - positive_xy[:, :, None]) ** 2, axis=-1)     # [B, M, cap]
     sigma = (2 * radius + 1).astype(jnp.float32) / 6
     # max of the two Gaussians is the Gaussian of the smaller distance; the positive gets exp(0).
-    gaussian = jnp.exp(-jnp.minimum(exact_d2, positive_d2) / (2 * sigma[..., None] ** 2))
+    near_d2 = (positive_d2 if gaussian_centre == "positive"
+               else jnp.minimum(exact_d2, positive_d2))                         # [B, M, cap]
+    gaussian = jnp.exp(-near_d2 / (2 * sigma[..., None] ** 2))
     gaussian = jnp.where(positive[..., None] & in_sample[:, None], gaussian, 0.0)
     heatmap = jnp.max(gaussian, axis=(0, 1))                                    # [cap]
     cap = predictions.mask.shape[0]
     owner = jnp.argmax(gaussian.reshape(b * m, cap), axis=0).astype(jnp.int32)  # [cap]
     # A row is owned within its owner's radius (the Gaussian itself never reaches 0).
-    near_d2 = jnp.minimum(exact_d2, positive_d2).reshape(b * m, cap)
+    near_d2 = near_d2.reshape(b * m, cap)
     owner_radius = radius.reshape(b * m)[owner].astype(jnp.float32)
     owned = (heatmap > 0) & (jnp.take_along_axis(near_d2, owner[None], axis=0)[0]
                              <= owner_radius ** 2)
@@ -208,6 +220,13 @@ def _regression(offsets: jax.Array, boxes: jax.Array, keypoints: jax.Array,
         "loc_z": jnp.concatenate([boxes[..., 2:3], keypoints[..., 2]], axis=-1),
         "vis": jnp.asarray(visibility, jnp.float32),
     }
+
+
+def target_options(loss_config) -> dict:
+    """assign_targets' keywords from `config.loss`."""
+    return dict(min_overlap=loss_config.gaussian_overlap,
+                min_radius=loss_config.gaussian_min_radius,
+                gaussian_centre=loss_config.gaussian_centre)
 
 
 def targets_for_batch(batch: Batch, predictions: Predictions, grid: HeadGrid,
