@@ -177,11 +177,13 @@ def test_compiles_once_and_rejects_bad_input():
         assign_targets(*case, random_predictions(rng), GRID, gaussian_centre="exact")
 
 
-def test_dense_targets_match_a_brute_force_owner_per_row():
+@pytest.mark.parametrize("gaussian_centre", ["centre_and_positive", "positive"])
+def test_dense_targets_match_a_brute_force_owner_per_row(gaussian_centre):
     rng = np.random.default_rng(7)
     predictions = random_predictions(rng, valid=40)
     boxes, box_mask, keypoints, visibility = random_humans(rng)
-    targets = assign(boxes, box_mask, keypoints, visibility, predictions, GRID)
+    targets = assign(boxes, box_mask, keypoints, visibility, predictions, GRID,
+                     gaussian_centre=gaussian_centre)
     origin, cell = np.asarray(GRID.origin), np.asarray(GRID.cell_size)
     coords, mask = np.asarray(predictions.coords), np.asarray(predictions.mask)
     positive, index = np.asarray(targets.positive), np.asarray(targets.positive_index)
@@ -194,8 +196,9 @@ def test_dense_targets_match_a_brute_force_owner_per_row():
         sigma = (2 * radius + 1) / 6
         for i in np.nonzero(mask & (coords[:, 0] == s))[0]:
             xy = np.array([coords[i, 2], coords[i, 1]], float)
-            near = min(np.sum((xy - centre) ** 2),
-                       np.sum((xy - coords[index[s, o], :0:-1]) ** 2))
+            near = np.sum((xy - coords[index[s, o], :0:-1]) ** 2)
+            if gaussian_centre == "centre_and_positive":
+                near = min(near, np.sum((xy - centre) ** 2))
             g = np.exp(-near / (2 * sigma ** 2))
             if g > best[i]:
                 best[i] = g

@@ -62,7 +62,8 @@ class Targets:
         (TTFNet-style, `loss.dense_regression`): the row's heatmap target divided by the sum of
         the targets of the rows its object owns, so each object's rows weigh 1 together; 0 on rows
         no object owns and on padding rows. A row is owned by the object whose Gaussian is largest
-        there if it lies within that object's radius of its centre or of its positive.
+        there if it lies within that object's radius of where its Gaussian is drawn (its centre
+        or its positive; its positive alone under `gaussian_centre="positive"`).
       dense_regression: {name: [cap, width] float32}, the owning object's regression targets
         relative to each row (0 where `dense_weight` is 0).
       dense_boxes: [cap] int32 flat index b * M + m of each row's owner (0 where none).
