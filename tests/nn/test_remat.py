@@ -1,5 +1,8 @@
 """checkpointed: a rematerialised part gives the gradients of the plain one and, compiled by
-XLA:CPU, really keeps only its inputs (its recomputation is not merged back into the forward)."""
+XLA:CPU, really keeps only its inputs and index structures (its recomputation is not merged back
+into the forward, and does not sort again)."""
+
+import re
 
 import flax
 import flax.linen as nn
@@ -8,7 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from voxelkp_jax.nn.conv import SparseConv, SubMConv
 from voxelkp_jax.nn.remat import checkpointed
+from voxelkp_jax.sparse.testing import random_voxels
 
 
 class Layers(nn.Module):
@@ -101,3 +106,46 @@ def test_a_part_that_draws_random_numbers_is_refused():
     with pytest.raises(flax.errors.InvalidRngError, match="dropout"):
         jax.grad(lambda p: jnp.sum(ScaledPart(True, drop=True).apply(
             {"params": p}, x, scale, rngs={"dropout": jax.random.key(2)})))(params)
+
+
+class Downsample(nn.Module):
+    """A strided sparse conv and a SubM conv on its output: both build index structures
+    (output sites, pair schedules) by sorting and searching."""
+
+    @nn.compact
+    def __call__(self, x):
+        y, _ = SparseConv(4, 3, 2, 1, out_capacity=64)(x)
+        return SubMConv(4)(y)
+
+
+class DownsamplePart(nn.Module):
+    remat: bool
+
+    @nn.compact
+    def __call__(self, x):
+        return checkpointed(self.remat, Downsample(name="part"), x).features
+
+
+def test_a_recomputed_part_keeps_its_index_structures():
+    # The backward pass recomputes the arithmetic only: as many sorts in the compiled gradient
+    # as without rematerialisation (5 against 2 before index structures were kept), and the
+    # same gradients.
+    x = random_voxels(0, spatial_shape=(8, 16, 16), batch_size=1, num_active=60, capacity=80,
+                      channels=3)
+    params = DownsamplePart(False).init(jax.random.key(0), x)["params"]
+
+    def gradient(remat):
+        def loss(params, features):
+            y = DownsamplePart(remat).apply({"params": params}, x.replace(features=features))
+            return jnp.sum(y * y)
+        return jax.jit(jax.grad(loss, argnums=(0, 1)))
+
+    sorts, grads = {}, {}
+    for remat in (False, True):
+        compiled = gradient(remat).lower(params, x.features).compile()
+        sorts[remat] = len(re.findall(r"= [^=]* sort\(", compiled.as_text()))
+        grads[remat] = compiled(params, x.features)
+    assert sorts[False] > 0
+    assert sorts[True] == sorts[False], sorts
+    for a, b in zip(jax.tree.leaves(grads[True]), jax.tree.leaves(grads[False]), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)

@@ -1,13 +1,14 @@
 """Rematerialisation of the network's parts: `train.remat` (docs/performance.md, Training memory).
 
-A rematerialised part keeps only its inputs for the backward pass and recomputes its activations
-there, so the step holds one part's activations at a time instead of every part's: more compute
-(about one more forward), far less memory. "blocks" rematerialises each stage's downsampling conv
-and its batch norm, each residual, SSK and attention block, each stage's hybrid MLP branch, the
-BEV fusion, the neck and each head apart (`Heads.remat_each`); "stages" each whole stage
-(conv1..conv6, with its downsampling conv and neighbour tables) and the same top parts. Parts
-inside a loop (a stage's blocks, the heads) are `jax.checkpoint`; the others recompute from the
-output cotangent (`checkpointed`).
+A rematerialised part keeps only its inputs and its index structures (`sparse.saved`: output sites,
+pair schedules, partitions, which cost sorts to make) for the backward pass and recomputes its
+float activations there, so the step holds one part's activations at a time instead of every
+part's: more compute (about one more forward of the arithmetic), far less memory. "blocks"
+rematerialises each stage's downsampling conv and its batch norm, each residual, SSK and attention
+block, each stage's hybrid MLP branch, the BEV fusion, the neck and each head apart
+(`Heads.remat_each`); "stages" each whole stage (conv1..conv6, with its downsampling conv and
+neighbour tables) and the same top parts. Parts inside a loop (a stage's blocks, the heads) are
+`jax.checkpoint`; the others recompute from the output cotangent (`checkpointed`).
 """
 
 from __future__ import annotations
@@ -19,13 +20,17 @@ import jax
 import jax.numpy as jnp
 from flax.core import lift
 
+from voxelkp_jax.sparse.saved import INDEX_NAME
+
 REMAT_KINDS = ("none", "blocks", "stages")
-# The policy of the parts inside loops: nothing inside a part is kept, the least memory (as the
-# parts outside loops, which keep only their inputs). The gather-matmul convs keep only their input
-# rows and pair schedule already (their custom VJP regathers rows from the schedule), so the saving
+# What a part keeps beside its inputs: the sparse operators' index structures (`sparse.saved`:
+# output sites, pair schedules, partitions), whose sorts and searches would otherwise be redone in
+# the backward pass, and no float activation. The gather-matmul convs keep only their input rows
+# and pair schedule already (their custom VJP regathers rows from the schedule), so the saving
 # comes from the BN, ReLU, SK and attention activations between them. Saving the Dense outputs
-# (`dots_with_no_batch_dims_saveable`) is the alternative to measure on a GPU (not yet measured).
-POLICY = jax.checkpoint_policies.nothing_saveable
+# too (`dots_with_no_batch_dims_saveable`) is the alternative to measure on a GPU (not yet
+# measured).
+POLICY = jax.checkpoint_policies.save_only_these_names(INDEX_NAME)
 
 
 def _through_cotangent(inputs, cotangent):
@@ -58,26 +63,30 @@ def _through_cotangent(inputs, cotangent):
 
 
 def _recomputed_from_cotangent(fn):
-    """`fn` differentiable with only its inputs kept for the backward pass, which recomputes it
-    from inputs read through the output cotangent (`_through_cotangent`).
+    """`fn` differentiable with only its inputs and index structures (`POLICY`) kept for the
+    backward pass, which recomputes the rest from those read through the output cotangent
+    (`_through_cotangent`).
 
     jax.checkpoint keeps the recomputation apart from the forward pass with an optimization
     barrier, which XLA:CPU removes before a later CSE pass; that pass then merges the
     recomputation with the forward pass, whose activations live on into the backward pass (a
     part of 3 Dense + BN + ReLU layers on [200k, 128] rows, rematerialised twice in a gradient,
     needs 1,758 MiB of temporaries under jax.checkpoint, as without it, and 977 MiB this way).
-    A recomputation that depends on the cotangent cannot be merged, on any backend.
+    A recomputation that depends on the cotangent cannot be merged, on any backend. The forward
+    pass is jax.checkpoint's with `POLICY`, whose VJP function holds what it keeps; the backward
+    pass reads those arrays through the cotangent and calls it.
     """
+    kept = jax.checkpoint(fn, policy=POLICY, prevent_cse=False)
+
     @jax.custom_vjp
     def part(*args):
         return fn(*args)
 
     def forward(*args):
-        return fn(*args), args
+        return jax.vjp(kept, *args)
 
-    def backward(args, cotangent):
-        _, vjp = jax.vjp(fn, *_through_cotangent(args, cotangent))
-        return vjp(cotangent)
+    def backward(vjp, cotangent):
+        return _through_cotangent(vjp, cotangent)(cotangent)
 
     part.defvjp(forward, backward)
     return part

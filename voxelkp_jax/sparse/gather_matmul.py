@@ -37,6 +37,7 @@ import numpy as np
 from jax import lax
 
 from voxelkp_jax.sparse.neighbors import ReachMap
+from voxelkp_jax.sparse.saved import kept_index
 
 MAX_CHUNK, MAX_BACKWARD_CHUNK, MIN_CHUNK = 8192, 2048, 64
 _NO_ROW = np.iinfo(np.int32).max
@@ -158,8 +159,8 @@ def _compact(flat: jax.Array, out_rows: jax.Array, in_rows: jax.Array, counts: j
         return jnp.full((size + 1,), fill, jnp.int32).at[flat].set(
             values.reshape(-1), mode="promise_in_bounds")[:size]
 
-    return _Schedule(compacted(out_rows, num_outputs), compacted(in_rows, _NO_ROW),
-                     counts.astype(jnp.int32), starts)
+    return kept_index(_Schedule(compacted(out_rows, num_outputs), compacted(in_rows, _NO_ROW),
+                                counts.astype(jnp.int32), starts))
 
 
 def _schedule(kmap: jax.Array, num_inputs: int, taps: tuple[int, ...], chunk: int) -> _Schedule:

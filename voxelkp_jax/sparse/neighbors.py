@@ -34,6 +34,7 @@ from voxelkp_jax.sparse.keys import (
     unique_slots,
     unpack_hi,
 )
+from voxelkp_jax.sparse.saved import kept_index
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
 
@@ -189,7 +190,7 @@ def strided_output_sites(x: SparseVoxels, *, kernel_size, stride, padding, dilat
     coords = jnp.zeros((out_capacity, rows.shape[1]), jnp.int32).at[
         jnp.where(is_first, slot, out_capacity)].set(rows, mode="drop")
     mask = jnp.arange(out_capacity) < num_unique
-    return coords, mask, jnp.maximum(num_unique - out_capacity, 0)
+    return (*kept_index((coords, mask)), jnp.maximum(num_unique - out_capacity, 0))
 
 
 def reach_taps(kernel_size, stride, dilation) -> np.ndarray:

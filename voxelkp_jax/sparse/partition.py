@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from voxelkp_jax.sparse import keys
+from voxelkp_jax.sparse.saved import kept_index
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +136,8 @@ def box_partition(coords: jax.Array, mask: jax.Array, *, spatial_shape: Sequence
     cells = jnp.where(mask, cells, 0)
     table = jnp.full((num_boxes, math.prod(box_shape)), capacity, jnp.int32).at[box_ids, cells].set(
         jnp.arange(capacity, dtype=jnp.int32), mode="drop")
-    return BoxPartition(box_ids=box_ids, cells=cells, table=table, box_shape=box_shape)
+    return kept_index(BoxPartition(box_ids=box_ids, cells=cells, table=table,
+                                   box_shape=box_shape))
 
 
 def stratified_partition(coords: jax.Array, mask: jax.Array, *, spatial_shape: Sequence[int],
@@ -178,5 +180,6 @@ def stratified_partition(coords: jax.Array, mask: jax.Array, *, spatial_shape: S
         mode="fill", fill_value=pooled_windows.num_boxes)
     window_of_box = jnp.full(boxes.num_boxes, pooled_windows.num_boxes, jnp.int32).at[
         boxes.box_ids].set(window_of_row, mode="drop")
-    return StratifiedPartition(boxes=boxes, pooled_ids=pooled_ids, pooled_windows=pooled_windows,
-                               window_of_box=window_of_box)
+    return kept_index(StratifiedPartition(boxes=boxes, pooled_ids=pooled_ids,
+                                          pooled_windows=pooled_windows,
+                                          window_of_box=window_of_box))

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from voxelkp_jax.sparse.keys import pack_keys, sort_by_keys, unique_slots
+from voxelkp_jax.sparse.saved import kept_index
 from voxelkp_jax.sparse.tensor import SparseVoxels
 
 
@@ -85,7 +86,8 @@ def bev_collapse(xs: Sequence[SparseVoxels], *, scales: Sequence[int], offsets: 
     inside = jnp.all((rows[:, 1:] >= 0) & (rows[:, 1:] < jnp.array(spatial_shape)), -1)
     sorted_hi, sorted_lo, order = sort_by_keys(
         *pack_keys(rows[:, 0], rows[:, 1:], valid & inside, spatial_shape, batch_size))
-    slot, is_first, num_unique = unique_slots(sorted_hi, sorted_lo, out_capacity)
+    slot, is_first, num_unique = kept_index(unique_slots(sorted_hi, sorted_lo, out_capacity))
+    order = kept_index(order)
     out_features = jnp.zeros((out_capacity, features.shape[1]), features.dtype).at[slot].add(
         features[order], mode="drop")
     coords = jnp.zeros((out_capacity, 3), jnp.int32).at[
