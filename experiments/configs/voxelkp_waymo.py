@@ -7,7 +7,7 @@
 
 Expected (the paper, Waymo v2 v1.4.2 validation, docs/design.md): MPJPE 0.0887 m, OKS AP 0.730,
 PEM 0.1695, after the released schedule on 8 GPUs; not yet reproduced here (no Waymo access). Its
-train step needs 25.5 GiB at 2 frames as XLA:CPU compiles it, 7.56 GiB with
+train step needs 25.5 GiB at 2 frames as XLA:CPU compiles it, 7.44 GiB with
 `--config.train.remat=blocks` (docs/performance.md, Training memory): a GPU config.
 """
 
