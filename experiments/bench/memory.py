@@ -9,6 +9,7 @@ from pathlib import Path
 
 import jax
 import jax.extend
+import jax.numpy as jnp
 import numpy as np
 
 from voxelkp_jax import build
@@ -51,15 +52,22 @@ def available_memory() -> tuple[int, str]:
 
 
 _TRANSFORMED = "jvp("
-# Around a scope: the transformations ("jvp(", "transpose(" and their closing brackets) and the
-# function a Flax transform lifted (".<lambda>", ".call", "._one_at_a_time" after the module).
-_WRAPPERS = re.compile(r"^(?:\w+\()+|\)+$|\.[\w<>]+$")
+# Around a scope: the transformations ("jvp(", "transpose(" and their closing brackets), then the
+# function a Flax transform lifted (".<lambda>", ".call", "._one_at_a_time" after the module,
+# also inside a transformation: "jvp(conv3.call)").
+_TRANSFORMS = re.compile(r"^(?:\w+\()+|\)+$")
+_LIFTED = re.compile(r"\.[\w<>]+$")
+
+
+def _scope(name: str) -> str:
+    """A name stack's scope without what wraps it: "jvp(conv3.call)" -> "conv3"."""
+    return _LIFTED.sub("", _TRANSFORMS.sub("", name))
 
 
 def _component(name_stack: str, depth: int) -> str:
     """The module path of an operation's name stack, `depth` scopes deep, without the
     transformations around it: "jvp(VoxelKP)/conv3/blocks" -> "VoxelKP/conv3" at depth 2."""
-    scopes = [_WRAPPERS.sub("", scope) for scope in name_stack.split("/")]
+    scopes = [_scope(scope) for scope in name_stack.split("/")]
     return "/".join(s for s in scopes[:depth] if s)
 
 
@@ -68,7 +76,9 @@ def saved_for_backward(fn, *args, depth: int = 2) -> dict[str, int]:
     residuals; a `jax.checkpoint`ed part keeps only its inputs), each attributed to the module path
     (`depth` name scopes; Flax modules open one scope each) of the operation that made it, found
     by tracing, not compiling. args may be `jax.ShapeDtypeStruct`s. Residuals that are `args`
-    themselves count under "arguments", those made outside any scope under "(top level)"."""
+    themselves count under "arguments", those made outside any scope under "(top level)";
+    integer and boolean ones (coordinates, masks, the index structures of `sparse.saved`) under
+    "COMPONENT (index)", apart from the component's float activations."""
     closed = jax.make_jaxpr(lambda *a: jax.tree.leaves(jax.vjp(fn, *a)[1]))(*args)
     jaxpr = closed.jaxpr
     # Every operation of the differentiated function carries the jvp transformation in its name
@@ -93,6 +103,8 @@ def saved_for_backward(fn, *args, depth: int = 2) -> dict[str, int]:
             where = "arguments"
         elif var in stacks:
             where = _component(stacks[var], depth) or "(top level)"
+            if not jnp.issubdtype(var.aval.dtype, jnp.floating):
+                where += " (index)"
         else:
             where = "constants"
         nbytes = int(np.prod(var.aval.shape, dtype=np.int64)) * var.aval.dtype.itemsize
@@ -167,7 +179,7 @@ def _network_part(op_name: str, depth: int) -> str:
     dot_general" -> "conv2/down" at depth 2 (a rematerialised part's path repeats inside its
     backward). Operations outside the network count under their first scope below the step."""
     # the first scope is the jitted function, the last the operation's own primitive
-    scopes = [s for s in (_WRAPPERS.sub("", s) for s in op_name.split("/")[1:-1])
+    scopes = [s for s in (_scope(s) for s in op_name.split("/")[1:-1])
               if s and s not in _NOT_SCOPES]
     scopes = [s for i, s in enumerate(scopes) if i == 0 or s != scopes[i - 1]]
     if "VoxelKP" in scopes:

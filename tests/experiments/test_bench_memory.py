@@ -61,16 +61,23 @@ def test_the_train_steps_memory_by_component_and_kind():
     config = tiny_config()
     memory = memory_by_component(config, batch_of_scenes([0, 1]), remats=("stages",))
     saved = memory["saved"]["stages"]
-    # A rematerialised stage keeps nothing inside; what it made and the backward keeps is its
-    # output, the next part's input: features, coords (4 int32) and mask, per row of each frame.
+    # A rematerialised stage keeps no float activation inside: the floats it made that the
+    # backward keeps are its output's features, the next part's input, per row of each frame.
+    # Beside them it keeps its output's coords (4 int32) and mask and its index structures
+    # (pair schedules, output sites: `voxelkp_jax.sparse.saved`).
     channels = dict(zip(("conv3", "conv4", "conv5", "conv6"), config.model.stage_channels,
                         strict=True), conv2=config.model.conv2_channels)
     for stage, width in channels.items():
         rows = 2 * config.model.capacities[stage]
-        assert saved[f"VoxelKP/{stage}"] == rows * (4 * width + 4 * 4 + 1), stage
-    # The heads loop keeps its head indices (a few int32), nothing per row; its input, the
-    # neck's output, counts under the neck.
-    assert saved.get("VoxelKP/heads", 0) <= 4 * 16
+        assert saved[f"VoxelKP/{stage}"] == rows * 4 * width, stage
+        assert saved[f"VoxelKP/{stage} (index)"] > rows * (4 * 4 + 1), stage
+    # The heads loop keeps no float (its input, the neck's output, counts under the neck), and
+    # its heads' shared pair schedule once, not once per head: two int32 per position of a 2D
+    # 3x3 conv's 4 taps before the centre, the neck's rows rounded up to a 64-pair chunk, and
+    # a few int32 (the head indices, the taps' counts and starts).
+    neck_rows = -(-2 * config.model.capacities["neck"] // 64) * 64
+    assert "VoxelKP/heads" not in saved
+    assert saved["VoxelKP/heads (index)"] <= 2 * 4 * 4 * neck_rows + 4 * 16
     assert not any(name.startswith(("VoxelKP/heads/", "VoxelKP/bev/")) for name in saved)
     # The parameters, their two Adam moments and the batch are counted apart, once.
     assert memory["optimizer_state"] >= 2 * memory["parameters"] > 0
