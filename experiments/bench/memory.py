@@ -73,12 +73,12 @@ def _component(name_stack: str, depth: int) -> str:
 
 def saved_for_backward(fn, *args, depth: int = 2) -> dict[str, int]:
     """{component: bytes} of the arrays `jax.vjp(fn, *args)` keeps for the backward pass (its
-    residuals; a `jax.checkpoint`ed part keeps only its inputs), each attributed to the module path
-    (`depth` name scopes; Flax modules open one scope each) of the operation that made it, found
-    by tracing, not compiling. args may be `jax.ShapeDtypeStruct`s. Residuals that are `args`
-    themselves count under "arguments", those made outside any scope under "(top level)";
-    integer and boolean ones (coordinates, masks, the index structures of `sparse.saved`) under
-    "COMPONENT (index)", apart from the component's float activations."""
+    residuals; a rematerialised part keeps only its inputs and index structures), each
+    attributed to the module path (`depth` name scopes; Flax modules open one scope each) of the
+    operation that made it, found by tracing, not compiling. args may be `jax.ShapeDtypeStruct`s.
+    Residuals that are `args` themselves count under "arguments", those made outside any scope
+    under "(top level)"; integer and boolean ones (coordinates, masks, the index structures of
+    `sparse.saved`) under "COMPONENT (index)", apart from the component's float activations."""
     closed = jax.make_jaxpr(lambda *a: jax.tree.leaves(jax.vjp(fn, *a)[1]))(*args)
     jaxpr = closed.jaxpr
     # Every operation of the differentiated function carries the jvp transformation in its name

@@ -21,6 +21,7 @@ from experiments.bench.memory import (
 from experiments.bench.train import benchmark
 from experiments.run_config import from_module
 from support.train_cases import batch_of_scenes, tiny_config
+from voxelkp_jax.sparse.gather_matmul import default_chunk
 
 ROWS, CHANNELS = 1000, 8
 ARRAY_BYTES = ROWS * CHANNELS * 4
@@ -73,9 +74,10 @@ def test_the_train_steps_memory_by_component_and_kind():
         assert saved[f"VoxelKP/{stage} (index)"] > rows * (4 * 4 + 1), stage
     # The heads loop keeps no float (its input, the neck's output, counts under the neck), and
     # its heads' shared pair schedule once, not once per head: two int32 per position of a 2D
-    # 3x3 conv's 4 taps before the centre, the neck's rows rounded up to a 64-pair chunk, and
-    # a few int32 (the head indices, the taps' counts and starts).
-    neck_rows = -(-2 * config.model.capacities["neck"] // 64) * 64
+    # 3x3 conv's 4 taps before the centre, the neck's rows rounded up to a whole chunk, and a
+    # few int32 (the head indices, the taps' counts and starts).
+    rows = 2 * config.model.capacities["neck"]
+    neck_rows = -(-rows // default_chunk(rows)) * default_chunk(rows)
     assert "VoxelKP/heads" not in saved
     assert saved["VoxelKP/heads (index)"] <= 2 * 4 * 4 * neck_rows + 4 * 16
     assert not any(name.startswith(("VoxelKP/heads/", "VoxelKP/bev/")) for name in saved)

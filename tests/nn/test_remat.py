@@ -126,25 +126,49 @@ class DownsamplePart(nn.Module):
         return checkpointed(self.remat, Downsample(name="part"), x).features
 
 
-def test_a_recomputed_part_keeps_its_index_structures():
-    # The backward pass recomputes the arithmetic only: as many sorts in the compiled gradient
-    # as without rematerialisation (5 against 2 before index structures were kept), and the
-    # same gradients.
-    x = random_voxels(0, spatial_shape=(8, 16, 16), batch_size=1, num_active=60, capacity=80,
-                      channels=3)
-    params = DownsamplePart(False).init(jax.random.key(0), x)["params"]
+class SubMScan(nn.Module):
+    """Two scanned SubM convs, each building its own neighbour table (a sort) in the body."""
 
-    def gradient(remat):
-        def loss(params, features):
-            y = DownsamplePart(remat).apply({"params": params}, x.replace(features=features))
-            return jnp.sum(y * y)
-        return jax.jit(jax.grad(loss, argnums=(0, 1)))
+    remat: bool
 
+    @nn.compact
+    def __call__(self, x):
+        def body(module, x, _):
+            y = checkpointed(module.remat, SubMConv(x.num_channels, name="conv"), x,
+                             in_scan=True)
+            return y.replace(features=jnp.tanh(y.features)), None
+        y, _ = nn.scan(body, variable_axes={"params": 0}, split_rngs={"params": True},
+                       length=2)(self, x, None)
+        return y.features
+
+
+def _sorts_and_gradients(model_class, x):
+    """For remat off and on: the sorts in the compiled gradient of the model's squared output
+    and the gradients, with the voxels' coordinates and mask arguments of the jitted function
+    (as in training, not constants XLA could fold)."""
+    params = model_class(False).init(jax.random.key(0), x)["params"]
     sorts, grads = {}, {}
     for remat in (False, True):
-        compiled = gradient(remat).lower(params, x.features).compile()
+        def loss(params, features, coords, mask, remat=remat):
+            y = model_class(remat).apply({"params": params}, x.replace(
+                features=features, coords=coords, mask=mask))
+            return jnp.sum(y * y)
+        compiled = jax.jit(jax.grad(loss, argnums=(0, 1))).lower(
+            params, x.features, x.coords, x.mask).compile()
         sorts[remat] = len(re.findall(r"= [^=]* sort\(", compiled.as_text()))
-        grads[remat] = compiled(params, x.features)
+        grads[remat] = compiled(params, x.features, x.coords, x.mask)
+    return sorts, grads
+
+
+@pytest.mark.parametrize("model_class", [DownsamplePart, SubMScan])
+def test_a_recomputed_part_keeps_its_index_structures(model_class):
+    # The backward pass recomputes the arithmetic only: as many sorts in the compiled gradient
+    # as without rematerialisation (before index structures were kept, DownsamplePart's
+    # gradient held 6 sorts rematerialised and 3 plain, SubMScan's 2 and 1), and the same
+    # gradients; outside a loop (the custom VJP) and inside one (nn.remat under POLICY).
+    x = random_voxels(0, spatial_shape=(8, 16, 16), batch_size=1, num_active=60, capacity=80,
+                      channels=3 if model_class is DownsamplePart else 4)
+    sorts, grads = _sorts_and_gradients(model_class, x)
     assert sorts[False] > 0
     assert sorts[True] == sorts[False], sorts
     for a, b in zip(jax.tree.leaves(grads[True]), jax.tree.leaves(grads[False]), strict=True):

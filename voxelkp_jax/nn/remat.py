@@ -33,10 +33,12 @@ REMAT_KINDS = ("none", "blocks", "stages")
 POLICY = jax.checkpoint_policies.save_only_these_names(INDEX_NAME)
 
 
-def _through_cotangent(inputs, cotangent):
-    """`inputs` unchanged in value, each computed from a zero that XLA cannot see is one: the
-    first element of each floating cotangent, NaN-tested, or-ed and shifted out (0 >> 31 or
-    1 >> 31). Integer and boolean inputs get the same zero, keys and float0 pass as they are.
+def _through_cotangent(kept, cotangent):
+    """`kept` (a pytree: what a part's backward pass reads) unchanged in value, each array
+    computed from a zero that XLA cannot see is one: the first element of each floating
+    cotangent, NaN-tested, or-ed and shifted out (0 >> 31 or 1 >> 31). Integer and boolean
+    arrays get the same zero; keys, float0 and complex arrays pass as they are (nothing in the
+    network is complex; such an array could be merged with the forward pass again).
 
     Where every cotangent is a constant (a part whose outputs are all unused, or summed straight
     into the loss), XLA folds the zero and may merge the recomputation with the forward again:
@@ -45,7 +47,7 @@ def _through_cotangent(inputs, cotangent):
     floats = [c for c in jax.tree.leaves(cotangent)
               if jnp.issubdtype(c.dtype, jnp.floating) and c.size]
     if not floats:
-        return inputs
+        return kept
     zero = functools.reduce(jnp.logical_or, [jnp.isnan(c.ravel()[0]) for c in floats]).astype(
         jnp.int32) >> 31
 
@@ -59,7 +61,7 @@ def _through_cotangent(inputs, cotangent):
         if jnp.issubdtype(a.dtype, jnp.integer):
             return a + zero.astype(a.dtype)
         return a
-    return jax.tree.map(through, inputs)
+    return jax.tree.map(through, kept)
 
 
 def _recomputed_from_cotangent(fn):
@@ -73,8 +75,9 @@ def _recomputed_from_cotangent(fn):
     part of 3 Dense + BN + ReLU layers on [200k, 128] rows, rematerialised twice in a gradient,
     needs 1,758 MiB of temporaries under jax.checkpoint, as without it, and 977 MiB this way).
     A recomputation that depends on the cotangent cannot be merged, on any backend. The forward
-    pass is jax.checkpoint's with `POLICY`, whose VJP function holds what it keeps; the backward
-    pass reads those arrays through the cotangent and calls it.
+    pass is jax.checkpoint's with `POLICY`, and the VJP function `jax.vjp` returns (a pytree whose
+    leaves are the inputs and index structures it keeps) is the residual; the backward pass reads
+    those leaves through the cotangent and calls it.
     """
     kept = jax.checkpoint(fn, policy=POLICY, prevent_cse=False)
 
@@ -112,15 +115,15 @@ def _holds_arrays(value) -> bool:
 def checkpointed(enabled: bool, module: nn.Module, *args, in_scan: bool = False, **keywords):
     """`module(*args, **keywords)`, rematerialised when `enabled`.
 
-    args: the arrays (pytrees) the part reads. keywords: Python values (such as `train`) stay
-    Python values (a traced bool cannot choose a branch); those holding arrays are passed in as
-    inputs like `args`. in_scan: the call runs inside an `nn.scan` body, whose backward loop XLA
-    cannot merge with the forward loop: jax.checkpoint without its CSE barriers (its
-    documentation). Elsewhere the part is recomputed from its inputs read through the output
-    cotangent (`_recomputed_from_cotangent`), which XLA:CPU cannot merge with the forward pass
-    as it merges jax.checkpoint's; such a part supports reverse-mode differentiation only (no
-    `jax.jvp`) and no random numbers. At init nothing is differentiated and the part is called
-    as it is. The parameters keep the paths they have without rematerialisation.
+    args: the arrays (pytrees) the part reads. keywords: Python values (such as `train`) stay Python
+    values (a traced bool cannot choose a branch); those holding arrays are passed in as inputs like
+    `args`. in_scan: the call runs inside an `nn.scan` body, whose backward loop XLA cannot merge
+    with the forward loop: jax.checkpoint without its CSE barriers (its documentation). Elsewhere
+    the part is recomputed from its inputs and kept index structures read through the output
+    cotangent (`_recomputed_from_cotangent`), which XLA:CPU cannot merge with the forward pass as it
+    merges jax.checkpoint's; such a part supports reverse-mode differentiation only (no `jax.jvp`)
+    and no random numbers. At init nothing is differentiated and the part is called as it is. The
+    parameters keep the paths they have without rematerialisation.
     """
     if not enabled or (not in_scan and module.parent.is_initializing()):
         return module(*args, **keywords)
