@@ -27,7 +27,13 @@ from voxelkp_jax.data.transforms import check_augment_config
 from voxelkp_jax.inputs import DATASET_KINDS
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics.matching import MATCHERS
-from voxelkp_jax.model.voxelkp import ATTENTION_KINDS, SQUEEZE_NORMS, STAGE_NAMES, stage_blocks
+from voxelkp_jax.model.voxelkp import (
+    ATTENTION_KINDS,
+    PART_STAGES,
+    SQUEEZE_NORMS,
+    STAGE_NAMES,
+    stage_blocks,
+)
 from voxelkp_jax.nn.bev import BEV_MODES
 from voxelkp_jax.nn.remat import REMAT_KINDS
 from voxelkp_jax.sparse.voxelize import POINT_FEATURES
@@ -128,6 +134,7 @@ RULES: dict[str, Rule] = {
     "model.squeeze_ratio": _range(0.0, 1.0, low_open=True),
     "model.attention": _one_of(ATTENTION_KINDS),
     "model.squeeze_norm": _one_of(SQUEEZE_NORMS),
+    "model.part_stage": _one_of(PART_STAGES),
     "model.attention_heads": _at_least(1),
     "model.box_size": _each(_at_least(1), 3, "integers"),
     "model.stratified_window": _each(_at_least(1), 3, "integers"),
@@ -200,7 +207,8 @@ RULES: dict[str, Rule] = {
     **{f"loss.{name}": _NON_NEGATIVE
        for name in ("heatmap_weight", "regression_scale", "box_weight", "keypoint_weight",
                     "visibility_weight", "iou_weight", "diou_weight", "direction_weight",
-                    "skeleton_weight")},
+                    "skeleton_weight", "part_weight")},
+    "loss.part_radius": _POSITIVE,
     "loss.keypoint_weights": _each(_NON_NEGATIVE, NUM_KEYPOINTS, "numbers"),
     "loss.mask_missing_keypoints": _boolean,
     "loss.dense_regression": _boolean,
@@ -243,6 +251,10 @@ def _relations(config: ml_collections.ConfigDict) -> list[str]:
     if len(set(fused)) > 1:
         wrong.append(f"model.stage_channels: the last three (fused) stages need equal channels "
                      f"(got {tuple(config.model.stage_channels)!r})")
+    if _number(config.loss.part_weight) and config.loss.part_weight > 0 \
+            and not config.model.part_stage:
+        wrong.append(f"loss.part_weight ({config.loss.part_weight}) trains a part classifier, "
+                     "but model.part_stage is empty: name the stage it reads (conv2..conv6)")
     decode = config.decode
     if _number(decode.max_humans) and _number(decode.nms_post) and \
             decode.max_humans > decode.nms_post:

@@ -77,6 +77,10 @@ def model_config() -> ml_collections.ConfigDict:
         plain_bn_epsilon=1e-3,
         squeeze_norm="batch",             # SSK squeeze: "batch" over the frames (paper, released)
                                           # or "layer": each frame alone (no 2-frame statistics)
+        # Not in the paper or the released model: a per-row body-part classifier on this
+        # stage's output ("conv2".."conv6"; "" for none), trained by loss.part_weight
+        # (voxelkp_jax.train.parts).
+        part_stage="",
         block_conv_bias=False,            # bias in the residual / SSK blocks' SubM convs
         hybrid_bias=False,                # bias in the hybrid branch's Linears
     ))
@@ -213,6 +217,8 @@ def loss_config() -> ml_collections.ConfigDict:
         skeleton="huber",                 # "huber" per object (paper); "batch_mean" L1 (released)
         skeleton_huber_delta=1.0,         # metres
         skeleton_weight=1.0,
+        part_weight=0.0,                  # cross-entropy of model.part_stage's part classes
+        part_radius=0.5,                  # metres: rows farther from every keypoint: background
     ))
 
 

@@ -122,10 +122,12 @@ def numpy_terms(predictions, targets, c):
         d, m = np.array(bone_differences), np.array(bone_masks)
         terms["skeleton"] = np.sum(np.abs(np.sum(d * m, 0)) / np.maximum(np.sum(m, 0), 1))
     terms["heatmap"] = -focal / max(np.sum(positive_rows & mask), 1)
+    terms["parts"] = 0.0  # these predictions have no part classifier (tests/train/test_parts.py)
     scale = {"heatmap": c.heatmap_weight, "box": c.regression_scale * c.box_weight,
              "keypoints": c.regression_scale * c.keypoint_weight,
              "visibility": c.visibility_weight, "iou": c.iou_weight, "diou": c.diou_weight,
-             "skeleton": c.skeleton_weight, "direction": c.direction_weight}
+             "skeleton": c.skeleton_weight, "direction": c.direction_weight,
+             "parts": c.part_weight}
     return {k: scale[k] * v for k, v in terms.items()}
 
 

@@ -35,10 +35,14 @@ class HeadGrid:
     Attributes:
       origin: (x0, y0) metres, the point range's minimum corner.
       cell_size: (cx, cy) metres per head cell, the voxel size times the head stride.
+      voxel_origin, voxel_size: (x0, y0, z0) and (vx, vy, vz) metres of the input voxels, where
+        the backbone's rows lie (`Predictions.parts`); None on a grid built without them.
     """
 
     origin: tuple[float, float]
     cell_size: tuple[float, float]
+    voxel_origin: tuple[float, float, float] | None = None
+    voxel_size: tuple[float, float, float] | None = None
 
     @classmethod
     def from_voxelization(cls, point_range: Sequence[float], voxel_size: Sequence[float],
@@ -46,7 +50,9 @@ class HeadGrid:
         """The head grid of a network of head stride `stride` fed voxels of `voxel_size` over
         `point_range` (x0, y0, z0, x1, y1, z1)."""
         return cls(origin=(float(point_range[0]), float(point_range[1])),
-                   cell_size=(float(voxel_size[0]) * stride, float(voxel_size[1]) * stride))
+                   cell_size=(float(voxel_size[0]) * stride, float(voxel_size[1]) * stride),
+                   voxel_origin=tuple(float(v) for v in point_range[:3]),
+                   voxel_size=tuple(float(v) for v in voxel_size))
 
 
 def head_grid(point_range: Sequence[float], voxel_size: Sequence[float],

@@ -31,6 +31,9 @@ HEATMAP_BIAS = -2.19  # sigmoid(-2.19) = 0.1, CenterNet's prior
 OPTIONAL_HEAD_WIDTHS = {
     "dir": 2,                     # SECOND's direction classifier: logits of the heading's half-turn
 }
+# A per-row classifier on one backbone stage (`model.part_stage`, training only): which of the 14
+# keypoints a row's cell centre lies nearest, or none within `loss.part_radius` (the last class).
+PART_CLASSES = NUM_KEYPOINTS + 1
 # SECOND's dir_offset: bin 0 holds headings in [offset, offset + pi), bin 1 the other half turn.
 DIRECTION_OFFSET = math.pi / 4
 
@@ -48,6 +51,10 @@ class Predictions:
         (and, for "bev", sites aligned outside the grid); all zero when nothing was lost.
       spatial_shape: static (H, W) of the head grid ((Z, H, W) for naive3d).
       batch_size: static B.
+      parts: with `model.part_stage`, that stage's rows (capacity cap_s): "logits" [cap_s,
+        PART_CLASSES] float32; "cells" [cap_s, 3] float32, the centre (x, y, z) of each row's
+        receptive field in input voxels (0.5 is the first voxel's centre); "batch" [cap_s]
+        int32, its frame; "mask" [cap_s] bool. None without.
     """
 
     heads: dict[str, jax.Array]
@@ -56,7 +63,9 @@ class Predictions:
     overflow: dict[str, jax.Array]
     spatial_shape: tuple[int, ...]
     batch_size: int
+    parts: dict[str, jax.Array] | None = None
 
 
-jax.tree_util.register_dataclass(Predictions, data_fields=["heads", "coords", "mask", "overflow"],
+jax.tree_util.register_dataclass(Predictions,
+                                 data_fields=["heads", "coords", "mask", "overflow", "parts"],
                                  meta_fields=["spatial_shape", "batch_size"])

@@ -26,9 +26,10 @@ import ml_collections
 from voxelkp_jax import sparse
 from voxelkp_jax.model.heads import Heads
 from voxelkp_jax.model.neck import Neck
-from voxelkp_jax.model.predictions import Predictions
+from voxelkp_jax.model.predictions import PART_CLASSES, Predictions
 from voxelkp_jax.nn.bev import BEV_MODES, BEVFusion
 from voxelkp_jax.nn.blocks import SubMBN
+from voxelkp_jax.nn.conv import map_rows
 from voxelkp_jax.nn.norm import MaskedBatchNorm, MaskedLayerNorm, norm_by_name
 from voxelkp_jax.nn.remat import REMAT_KINDS, checkpointed
 from voxelkp_jax.nn.stage import Stage
@@ -49,6 +50,8 @@ ATTENTION_KINDS = ("none", "box", "stratified")
 SQUEEZE_NORMS = ("batch", "layer")
 STAGE_NAMES = ("conv3", "conv4", "conv5", "conv6")
 NUM_FUSED = 3  # the last three stages feed the BEV fusion
+# Stages whose rows `part_stage` may classify by body part ("": none, as released).
+PART_STAGES = ("", "conv2", *STAGE_NAMES)
 
 
 class VoxelKP(nn.Module):
@@ -72,6 +75,10 @@ class VoxelKP(nn.Module):
     bn_axis_name: the mapped axis (pmap / shard_map) whose replicas share batch statistics.
     remat: what the backward pass recomputes instead of keeping, one of REMAT_KINDS
       (`voxelkp_jax.nn.remat`); parameters and values are those of "none".
+    part_stage: one of PART_STAGES: a per-row Linear ("parts") on that stage's output classifies
+      each row by the keypoint nearest its cell (`Predictions.parts`, trained by the loss's
+      `part_weight` term, `voxelkp_jax.train.parts`): dense supervision of the backbone, where
+      the heads' regression supervises one row per human. Not in the paper or the release.
     """
 
     stage_blocks: Sequence[Sequence[str]]
@@ -104,6 +111,7 @@ class VoxelKP(nn.Module):
     squeeze_norm: str = "batch"
     bn_axis_name: str | None = None
     remat: str = "none"
+    part_stage: str = ""
 
     @property
     def bev_channels(self) -> int:
@@ -129,6 +137,8 @@ class VoxelKP(nn.Module):
                              f"{self.squeeze_norm!r}")
         squeeze_norm = (functools.partial(MaskedLayerNorm, epsilon=self.plain_bn_epsilon)
                         if self.squeeze_norm == "layer" else None)
+        if self.part_stage not in PART_STAGES:
+            raise ValueError(f"part_stage must be one of {PART_STAGES}, got {self.part_stage!r}")
         # "blocks" reaches into the stages; both settings rematerialise the parts after them
         by_stage, by_block, by_part = (self.remat == "stages", self.remat == "blocks",
                                        self.remat != "none")
@@ -144,6 +154,9 @@ class VoxelKP(nn.Module):
             by_stage, Stage(self.conv2_channels, ("res",) * self.stem_blocks, down_kernel=5,
                             out_capacity=caps["conv2"], norm=norm, conv_bias=bias,
                             remat_blocks=by_block, name="conv2"), x, train=train)
+        stride, parts = 2, None
+        if self.part_stage == "conv2":
+            parts = _part_logits(x, stride)
         outputs = []
         for name, channels, kernel, blocks in zip(STAGE_NAMES, self.stage_channels,
                                                   self.stage_down_kernels, self.stage_blocks,
@@ -157,6 +170,9 @@ class VoxelKP(nn.Module):
                 hybrid_bias=self.hybrid_bias, plain_norm=plain_norm, squeeze_norm=squeeze_norm,
                 remat_blocks=by_block, name=name), x, train=train)
             outputs.append(x)
+            stride *= 2 if kernel else 1
+            if self.part_stage == name:
+                parts = _part_logits(x, stride)
 
         fused, overflow["bev"] = checkpointed(
             by_part, BEVFusion(self.bev, self.bev_channels, tuple(self.height_weights),
@@ -170,7 +186,16 @@ class VoxelKP(nn.Module):
                       norm=plain_norm, remat_each=by_part, name="heads")(x, neighbors, train=train)
         return Predictions(heads=heads, coords=x.coords, mask=x.mask,
                            overflow={k: jnp.asarray(v, jnp.int32) for k, v in overflow.items()},
-                           spatial_shape=x.spatial_shape, batch_size=x.batch_size)
+                           spatial_shape=x.spatial_shape, batch_size=x.batch_size, parts=parts)
+
+
+def _part_logits(x: SparseVoxels, stride: int) -> dict:
+    """`Predictions.parts` of a stage's output `x`, `stride` input voxels a cell. A stride-2 conv
+    of odd kernel k and padding k // 2 centres output q on input 2q, so a row's receptive field is
+    centred on input voxel q * stride, whose centre is half a voxel further."""
+    logits = map_rows(x, nn.Dense(PART_CLASSES, name="parts")).features
+    cells = x.coords[:, :0:-1].astype(jnp.float32) * stride + 0.5        # (x, y, z) voxels
+    return {"logits": logits, "cells": cells, "batch": x.coords[:, 0], "mask": x.mask}
 
 
 MODEL_KEYS = frozenset({
@@ -179,7 +204,8 @@ MODEL_KEYS = frozenset({
     "stratified_window", "stratified_pool_stride", "hybrid", "hybrid_layers", "bev",
     "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
     "head_channels", "direction_classifier", "capacities", "block_conv_bias", "hybrid_bias",
-    "bn_momentum", "bn_epsilon", "plain_bn_momentum", "plain_bn_epsilon", "squeeze_norm"})
+    "bn_momentum", "bn_epsilon", "plain_bn_momentum", "plain_bn_epsilon", "squeeze_norm",
+    "part_stage"})
 CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
 
 
@@ -270,4 +296,5 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
         squeeze_norm=config.squeeze_norm,
         bn_axis_name=bn_axis_name,
         remat=remat,
+        part_stage=config.part_stage,
     )

@@ -8,12 +8,14 @@ How the weights compose (every number from `config.loss`, experiments/configs/de
     total = heatmap_weight * heatmap
           + regression_scale * (box_weight * box + keypoint_weight * keypoints)
           + visibility_weight * visibility + iou_weight * iou + diou_weight * diou
-          + skeleton_weight * skeleton + direction_weight * direction
+          + skeleton_weight * skeleton + direction_weight * direction + part_weight * parts
 
 With the defaults (1; 0.5 x (2, 2); 1; 1; 2; 1) this is the paper's heatmap + (box + keypoints) / 2
 + visibility + iou + DIoU + skeleton with the released code's per-term weights. The direction term
 (SECOND's cross-entropy of the heading's half turn) exists only with `model.direction_classifier`,
-which the released model does not have. `terms` holds each
+which the released model does not have; nor does the parts term, a backbone stage's per-row
+body-part classification (`model.part_stage`, `voxelkp_jax.train.parts`), 0 without it. `terms`
+holds each
 weighted summand, so the terms add up to the total.
 
 Normalisers: the heatmap term divides by the number of positive rows, every per-object term by the
@@ -46,6 +48,7 @@ from voxelkp_jax.keypoints import BONES, NUM_KEYPOINTS
 from voxelkp_jax.model.decode import decode_boxes, decode_keypoints, direction_bin
 from voxelkp_jax.model.grid import HeadGrid
 from voxelkp_jax.model.predictions import Predictions
+from voxelkp_jax.train.parts import part_labels, part_loss
 from voxelkp_jax.train.targets import REGRESSED_HEADS, Targets, bev_coords
 
 SKELETON_LOSSES = ("huber", "batch_mean")
@@ -163,7 +166,8 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
 
     Returns:
       (total float32 scalar, {name: weighted float32 scalar}) with names heatmap, box, keypoints,
-      visibility, iou, diou, skeleton and direction (0 without a "dir" head).
+      visibility, iou, diou, skeleton, direction (0 without a "dir" head) and parts (0 without
+      `Predictions.parts`).
     """
     c = loss_config
     keypoint_weights = np.asarray(c.keypoint_weights, np.float32)
@@ -222,6 +226,12 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
         else:
             direction = per_object(direction_cross_entropy(
                 predictions.heads["dir"][targets.positive_index], targets.boxes[..., 6]))
+    parts = jnp.zeros((), jnp.float32)
+    if predictions.parts is not None:
+        # Objects without a positive are zero in the targets and count for nothing, as elsewhere.
+        labels = part_labels(predictions.parts, targets.keypoints, targets.visibility, positive,
+                             grid, radius=c.part_radius)
+        parts = part_loss(predictions.parts, labels, axis_name)
     heatmap = focal_heatmap_loss(predictions.heads["hm"][:, 0], targets, predictions.mask,
                                  alpha=c.focal_alpha, beta=c.focal_beta, clamp=c.heatmap_clamp,
                                  axis_name=axis_name)
@@ -234,5 +244,6 @@ def total_loss(predictions: Predictions, targets: Targets, grid: HeadGrid,
         "diou": c.diou_weight * per_object(diou),
         "skeleton": c.skeleton_weight * skeleton,
         "direction": c.direction_weight * direction,
+        "parts": c.part_weight * parts,
     }
     return sum(terms.values()), terms

@@ -46,6 +46,9 @@ SETTINGS_ADDED: dict[str, object] = {
     "decode.peak_kernel": 3,
     "model.squeeze_norm": "batch",                # the SSK squeeze's batch norm, as released
     "loss.gaussian_centre": "centre_and_positive",  # the heatmap's two Gaussians, as before
+    "model.part_stage": "",                       # no part classifier, as before
+    "loss.part_weight": 0.0,
+    "loss.part_radius": 0.5,
 }
 
 

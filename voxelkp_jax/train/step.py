@@ -61,8 +61,8 @@ def train_loss(params, batch_stats, batch: Batch, *, model: VoxelKP, grid: HeadG
     compute_dtype: a key of COMPUTE_DTYPES. With "bfloat16" the network runs on bfloat16 copies
     of the parameters and the voxel features (its convs, attention and MLPs compute in bfloat16;
     the sparse convs accumulate their products and the batch norms their statistics in float32),
-    while the parameters, their gradients, the batch statistics, the heads' outputs and the losses
-    stay float32.
+    while the parameters, their gradients, the batch statistics, the heads' (and the part
+    classifier's) outputs and the losses stay float32.
     """
     dtype = COMPUTE_DTYPES[compute_dtype]
     voxels = batch.sparse_voxels()
@@ -70,8 +70,12 @@ def train_loss(params, batch_stats, batch: Batch, *, model: VoxelKP, grid: HeadG
     voxels = voxels.replace(features=voxels.features.astype(dtype))
     predictions, updates = model.apply({"params": params, "batch_stats": batch_stats}, voxels,
                                        train=True, mutable=["batch_stats"])
+    parts = predictions.parts
+    if parts is not None:
+        parts = {**parts, "logits": parts["logits"].astype(jnp.float32)}
     predictions = dataclasses.replace(
-        predictions, heads={k: v.astype(jnp.float32) for k, v in predictions.heads.items()})
+        predictions, heads={k: v.astype(jnp.float32) for k, v in predictions.heads.items()},
+        parts=parts)
     targets = targets_for_batch(batch, predictions, grid, **target_options(loss_config))
     total, terms = total_loss(predictions, targets, grid, loss_config, axis_name=axis_name)
     return total, (terms, updates["batch_stats"], predictions, targets)
