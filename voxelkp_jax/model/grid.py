@@ -12,20 +12,16 @@ from collections.abc import Sequence
 
 import ml_collections
 
-from voxelkp_jax.model.voxelkp import NUM_FUSED, STAGE_NAMES
+from voxelkp_jax.model.voxelkp import NUM_FUSED, STAGE_NAMES, stage_strides
 
-# Every strided conv of the backbone halves the grid: conv2's (always there) and each stage's of
-# `stage_down_kernels` that is not 0 (`voxelkp_jax.nn.stage.Stage`, stride 2).
-DOWNSAMPLE = 2
-FINEST_FUSED = len(STAGE_NAMES) - NUM_FUSED  # the BEV fusion lands on this stage's grid (conv4)
+FINEST_FUSED = STAGE_NAMES[-NUM_FUSED]  # the BEV fusion lands on this stage's grid (conv4)
 
 
 def head_stride(model_config: ml_collections.ConfigDict) -> int:
     """Input voxels per head cell along x and y: the strides up to the finest fused stage (the
     coarser fused stages are aligned onto its grid, and the neck keeps it); 8 for the paper's
     network (conv2, conv3 and conv4 each halve the grid)."""
-    strided = 1 + sum(1 for kernel in model_config.stage_down_kernels[:FINEST_FUSED + 1] if kernel)
-    return DOWNSAMPLE ** strided
+    return stage_strides(model_config.stage_down_kernels)[FINEST_FUSED]
 
 
 @dataclasses.dataclass(frozen=True)

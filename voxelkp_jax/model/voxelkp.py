@@ -54,6 +54,16 @@ NUM_FUSED = 3  # the last three stages feed the BEV fusion
 PART_STAGES = ("", "conv2", *STAGE_NAMES)
 
 
+def stage_strides(stage_down_kernels: Sequence[int]) -> dict[str, int]:
+    """Input voxels per row along x and y after conv2 and after each stage: conv2's k5 s2 always
+    halves the grid, and so does each stage whose down kernel is not 0 (`nn.stage.Stage`)."""
+    strides, stride = {"conv2": 2}, 2
+    for name, kernel in zip(STAGE_NAMES, stage_down_kernels, strict=True):
+        stride *= 2 if kernel else 1
+        strides[name] = stride
+    return strides
+
+
 class VoxelKP(nn.Module):
     """The network; fields mirror `config.model` (see experiments/configs/default.py).
 
@@ -154,9 +164,8 @@ class VoxelKP(nn.Module):
             by_stage, Stage(self.conv2_channels, ("res",) * self.stem_blocks, down_kernel=5,
                             out_capacity=caps["conv2"], norm=norm, conv_bias=bias,
                             remat_blocks=by_block, name="conv2"), x, train=train)
-        stride, parts = 2, None
-        if self.part_stage == "conv2":
-            parts = _part_logits(x, stride)
+        strides = stage_strides(self.stage_down_kernels)
+        parts = _part_logits(x, strides["conv2"]) if self.part_stage == "conv2" else None
         outputs = []
         for name, channels, kernel, blocks in zip(STAGE_NAMES, self.stage_channels,
                                                   self.stage_down_kernels, self.stage_blocks,
@@ -170,9 +179,8 @@ class VoxelKP(nn.Module):
                 hybrid_bias=self.hybrid_bias, plain_norm=plain_norm, squeeze_norm=squeeze_norm,
                 remat_blocks=by_block, name=name), x, train=train)
             outputs.append(x)
-            stride *= 2 if kernel else 1
             if self.part_stage == name:
-                parts = _part_logits(x, stride)
+                parts = _part_logits(x, strides[name])
 
         fused, overflow["bev"] = checkpointed(
             by_part, BEVFusion(self.bev, self.bev_channels, tuple(self.height_weights),
