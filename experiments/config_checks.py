@@ -27,6 +27,7 @@ from voxelkp_jax.data.transforms import check_augment_config
 from voxelkp_jax.inputs import DATASET_KINDS
 from voxelkp_jax.keypoints import NUM_KEYPOINTS
 from voxelkp_jax.metrics.matching import MATCHERS
+from voxelkp_jax.model.heads import KEYPOINT_FRAMES
 from voxelkp_jax.model.voxelkp import (
     ATTENTION_KINDS,
     PART_STAGES,
@@ -135,6 +136,7 @@ RULES: dict[str, Rule] = {
     "model.attention": _one_of(ATTENTION_KINDS),
     "model.squeeze_norm": _one_of(SQUEEZE_NORMS),
     "model.part_stage": _one_of(PART_STAGES),
+    "model.keypoint_frame": _one_of(KEYPOINT_FRAMES),
     "model.attention_heads": _at_least(1),
     "model.box_size": _each(_at_least(1), 3, "integers"),
     "model.stratified_window": _each(_at_least(1), 3, "integers"),
@@ -255,6 +257,10 @@ def _relations(config: ml_collections.ConfigDict) -> list[str]:
             and not config.model.part_stage:
         wrong.append(f"loss.part_weight ({config.loss.part_weight}) trains a part classifier, "
                      "but model.part_stage is empty: name the stage it reads (conv2..conv6)")
+    voxel = tuple(config.data.voxel_size)
+    if config.model.keypoint_frame == "heading" and len(voxel) == 3 and voxel[0] != voxel[1]:
+        wrong.append(f"model.keypoint_frame 'heading' turns offsets counted in head cells, which "
+                     f"needs square cells: data.voxel_size x and y must be equal (got {voxel!r})")
     decode = config.decode
     if _number(decode.max_humans) and _number(decode.nms_post) and \
             decode.max_humans > decode.nms_post:

@@ -81,6 +81,10 @@ def model_config() -> ml_collections.ConfigDict:
         # stage's output ("conv2".."conv6"; "" for none), trained by loss.part_weight
         # (voxelkp_jax.train.parts).
         part_stage="",
+        # Not in the paper or the released model: "heading" regresses the keypoints' offsets in
+        # each row's own regressed heading frame (voxelkp_jax.model.heads, keypoint_frame);
+        # "vehicle" as released.
+        keypoint_frame="vehicle",
         block_conv_bias=False,            # bias in the residual / SSK blocks' SubM convs
         hybrid_bias=False,                # bias in the hybrid branch's Linears
     ))

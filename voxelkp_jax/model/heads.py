@@ -26,6 +26,29 @@ def fused_head_init(names: tuple[str, ...]) -> Initializer:
     return init
 
 
+KEYPOINT_FRAMES = ("vehicle", "heading")
+
+
+def keypoints_from_heading_frame(heads: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """Turns the keypoint offsets of `loc_x`, `loc_y` (channels 1-14, [..., 15]) from the row's own
+    heading frame into the vehicle frame, by the (cos, sin) the row regresses in `rot` [..., 2]:
+    x = cos u - sin v, y = sin u + cos v (`model.keypoint_frame = "heading"`).
+
+    Why: in the vehicle frame a keypoint's offset is the body's pose turned by its heading, a
+    product the convolutions must learn for every heading; in the heading frame the offsets are
+    the pose alone, nearly the same for every human (the mean pose in the true box is the
+    baseline). The product is bilinear, not normalised: it has no singularity where (cos, sin)
+    hedges near 0, and the keypoint loss sends gradient into the heading, which turns the
+    skeleton it predicts. The box-centre channel 0 and loc_z are unchanged; the offsets are in
+    head cells, so the cells must be square (config check).
+    """
+    cos, sin = heads["rot"][..., :1], heads["rot"][..., 1:2]
+    u, v = heads["loc_x"][..., 1:], heads["loc_y"][..., 1:]
+    return {**heads,
+            "loc_x": jnp.concatenate([heads["loc_x"][..., :1], cos * u - sin * v], axis=-1),
+            "loc_y": jnp.concatenate([heads["loc_y"][..., :1], sin * u + cos * v], axis=-1)}
+
+
 class Heads(nn.Module):
     """The heads of HEAD_WIDTHS (then `extra` ones of OPTIONAL_HEAD_WIDTHS), each SubM k3 (with
     bias), BN, ReLU, then a 1x1 conv (a per-row Linear) to its outputs; returns {name: [cap,

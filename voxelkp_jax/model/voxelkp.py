@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import ml_collections
 
 from voxelkp_jax import sparse
-from voxelkp_jax.model.heads import Heads
+from voxelkp_jax.model.heads import KEYPOINT_FRAMES, Heads, keypoints_from_heading_frame
 from voxelkp_jax.model.neck import Neck
 from voxelkp_jax.model.predictions import PART_CLASSES, Predictions
 from voxelkp_jax.nn.bev import BEV_MODES, BEVFusion
@@ -89,6 +89,9 @@ class VoxelKP(nn.Module):
       each row by the keypoint nearest its cell (`Predictions.parts`, trained by the loss's
       `part_weight` term, `voxelkp_jax.train.parts`): dense supervision of the backbone, where
       the heads' regression supervises one row per human. Not in the paper or the release.
+    keypoint_frame: one of KEYPOINT_FRAMES: the frame the keypoint heads regress offsets in,
+      "vehicle" (paper, released) or "heading" (the row's own regressed heading, turned into the
+      vehicle frame before the heads are returned: `keypoints_from_heading_frame`).
     """
 
     stage_blocks: Sequence[Sequence[str]]
@@ -122,6 +125,7 @@ class VoxelKP(nn.Module):
     bn_axis_name: str | None = None
     remat: str = "none"
     part_stage: str = ""
+    keypoint_frame: str = "vehicle"
 
     @property
     def bev_channels(self) -> int:
@@ -149,6 +153,9 @@ class VoxelKP(nn.Module):
                         if self.squeeze_norm == "layer" else None)
         if self.part_stage not in PART_STAGES:
             raise ValueError(f"part_stage must be one of {PART_STAGES}, got {self.part_stage!r}")
+        if self.keypoint_frame not in KEYPOINT_FRAMES:
+            raise ValueError(f"keypoint_frame must be one of {KEYPOINT_FRAMES}, got "
+                             f"{self.keypoint_frame!r}")
         # "blocks" reaches into the stages; both settings rematerialise the parts after them
         by_stage, by_block, by_part = (self.remat == "stages", self.remat == "blocks",
                                        self.remat != "none")
@@ -192,6 +199,8 @@ class VoxelKP(nn.Module):
             fused, train=train)
         heads = Heads(self.head_channels, extra=("dir",) if self.direction_classifier else (),
                       norm=plain_norm, remat_each=by_part, name="heads")(x, neighbors, train=train)
+        if self.keypoint_frame == "heading":
+            heads = keypoints_from_heading_frame(heads)
         return Predictions(heads=heads, coords=x.coords, mask=x.mask,
                            overflow={k: jnp.asarray(v, jnp.int32) for k, v in overflow.items()},
                            spatial_shape=x.spatial_shape, batch_size=x.batch_size, parts=parts)
@@ -213,7 +222,7 @@ MODEL_KEYS = frozenset({
     "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
     "head_channels", "direction_classifier", "capacities", "block_conv_bias", "hybrid_bias",
     "bn_momentum", "bn_epsilon", "plain_bn_momentum", "plain_bn_epsilon", "squeeze_norm",
-    "part_stage"})
+    "part_stage", "keypoint_frame"})
 CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
 
 
@@ -305,4 +314,5 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
         bn_axis_name=bn_axis_name,
         remat=remat,
         part_stage=config.part_stage,
+        keypoint_frame=config.keypoint_frame,
     )

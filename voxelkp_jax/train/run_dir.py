@@ -48,6 +48,7 @@ SETTINGS_ADDED: dict[str, object] = {
     "loss.gaussian_centre": "centre_and_positive",  # the heatmap's two Gaussians, as before
     "model.part_stage": "",                       # no part classifier, as before
     "loss.part_weight": 0.0,
+    "model.keypoint_frame": "vehicle",            # keypoints regressed in the vehicle frame
     "loss.part_radius": 0.5,
 }
 
