@@ -40,7 +40,8 @@ def keypoints_from_heading_frame(heads: dict[str, jax.Array]) -> dict[str, jax.A
     baseline). The product is bilinear, not normalised: it has no singularity where (cos, sin)
     hedges near 0, and the keypoint loss sends gradient into the heading, which turns the
     skeleton it predicts. The box-centre channel 0 and loc_z are unchanged; the offsets are in
-    head cells, so the cells must be square (config check).
+    head cells, so the cells must be square (config check). Measured on two seeds, the network
+    then never learns the front (docs/results/learning.md, section 17): no config uses it.
     """
     cos, sin = heads["rot"][..., :1], heads["rot"][..., 1:2]
     u, v = heads["loc_x"][..., 1:], heads["loc_y"][..., 1:]
