@@ -258,9 +258,10 @@ def _relations(config: ml_collections.ConfigDict) -> list[str]:
         wrong.append(f"loss.part_weight ({config.loss.part_weight}) trains a part classifier, "
                      "but model.part_stage is empty: name the stage it reads (conv2..conv6)")
     voxel = tuple(config.data.voxel_size)
-    if config.model.keypoint_frame == "heading" and len(voxel) == 3 and voxel[0] != voxel[1]:
-        wrong.append(f"model.keypoint_frame 'heading' turns offsets counted in head cells, which "
-                     f"needs square cells: data.voxel_size x and y must be equal (got {voxel!r})")
+    if config.model.keypoint_frame != "vehicle" and len(voxel) == 3 and voxel[0] != voxel[1]:
+        wrong.append(f"model.keypoint_frame {config.model.keypoint_frame!r} turns offsets counted "
+                     f"in head cells, which needs square cells: data.voxel_size x and y must be "
+                     f"equal (got {voxel!r})")
     decode = config.decode
     if _number(decode.max_humans) and _number(decode.nms_post) and \
             decode.max_humans > decode.nms_post:

@@ -82,8 +82,8 @@ def model_config() -> ml_collections.ConfigDict:
         # (voxelkp_jax.train.parts).
         part_stage="",
         # Not in the paper or the released model: "heading" regresses the keypoints' offsets in
-        # each row's own regressed heading frame (voxelkp_jax.model.heads, keypoint_frame);
-        # "vehicle" as released.
+        # each row's own regressed heading frame (voxelkp_jax.model.heads, keypoint_frame),
+        # "detached_heading" the same with no gradient into the heading; "vehicle" as released.
         keypoint_frame="vehicle",
         block_conv_bias=False,            # bias in the residual / SSK blocks' SubM convs
         hybrid_bias=False,                # bias in the hybrid branch's Linears

@@ -1,5 +1,5 @@
-"""`model.keypoint_frame = "heading"`: keypoint offsets regressed in each row's own heading frame
-and turned into the vehicle frame by the row's regressed (cos, sin)."""
+"""`model.keypoint_frame = "heading"` and "detached_heading": keypoint offsets regressed in each
+row's own heading frame and turned into the vehicle frame by the row's regressed (cos, sin)."""
 
 import jax
 import numpy as np
@@ -63,3 +63,21 @@ def test_the_heading_frame_needs_square_cells():
     assert any("square cells" in p for p in config_checks.problems(config))
     config.model.keypoint_frame = "front"
     assert any("model.keypoint_frame" in p for p in config_checks.problems(config))
+
+
+def test_the_detached_heading_turns_by_the_unit_heading_and_trains_no_heading():
+    u, v = np.zeros((3, 14)), np.zeros((3, 14))
+    u[:, 0] = 1.0
+    # twice a quarter turn, a half turn, and (0, 0), which turns by nothing
+    heads = _heads([[0.0, 2.0], [-0.5, 0.0], [0.0, 0.0]], u, v)
+    out = keypoints_from_heading_frame(heads, detached=True)
+    np.testing.assert_allclose(out["loc_x"][:, 1], [0, -1, 1], atol=1e-7)
+    np.testing.assert_allclose(out["loc_y"][:, 1], [1, 0, 0], atol=1e-7)
+
+    def turned_sum(rot, detached):
+        turned = keypoints_from_heading_frame({**heads, "rot": rot}, detached=detached)
+        return (turned["loc_x"] + turned["loc_y"]).sum()
+
+    rot = jax.numpy.asarray(heads["rot"])
+    assert np.abs(np.asarray(jax.grad(turned_sum)(rot, False))).max() > 0
+    np.testing.assert_array_equal(jax.grad(turned_sum)(rot, True), 0.0)

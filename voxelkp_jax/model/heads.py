@@ -26,10 +26,11 @@ def fused_head_init(names: tuple[str, ...]) -> Initializer:
     return init
 
 
-KEYPOINT_FRAMES = ("vehicle", "heading")
+KEYPOINT_FRAMES = ("vehicle", "heading", "detached_heading")
 
 
-def keypoints_from_heading_frame(heads: dict[str, jax.Array]) -> dict[str, jax.Array]:
+def keypoints_from_heading_frame(heads: dict[str, jax.Array], *, detached: bool = False
+                                 ) -> dict[str, jax.Array]:
     """Turns the keypoint offsets of `loc_x`, `loc_y` (channels 1-14, [..., 15]) from the row's own
     heading frame into the vehicle frame, by the (cos, sin) the row regresses in `rot` [..., 2]:
     x = cos u - sin v, y = sin u + cos v (`model.keypoint_frame = "heading"`).
@@ -39,11 +40,22 @@ def keypoints_from_heading_frame(heads: dict[str, jax.Array]) -> dict[str, jax.A
     the pose alone, nearly the same for every human (the mean pose in the true box is the
     baseline). The product is bilinear, not normalised: it has no singularity where (cos, sin)
     hedges near 0, and the keypoint loss sends gradient into the heading, which turns the
-    skeleton it predicts. The box-centre channel 0 and loc_z are unchanged; the offsets are in
-    head cells, so the cells must be square (config check). Measured on two seeds, the network
-    then never learns the front (docs/results/learning.md, section 17): no config uses it.
+    skeleton it predicts. Measured on two seeds, the network then never learns the front
+    (docs/results/learning.md, section 17).
+
+    detached (`"detached_heading"`): the turn is by the unit vector of (cos, sin) with its
+    gradient stopped, so only the heading's own loss trains the heading (as in the vehicle
+    frame) and the keypoint loss cannot pull it towards a hedge; a (cos, sin) of zero turns by
+    nothing. The box-centre channel 0 and loc_z are unchanged; the offsets are in head cells, so
+    the cells must be square (config check).
     """
-    cos, sin = heads["rot"][..., :1], heads["rot"][..., 1:2]
+    rot = heads["rot"]
+    if detached:
+        norm = jnp.sqrt(jnp.sum(jnp.square(rot), axis=-1, keepdims=True))
+        unit = jnp.where(norm > 0, rot / jnp.where(norm > 0, norm, 1.0),
+                         jnp.array([1.0, 0.0], rot.dtype))
+        rot = jax.lax.stop_gradient(unit)
+    cos, sin = rot[..., :1], rot[..., 1:2]
     u, v = heads["loc_x"][..., 1:], heads["loc_y"][..., 1:]
     return {**heads,
             "loc_x": jnp.concatenate([heads["loc_x"][..., :1], cos * u - sin * v], axis=-1),

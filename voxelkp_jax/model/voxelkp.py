@@ -90,8 +90,9 @@ class VoxelKP(nn.Module):
       `part_weight` term, `voxelkp_jax.train.parts`): dense supervision of the backbone, where
       the heads' regression supervises one row per human. Not in the paper or the release.
     keypoint_frame: one of KEYPOINT_FRAMES: the frame the keypoint heads regress offsets in,
-      "vehicle" (paper, released) or "heading" (the row's own regressed heading, turned into the
-      vehicle frame before the heads are returned: `keypoints_from_heading_frame`).
+      "vehicle" (paper, released), "heading" (the row's own regressed heading, turned into the
+      vehicle frame before the heads are returned: `keypoints_from_heading_frame`) or
+      "detached_heading" (the same turn by the heading's unit vector, its gradient stopped).
     """
 
     stage_blocks: Sequence[Sequence[str]]
@@ -199,8 +200,9 @@ class VoxelKP(nn.Module):
             fused, train=train)
         heads = Heads(self.head_channels, extra=("dir",) if self.direction_classifier else (),
                       norm=plain_norm, remat_each=by_part, name="heads")(x, neighbors, train=train)
-        if self.keypoint_frame == "heading":
-            heads = keypoints_from_heading_frame(heads)
+        if self.keypoint_frame != "vehicle":
+            heads = keypoints_from_heading_frame(
+                heads, detached=self.keypoint_frame == "detached_heading")
         return Predictions(heads=heads, coords=x.coords, mask=x.mask,
                            overflow={k: jnp.asarray(v, jnp.int32) for k, v in overflow.items()},
                            spatial_shape=x.spatial_shape, batch_size=x.batch_size, parts=parts)
