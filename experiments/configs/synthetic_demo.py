@@ -24,11 +24,10 @@ as they slow learning more than they help in 1,500 steps.
 
     python -m experiments.train --config=experiments/configs/synthetic_demo.py --workdir=runs/demo
 
-Expected (trained on commits b5d3804 and 48d9855, bit-identical, 2026-12-18: about 11 min on 2
-idle CPU cores, 16 min 39 s shared with two other trainings; scored again with the peak filter by
-this command on the finished run, commit 0bb4663): MPJPE/ALL 0.2217 against the true-heading
-baseline's 0.1373, recall 0.9870, 164 false positives, OKS AP 0.0006, headings within 30 degrees
-17 % (reversed 19 %): it finds the people but not which way they face (docs/results/learning.md).
+Expected (trained on commit a86e491, 2026-12-25: 8 min 26 s on 2 idle CPU cores, data generation
+included; docs/results/learning_runs/demo_a86e491): MPJPE/ALL 0.2230 against the true-heading
+baseline's 0.1373, recall 0.9870, 192 false positives, OKS AP 0.0004, headings within 30 degrees
+16 % (reversed 17 %): it finds the people but not which way they face (docs/results/learning.md).
 """
 
 from experiments.configs import default
