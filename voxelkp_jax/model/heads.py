@@ -46,8 +46,11 @@ def keypoints_from_heading_frame(heads: dict[str, jax.Array], *, detached: bool 
     detached (`"detached_heading"`): the turn is by the unit vector of (cos, sin) with its
     gradient stopped, so only the heading's own loss trains the heading (as in the vehicle
     frame) and the keypoint loss cannot pull it towards a hedge; a (cos, sin) of zero turns by
-    nothing. The box-centre channel 0 and loc_z are unchanged; the offsets are in head cells, so
-    the cells must be square (config check).
+    nothing. Measured on two seeds, the front is then learned more than 1,500 steps later than in
+    the vehicle frame (learning.md, section 18).
+
+    The box-centre channel 0 and loc_z are unchanged; the offsets are in head cells, so the cells
+    must be square (config check).
     """
     rot = heads["rot"]
     if detached:
