@@ -38,15 +38,16 @@ def test_the_heading_frame_model_is_the_vehicle_frame_model_turned():
     config = tiny_config()
     voxels = batch_of_scenes([0, 1]).sparse_voxels()
     vehicle = build_model(config.model, batch_size=2)
-    variables = vehicle.init(jax.random.key(0), voxels)
+    # Jitted: run op by op, the two models' init and apply took minutes of the suite.
+    variables = jax.jit(vehicle.init)(jax.random.key(0), voxels)
     config.model.keypoint_frame = "heading"
     heading = build_model(config.model, batch_size=2)
     # the same parameters: the setting adds none
-    assert jax.tree.structure(heading.init(jax.random.key(0), voxels)) == \
+    assert jax.tree.structure(jax.eval_shape(heading.init, jax.random.key(0), voxels)) == \
         jax.tree.structure(variables)
-    plain = vehicle.apply(variables, voxels)
+    plain = jax.jit(vehicle.apply)(variables, voxels)
     expected = keypoints_from_heading_frame(plain.heads)
-    got = heading.apply(variables, voxels).heads
+    got = jax.jit(heading.apply)(variables, voxels).heads
     assert set(got) == set(expected)
     for name in got:
         np.testing.assert_allclose(got[name], expected[name], rtol=1e-6, atol=1e-6)

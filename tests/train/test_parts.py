@@ -2,6 +2,8 @@
 brute-force search, the loss against NumPy's cross-entropy, padding that counts for nothing, the
 model's rows and their places, and the config's refusal of a weight without a stage."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -94,17 +96,20 @@ def test_the_model_classifies_the_named_stages_rows_where_they_lie():
     batch = batch_of_scenes([0, 1])
     voxels = batch.sparse_voxels()
     plain = build_model(config.model, batch_size=2)
-    variables = plain.init(jax.random.key(0), voxels)
-    assert plain.apply(variables, voxels).parts is None
+    # Shapes alone for the model without parts, and jitted for the one with them: run op by op,
+    # the two inits and applies took minutes of the suite.
+    variables = jax.eval_shape(plain.init, jax.random.key(0), voxels)
+    assert jax.eval_shape(plain.apply, variables, voxels).parts is None
     config.model.part_stage = "conv3"
     model = build_model(config.model, batch_size=2)
-    with_parts = model.init(jax.random.key(0), voxels)
+    with_parts = jax.jit(model.init)(jax.random.key(0), voxels)
     # one Linear more, on conv3's channels; every other parameter as without it
     params = dict(with_parts["params"])
     part_params = params.pop("parts")
     assert part_params["kernel"].shape == (config.model.stage_channels[0], PART_CLASSES)
     assert jax.tree.structure(params) == jax.tree.structure(dict(variables["params"]))
-    predictions, state = model.apply(with_parts, voxels, mutable=("intermediates",))
+    predictions, state = jax.jit(functools.partial(model.apply, mutable=("intermediates",)))(
+        with_parts, voxels)
     conv3 = state["intermediates"]["conv3"]["output"][0]
     parts = predictions.parts
     np.testing.assert_array_equal(parts["mask"], conv3.mask)
@@ -122,8 +127,8 @@ def test_the_loss_adds_the_weighted_part_term():
     batch = batch_of_scenes([0, 1])
     voxels = batch.sparse_voxels()
     model = build_model(config.model, batch_size=2)
-    variables = model.init(jax.random.key(0), voxels)
-    predictions = model.apply(variables, voxels)
+    variables = jax.jit(model.init)(jax.random.key(0), voxels)
+    predictions = jax.jit(model.apply)(variables, voxels)
     grid = build.head_grid(config)
     targets = targets_for_batch(batch, predictions, grid)
     c = loss_config()
