@@ -23,13 +23,6 @@ jax.config.update("jax_compilation_cache_dir", os.environ.get("VOXELKP_JAX_CACHE
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
-def pytest_collection_modifyitems(config, items):
-    """The slow tests first, each group in collection order: they are the suite's few
-    minutes-long compiles, and tests/train's (collected last) would otherwise start near the end,
-    leaving one xdist worker to run them while the other has nothing left."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
-
-
 @pytest.fixture(scope="session")
 def trained_run(tmp_path_factory):
     """One tiny run folder (tests/support/trained_workdir.py) for every test that needs a trained
