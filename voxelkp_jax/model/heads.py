@@ -55,7 +55,7 @@ def keypoints_from_heading_frame(heads: dict[str, jax.Array], *, detached: bool 
     rot = heads["rot"]
     if detached:
         norm = jnp.sqrt(jnp.sum(jnp.square(rot), axis=-1, keepdims=True))
-        unit = jnp.where(norm > 0, rot / jnp.where(norm > 0, norm, 1.0),
+        unit = jnp.where(norm > 0, rot / jnp.maximum(norm, jnp.finfo(rot.dtype).tiny),
                          jnp.array([1.0, 0.0], rot.dtype))
         rot = jax.lax.stop_gradient(unit)
     cos, sin = rot[..., :1], rot[..., 1:2]
