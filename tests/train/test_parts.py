@@ -130,14 +130,19 @@ def test_the_loss_adds_the_weighted_part_term():
     variables = jax.jit(model.init)(jax.random.key(0), voxels)
     predictions = jax.jit(model.apply)(variables, voxels)
     grid = build.head_grid(config)
-    targets = targets_for_batch(batch, predictions, grid)
     c = loss_config()
     c.part_weight = 0.5
-    total, terms = total_loss(predictions, targets, grid, c)
-    labels = part_labels(predictions.parts, targets.keypoints, targets.visibility,
-                         targets.positive, grid, radius=c.part_radius)
-    np.testing.assert_allclose(terms["parts"], 0.5 * part_loss(predictions.parts, labels),
-                               rtol=1e-6)
+
+    @jax.jit  # op by op, the targets and losses take most of a minute
+    def losses(batch, predictions):
+        targets = targets_for_batch(batch, predictions, grid)
+        total, terms = total_loss(predictions, targets, grid, c)
+        labels = part_labels(predictions.parts, targets.keypoints, targets.visibility,
+                             targets.positive, grid, radius=c.part_radius)
+        return total, terms, labels, part_loss(predictions.parts, labels)
+
+    total, terms, labels, unweighted = losses(batch, predictions)
+    np.testing.assert_allclose(terms["parts"], 0.5 * unweighted, rtol=1e-6)
     assert np.any(np.asarray(labels)[np.asarray(predictions.parts["mask"])] != BACKGROUND)
     np.testing.assert_allclose(total, sum(terms.values()), rtol=1e-6)
 
