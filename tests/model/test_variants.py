@@ -29,13 +29,14 @@ CAPACITY = 300
 VARIANTS = {
     "voxelnext_baseline": dict(ssk=False, attention="none", hybrid=False, bev="voxelnext"),
     "full": dict(),
-    "no_channel_compensation": dict(channel_compensation=False),
     # Staying 3D keeps every conv4..conv6 voxel (and the neck dilates in 3D): larger capacities.
     "naive3d": dict(bev="naive3d", capacities=dict(conv2=350, conv3=250, conv4=100, conv5=50,
                                                    conv6=25, bev=200, neck=400)),
-    "stratified_attention_direction_head": dict(attention="stratified",
-                                                stratified_window=(4, 4, 4),
-                                                direction_classifier=True),
+    # Three switches that touch different parts (the stages' attention, the heads, the spatial
+    # BEV's width), so one compile serves them (a case of its own for compensation before).
+    "stratified_attention_direction_head_no_compensation": dict(
+        attention="stratified", stratified_window=(4, 4, 4), direction_classifier=True,
+        channel_compensation=False),
 }
 
 
