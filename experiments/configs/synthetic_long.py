@@ -20,7 +20,10 @@ for about 40 minutes of it; docs/results/learning_runs/long12k_nolevers): MPJPE/
 against the true-heading baseline's 0.1373 (0.87 x), PEM/ALL 0.1493 (baseline 0.1603), OKS AP
 0.4437 (baseline 0.3296), recall 0.9944, 48 false positives; 93.6 % of the matched humans'
 headings within 30 degrees of the truth (0.6 % reversed). It passes the baseline from step 7,500
-(0.1387 there, 1.01 x; 0.1281 at step 9,000). With `--config.train.num_steps=24000` (about
+(0.1387 there, 1.01 x; 0.1281 at step 9,000). The other seed (`--config.train.seed=1`,
+commit 6d63195, 2026-12-25, 57 min on 2 cores; docs/results/learning_runs/long12k_s1):
+MPJPE/ALL 0.1197 (0.87 x), PEM/ALL 0.1532, OKS AP 0.4457, 55 false positives, 91.8 % of
+headings within 30 degrees (learning.md, section 19). With `--config.train.num_steps=24000` (about
 2 h 20 min idle; docs/results/learning_runs/long24k): MPJPE/ALL 0.1048 (0.76 x), PEM/ALL 0.1375,
 OKS AP 0.5255, 33 false positives, 95.5 % of headings within 30 degrees (learning.md, section 9).
 """
