@@ -43,10 +43,16 @@ def run(remat_each: bool, variables, x, train: bool):
 
 def test_heads_one_at_a_time_are_the_fused_heads():
     x = voxels()
-    fused_init = Heads(CHANNELS, extra=("dir",)).init(
-        jax.random.key(0), x, sparse.neighbor_table(x, 3), train=False)
-    split_init = Heads(CHANNELS, extra=("dir",), remat_each=True).init(
-        jax.random.key(0), x, sparse.neighbor_table(x, 3), train=False)
+
+    def init(remat_each):
+        heads = Heads(CHANNELS, extra=("dir",), remat_each=remat_each)
+        return lambda x: heads.init(jax.random.key(0), x, sparse.neighbor_table(x, 3),
+                                    train=False)
+
+    # one compile, and the other tree's shapes traced without one (op by op, the two inits
+    # dispatched every operation of the neighbour table and the convs apart)
+    fused_init = jax.jit(init(False))(x)
+    split_init = jax.eval_shape(init(True), x)
     assert jax.tree.map(jnp.shape, fused_init) == jax.tree.map(jnp.shape, split_init)
     # non-trivial running statistics, so eval's normalisation reads each head's own slice
     variables = {**fused_init, "batch_stats": jax.tree.map(
