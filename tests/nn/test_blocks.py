@@ -67,7 +67,8 @@ def test_blocks_ignore_padding_rows_and_their_order():
     assert np.all(np.asarray(y_padded.features)[~np.asarray(padded.mask)] == 0)
 
     block = ResidualBlock()
-    res_vars = block.init(jax.random.key(1), x, sparse.neighbor_table(x, 3), train=False)
+    res_vars = jax.jit(lambda x: block.init(jax.random.key(1), x, sparse.neighbor_table(x, 3),
+                                            train=False))(x)
     run = jax.jit(lambda x: block.apply(res_vars, x, sparse.neighbor_table(x, 3), train=True,
                                         mutable=["batch_stats"])[0])
     r, r_padded = run(x), run(padded)
