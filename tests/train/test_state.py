@@ -2,7 +2,6 @@
 
 import chex
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -24,11 +23,11 @@ def test_create_train_state():
     shapes = jax.eval_shape(model.init, jax.random.key(0), batch.sparse_voxels())
     chex.assert_trees_all_equal_shapes_and_dtypes(state.params, shapes["params"])
     chex.assert_trees_all_equal_shapes_and_dtypes(state.batch_stats, shapes["batch_stats"])
-    chex.assert_trees_all_close(state.opt_state, optimizer.init(state.params))
+    chex.assert_trees_all_close(state.opt_state, jax.jit(optimizer.init)(state.params))
     assert int(state.step) == 0 and int(state.skipped_steps) == 0
     # The state keeps the second half of the split key; the first initialised the parameters.
     np.testing.assert_array_equal(state.rng, jax.random.key_data(jax.random.split(rng)[1]))
     # Batch-norm scales start at 1, shifts and running means at 0, running variances at 1.
     for path, leaf in jax.tree_util.tree_leaves_with_path(state.batch_stats):
         assert np.all(np.asarray(leaf) == ("var" in jax.tree_util.keystr(path)))
-    assert all(bool(jnp.all(jnp.isfinite(p))) for p in jax.tree.leaves(state.params))
+    assert all(np.all(np.isfinite(np.asarray(p))) for p in jax.tree.leaves(state.params))
