@@ -21,7 +21,10 @@ compile time (docs/performance.md, Training memory). `--components` traces (does
 step's gradient for every `train.remat` and attributes what it keeps for the backward pass to the
 network's parts (`memory_by_component`), beside the parameters, optimizer state and batch.
 `--peak` has XLA dump the compiled step and says which network parts' buffers are live at its
-memory peak (`peak_by_component`): where a lever has to act.
+memory peak (`peak_by_component`): where a lever has to act. `--operations` runs the timed steps
+again under the profiler and counts the XLA operations a step executes, with their own time by
+JAX primitive and by network part (`bench.operations`): whether a step is bound by the number of
+its operations or by their work.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from experiments.bench.memory import (
     peak_by_component,
     peak_memory,
 )
+from experiments.bench.operations import operation_profile, profile_table
 from voxelkp_jax import build, inputs
 from voxelkp_jax.atomic import write_text_atomic
 from voxelkp_jax.data.frame import Dataset
@@ -90,9 +94,11 @@ def _component_table(memory: dict) -> str:
 
 
 def benchmark(config, steps: int, settings: bool = False, components: bool = False,
-              peak_dump: str | None = None) -> dict:
+              peak_dump: str | None = None, operations: bool = False) -> dict:
     """peak_dump: the folder XLA dumps the compiled step into (`dump_flags`, set before JAX
-    started): the result then says where the step's memory peaks, by network part."""
+    started): the result then says where the step's memory peaks, by network part.
+    operations: after the timed steps, run them again under the profiler and say which
+    operations the step executes and where their time goes (`operation_profile`)."""
     driver = build.train_driver(config)
     with tempfile.TemporaryDirectory() as folder:
         inputs.make_dataset(folder, driver.frames_per_step * (steps + 1), config.input.train_seed,
@@ -110,7 +116,8 @@ def benchmark(config, steps: int, settings: bool = False, components: bool = Fal
     init_s = time.perf_counter() - start
     placed = [driver.place_batch(batch) for batch in host_batches]
     start = time.perf_counter()
-    needed = compiled_memory(driver.compile(state, placed[0]))
+    compiled = driver.compile(state, placed[0])
+    needed = compiled_memory(compiled)
     compile_s = time.perf_counter() - start
     available, available_source = available_memory()
     result = {"device": str(jax.devices()[0].device_kind), "devices": len(jax.devices()),
@@ -135,6 +142,14 @@ def benchmark(config, steps: int, settings: bool = False, components: bool = Fal
         times.append(time.perf_counter() - start)
     step_s = float(np.median(times[1:]))
     memory, memory_source = peak_memory()
+    if operations:
+        steps_run = iter(placed[1:])
+
+        def run_step():
+            nonlocal state
+            state, step_metrics = driver.step(state, next(steps_run))
+            jax.block_until_ready(step_metrics)
+        result["operations"] = operation_profile(compiled, run_step, calls=len(placed) - 1)
     return {**result, "first_step_s": times[0], "step_s": step_s,
             "steps_per_second": 1.0 / step_s, "input_bound": input_s > step_s,
             "peak_memory_bytes": memory, "peak_memory_source": memory_source,
@@ -155,6 +170,9 @@ def define_flags(flag_values) -> None:
     flags.DEFINE_boolean("peak", False, "also say where the compiled step's memory peaks, by "
                          "network part, from XLA's buffer assignment (XLA dumps the step into "
                          "a temporary folder)", flag_values=flag_values)
+    flags.DEFINE_boolean("operations", False, "also run the timed steps again under the "
+                         "profiler: the XLA operations a step executes, and their time by JAX "
+                         "primitive and by network part", flag_values=flag_values)
 
 
 def _peak_table(peak: dict, rows: int = 15) -> str:
@@ -177,7 +195,8 @@ def main(argv=None):
         if args.peak:  # read when JAX starts its backend, which parsing the flags does not
             peak_dump = stack.enter_context(tempfile.TemporaryDirectory())
             os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {dump_flags(peak_dump)}"
-        r = benchmark(args.config, args.steps, args.settings, args.components, peak_dump)
+        r = benchmark(args.config, args.steps, args.settings, args.components, peak_dump,
+                      args.operations)
     gib = 2 ** 30
     rows = [("init (jitted, compile included)", f"{r['init_s']:.1f} s"),
             ("compile of the step", f"{r['compile_s']:.1f} s"),
@@ -208,6 +227,8 @@ def main(argv=None):
         print(_component_table(r["components"]))
     if "peak" in r:
         print(_peak_table(r["peak"]))
+    if "operations" in r:
+        print(profile_table(r["operations"]))
     if ran:
         print("input-bound" if r["input_bound"] else "not input-bound", "; drops and overflow of "
               "the last batch:", {k: v for k, v in r["overflow"].items() if v})
