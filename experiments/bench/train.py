@@ -190,6 +190,8 @@ def main(argv=None):
     args = cli.parse_flags(define_flags, argv, doc=__doc__,
                            config=run_config.CONFIGS / "synthetic_demo.py")
     outputs.check_json_flag(args)
+    if args.operations and not args.steps:
+        cli.fail("--operations profiles the timed steps: give --steps=1 or more")
     with contextlib.ExitStack() as stack:
         peak_dump = None
         if args.peak:  # read when JAX starts its backend, which parsing the flags does not

@@ -126,6 +126,7 @@ def test_debug_shows_the_traceback(places):
      "config: eval.matcher must be one of ('mean_error', 'box_iou') (got 'nearest')"),
     (synthetic_report, ["--json", "a_file/r.json"], "a_file is a file"),
     (bench_sparse, ["--json", "a_file/r.json"], "a_file is a file"),
+    (bench_train, ["--operations", "--steps=0"], "--operations profiles the timed steps"),
 ])
 def test_bad_input_is_one_line(places, monkeypatch, capsys, command, argv, expected):
     monkeypatch.chdir(places)
