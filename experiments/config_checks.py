@@ -135,6 +135,8 @@ RULES: dict[str, Rule] = {
     "model.squeeze_ratio": _range(0.0, 1.0, low_open=True),
     "model.attention": _one_of(ATTENTION_KINDS),
     "model.squeeze_norm": _one_of(SQUEEZE_NORMS),
+    "model.ssk_large_kernel": _odd_at_least_one,
+    "model.ssk_large_dilation": _at_least(1),
     "model.part_stage": _one_of(PART_STAGES),
     "model.keypoint_frame": _one_of(KEYPOINT_FRAMES),
     "model.attention_heads": _at_least(1),

@@ -77,6 +77,10 @@ def model_config() -> ml_collections.ConfigDict:
         plain_bn_epsilon=1e-3,
         squeeze_norm="batch",             # SSK squeeze: "batch" over the frames (paper, released)
                                           # or "layer": each frame alone (no 2-frame statistics)
+        # The SK conv's large branch: kernel 5 (paper, released), or kernel 3 at dilation 2,
+        # SKNet's cheaper form of it (the same 5-voxel reach, 27 taps instead of 125).
+        ssk_large_kernel=5,
+        ssk_large_dilation=1,
         # Not in the paper or the released model: a per-row body-part classifier on this
         # stage's output ("conv2".."conv6"; "" for none), trained by loss.part_weight
         # (voxelkp_jax.train.parts).

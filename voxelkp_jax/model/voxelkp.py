@@ -82,6 +82,8 @@ class VoxelKP(nn.Module):
       the heads.
     squeeze_norm: the SK squeeze's norm, one of SQUEEZE_NORMS: "batch" (a plain batch norm, as
       released) or "layer" (`MaskedLayerNorm`, each frame on its own, eps `plain_bn_epsilon`).
+    ssk_large_kernel, ssk_large_dilation: the SK conv's large branch, a 5^3 kernel (paper,
+      released) or a 3^3 kernel at dilation 2 (`voxelkp_jax.nn.blocks.SelectiveKernelConv`).
     bn_axis_name: the mapped axis (pmap / shard_map) whose replicas share batch statistics.
     remat: what the backward pass recomputes instead of keeping, one of REMAT_KINDS
       (`voxelkp_jax.nn.remat`); parameters and values are those of "none".
@@ -123,6 +125,8 @@ class VoxelKP(nn.Module):
     plain_bn_momentum: float = 0.99
     plain_bn_epsilon: float = 1e-3
     squeeze_norm: str = "batch"
+    ssk_large_kernel: int = 5
+    ssk_large_dilation: int = 1
     bn_axis_name: str | None = None
     remat: str = "none"
     part_stage: str = ""
@@ -185,7 +189,9 @@ class VoxelKP(nn.Module):
                 box_size=tuple(self.box_size), window_size=tuple(self.stratified_window),
                 pool_stride=self.stratified_pool_stride, norm=norm, conv_bias=bias,
                 hybrid_bias=self.hybrid_bias, plain_norm=plain_norm, squeeze_norm=squeeze_norm,
-                remat_blocks=by_block, name=name), x, train=train)
+                ssk_large_kernel=self.ssk_large_kernel,
+                ssk_large_dilation=self.ssk_large_dilation, remat_blocks=by_block, name=name),
+                x, train=train)
             outputs.append(x)
             if self.part_stage == name:
                 parts = _part_logits(x, strides[name])
@@ -224,7 +230,7 @@ MODEL_KEYS = frozenset({
     "channel_compensation", "compensated_channels", "height_weights", "neck_channels",
     "head_channels", "direction_classifier", "capacities", "block_conv_bias", "hybrid_bias",
     "bn_momentum", "bn_epsilon", "plain_bn_momentum", "plain_bn_epsilon", "squeeze_norm",
-    "part_stage", "keypoint_frame"})
+    "part_stage", "keypoint_frame", "ssk_large_kernel", "ssk_large_dilation"})
 CAPACITY_KEYS = frozenset(("conv2", *STAGE_NAMES, "bev", "neck"))
 
 
@@ -313,6 +319,8 @@ def build_model(config: ml_collections.ConfigDict, *, batch_size: int,
         plain_bn_momentum=config.plain_bn_momentum,
         plain_bn_epsilon=config.plain_bn_epsilon,
         squeeze_norm=config.squeeze_norm,
+        ssk_large_kernel=config.ssk_large_kernel,
+        ssk_large_dilation=config.ssk_large_dilation,
         bn_axis_name=bn_axis_name,
         remat=remat,
         part_stage=config.part_stage,

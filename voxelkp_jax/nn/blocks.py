@@ -52,6 +52,10 @@ class ResidualBlock(nn.Module):
 class SelectiveKernelConv(nn.Module):
     """Two SubM branches (3 and 5) mixed per sample and channel by a softmax over the branches.
 
+    The large branch ("branch5") reads the table it is given with a `large_kernel`^3 kernel: 5
+    over the stage's 5x5x5 table (paper, released), or 3 over a dilation-2 table, SKNet's own
+    cheaper form of its large kernel (the same 5-voxel reach with 27 taps instead of 125).
+
     The mixing weights come from the per-sample mean of the summed branches (sparse global average
     pooling over that sample's valid voxels), squeezed C -> Z (Linear, BN, ReLU) and expanded Z -> C
     once per branch. They are sown as `intermediates/branch_weights` [B, 2, C].
@@ -65,6 +69,7 @@ class SelectiveKernelConv(nn.Module):
     squeeze_ratio: float
     norm: NormFactory = MaskedBatchNorm
     squeeze_norm: NormFactory | None = None  # the squeeze's BN (None: `norm`)
+    large_kernel: int = 5
 
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors3: jax.Array, neighbors5: jax.Array, *,
@@ -72,7 +77,8 @@ class SelectiveKernelConv(nn.Module):
         channels = x.num_channels
         squeezed = max(1, round(channels * self.squeeze_ratio))
         small = SubMBN(channels, 3, norm=self.norm, name="branch3")(x, neighbors3, train=train)
-        large = SubMBN(channels, 5, norm=self.norm, name="branch5")(x, neighbors5, train=train)
+        large = SubMBN(channels, self.large_kernel, norm=self.norm, name="branch5")(
+            x, neighbors5, train=train)
 
         pooled = sparse.per_sample_mean(small.replace(features=small.features + large.features))
         batch = jnp.where(x.mask, x.coords[:, 0], x.batch_size)
@@ -97,16 +103,19 @@ class SSKBlock(nn.Module):
     norm: NormFactory = MaskedBatchNorm
     conv_bias: bool = False
     squeeze_norm: NormFactory | None = None
+    large_kernel: int = 5  # SelectiveKernelConv's
 
     @nn.compact
     def __call__(self, x: SparseVoxels, neighbors3: jax.Array, neighbors5: jax.Array, *,
                  train: bool) -> SparseVoxels:
-        """x: [cap, C] -> [cap, C]; neighbors3 / neighbors5: the stage's 3^3 and 5^3 tables."""
+        """x: [cap, C] -> [cap, C]; neighbors3 / neighbors5: the stage's 3^3 table and the SK
+        conv's large-branch table."""
         channels = x.num_channels
         y = SubMBN(channels, norm=self.norm, use_bias=self.conv_bias, name="conv1")(
             x, neighbors3, train=train)
         y = SelectiveKernelConv(self.squeeze_ratio, norm=self.norm,
-                                squeeze_norm=self.squeeze_norm, name="sk")(
+                                squeeze_norm=self.squeeze_norm, large_kernel=self.large_kernel,
+                                name="sk")(
             y, neighbors3, neighbors5, train=train)
         y = SubMBN(channels, relu=False, norm=self.norm, use_bias=self.conv_bias, name="conv2")(
             y, neighbors3, train=train)

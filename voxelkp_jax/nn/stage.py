@@ -45,6 +45,8 @@ class Stage(nn.Module):
       plain_norm: the norm of the SK squeeze and the MLP branch, which the release builds with
         PyTorch's BatchNorm1d defaults rather than the backbone's (None: `norm`).
       squeeze_norm: the SK squeeze's norm when not `plain_norm` (`model.squeeze_norm`).
+      ssk_large_kernel, ssk_large_dilation: the SK conv's large branch, 5 at dilation 1 (paper,
+        released) or 3 at dilation 2 (`SelectiveKernelConv`).
       remat_blocks: rematerialise the downsampling conv, its batch norm, each block and the MLP
         branch, each as its own part (`voxelkp_jax.nn.remat`).
     """
@@ -65,6 +67,8 @@ class Stage(nn.Module):
     hybrid_bias: bool = False
     plain_norm: NormFactory | None = None
     squeeze_norm: NormFactory | None = None
+    ssk_large_kernel: int = 5
+    ssk_large_dilation: int = 1
     remat_blocks: bool = False
 
     @nn.compact
@@ -96,7 +100,8 @@ class Stage(nn.Module):
 
         if neighbors3 is None:
             neighbors3 = sparse.neighbor_table(x, 3)
-        neighbors5 = sparse.neighbor_table(x, 5) if "ssk" in self.blocks else None
+        neighbors5 = (sparse.neighbor_table(x, self.ssk_large_kernel, self.ssk_large_dilation)
+                      if "ssk" in self.blocks else None)
         geometry = dict(spatial_shape=x.spatial_shape, batch_size=x.batch_size,
                         box_size=self.box_size)
         boxes = box_partition(x.coords, x.mask, **geometry) if "box" in self.blocks else None
@@ -112,7 +117,7 @@ class Stage(nn.Module):
         plain_norm = self.plain_norm or self.norm
         y, _ = scanned(unit, train, self.squeeze_ratio, self.attention_heads, self.norm,
                        self.conv_bias, self.squeeze_norm or plain_norm, self.remat_blocks,
-                       name="blocks")(
+                       self.ssk_large_kernel, name="blocks")(
             x, (neighbors3, neighbors5, boxes, strata))
         if self.hybrid:
             branch = checkpointed(self.remat_blocks,
@@ -143,6 +148,7 @@ class BlockGroup(nn.Module):
     conv_bias: bool
     squeeze_norm: NormFactory
     remat: bool  # rematerialise each block
+    ssk_large_kernel: int
 
     @nn.compact
     def __call__(self, x: SparseVoxels, shared) -> tuple[SparseVoxels, None]:
@@ -155,7 +161,8 @@ class BlockGroup(nn.Module):
             elif kind == "ssk":
                 block, tables = (SSKBlock(self.squeeze_ratio, norm=self.norm,
                                           conv_bias=self.conv_bias,
-                                          squeeze_norm=self.squeeze_norm, name=name),
+                                          squeeze_norm=self.squeeze_norm,
+                                          large_kernel=self.ssk_large_kernel, name=name),
                                  (neighbors3, neighbors5))
             else:
                 block, tables = (AttentionBlock(self.attention_heads,

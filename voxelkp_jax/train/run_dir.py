@@ -50,6 +50,8 @@ SETTINGS_ADDED: dict[str, object] = {
     "loss.part_weight": 0.0,
     "model.keypoint_frame": "vehicle",            # keypoints regressed in the vehicle frame
     "loss.part_radius": 0.5,
+    "model.ssk_large_kernel": 5,                  # the SK conv's 5x5x5 branch, as released
+    "model.ssk_large_dilation": 1,
 }
 
 
