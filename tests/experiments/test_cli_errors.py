@@ -27,6 +27,7 @@ from experiments.bench import (
     model as bench_model,
     objectives as bench_objectives,
     sparse as bench_sparse,
+    step_compare as bench_step_compare,
     train as bench_train,
 )
 from support.waymo_v2_segment import SEG, write_segment
@@ -127,6 +128,12 @@ def test_debug_shows_the_traceback(places):
     (synthetic_report, ["--json", "a_file/r.json"], "a_file is a file"),
     (bench_sparse, ["--json", "a_file/r.json"], "a_file is a file"),
     (bench_train, ["--operations", "--steps=0"], "--operations profiles the timed steps"),
+    (bench_step_compare, [], "give at least one --variant"),
+    (bench_step_compare, ["--variant=model.ssk_large_kernel"], "space-separated KEY=VALUE"),
+    (bench_step_compare, ["--variant=model.ssk_large_kernl=3"],
+     "unknown setting config.model.ssk_large_kernl; did you mean config.model.ssk_large_kernel?"),
+    (bench_step_compare, ["--variant=model.ssk_large_kernel=4"],
+     "model.ssk_large_kernel must be an odd integer >= 1 (got 4)"),
 ])
 def test_bad_input_is_one_line(places, monkeypatch, capsys, command, argv, expected):
     monkeypatch.chdir(places)
@@ -162,6 +169,7 @@ def test_bench_model_checks_its_json_path_first(places, monkeypatch, capsys):
     (bench_model, ["--json"]),
     (bench_objectives, ["--json"]),
     (bench_train, ["--json"]),
+    (bench_step_compare, ["--variant=train.seed=1", "--json"]),
     (bench_gpu, ["--out"]),
 ])
 def test_an_existing_output_file_is_replaced_only_with_overwrite(places, monkeypatch, capsys,
