@@ -3,13 +3,15 @@ evaluation at Waymo scale."""
 
 import functools
 
+import flax.linen as nn
 import jax
 import numpy as np
 import pytest
 
-from experiments.configs import voxelkp_waymo
+from experiments.configs import synthetic_demo, voxelkp_waymo
 from voxelkp_jax import sparse
 from voxelkp_jax.model import HEAD_WIDTHS, build_model
+from voxelkp_jax.nn.stage import Stage
 
 CAPACITY = 150_000
 
@@ -144,3 +146,31 @@ def test_without_channel_compensation_height_encoding_neck_and_heads_all_run_at_
     assert kernel(params, "heads", "conv") == (3, 3, 256, 256 * len(HEAD_WIDTHS))
     for name, width in HEAD_WIDTHS.items():
         assert kernel(params, "heads", name) == (256, width)
+
+
+def test_the_sk_large_branch_settings_reach_every_stage():
+    """`model.ssk_large_kernel` / `ssk_large_dilation` from the config to each stage's table and
+    kernel (tests/nn/test_stage.py checks what a stage computes with them)."""
+    config = synthetic_demo.get_config()
+    config.model.ssk_large_kernel, config.model.ssk_large_dilation = 3, 2
+    capacity = config.data.max_voxels
+    voxels = sparse.SparseVoxels(
+        jax.ShapeDtypeStruct((capacity, 5), np.float32),
+        jax.ShapeDtypeStruct((capacity, 4), np.int32), jax.ShapeDtypeStruct((capacity,), bool),
+        sparse.sparse_shape(config.data.point_range, config.data.voxel_size), 1)
+    seen = {}
+
+    def record(next_fun, args, kwargs, context):
+        if isinstance(context.module, Stage) and context.method_name == "__call__":
+            seen[context.module.name] = (context.module.ssk_large_kernel,
+                                         context.module.ssk_large_dilation)
+        return next_fun(*args, **kwargs)
+
+    with nn.intercept_methods(record):
+        params = jax.eval_shape(build_model(config.model, batch_size=1).init,
+                                jax.random.key(0), voxels)["params"]
+    for stage in ("conv3", "conv4", "conv5", "conv6"):
+        assert seen[stage] == (3, 2), stage
+        channels = config.model.stage_channels[int(stage[-1]) - 3]
+        assert kernel(params, stage, "blocks", "block0_ssk", "sk", "branch5", "conv") == (
+            1, 3, 3, 3, channels, channels), stage
