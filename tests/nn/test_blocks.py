@@ -6,22 +6,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from support.random_voxels import random_voxels as voxels
 from voxelkp_jax import sparse
 from voxelkp_jax.nn.blocks import ResidualBlock, SSKBlock
 from voxelkp_jax.nn.norm import MaskedBatchNorm, MaskedLayerNorm
 from voxelkp_jax.sparse import SparseVoxels
-
-
-def voxels(seed, n_per_sample, capacity, channels=8, shape=(6, 10, 10), batch_size=2):
-    rng = np.random.default_rng(seed)
-    coords = []
-    for b in range(batch_size):
-        flat = rng.choice(np.prod(shape), size=n_per_sample, replace=False)
-        coords.append(np.column_stack([np.full(n_per_sample, b), *np.unravel_index(flat, shape)]))
-    coords = np.concatenate(coords)
-    features = rng.normal(size=(len(coords), channels)).astype(np.float32)
-    return SparseVoxels.from_coords(coords, features, spatial_shape=shape, batch_size=batch_size,
-                                    capacity=capacity)
 
 
 def apply_ssk(x, variables=None, train=True, squeeze_ratio=0.25, squeeze_norm=None):

@@ -8,26 +8,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from support.random_voxels import random_voxels
 from voxelkp_jax.nn.stage import Stage
-from voxelkp_jax.sparse import SparseVoxels
 
 CHANNELS = 8
 
 
-def voxels(seed: int, per_sample: int = 80, shape=(8, 10, 10), batch_size: int = 2
-           ) -> SparseVoxels:
-    rng = np.random.default_rng(seed)
-    coords = np.concatenate([
-        np.column_stack([np.full(per_sample, b), *np.unravel_index(
-            rng.choice(np.prod(shape), size=per_sample, replace=False), shape)])
-        for b in range(batch_size)])
-    features = rng.normal(size=(len(coords), CHANNELS)).astype(np.float32)
-    return SparseVoxels.from_coords(coords, features, spatial_shape=shape, batch_size=batch_size,
-                                    capacity=len(coords) + 16)
-
-
 def test_dilated_large_branch_is_the_5_kernel_with_zeros_between_its_taps():
-    x = voxels(0)
+    x = random_voxels(0, 80, 176, CHANNELS, shape=(8, 10, 10))
     dilated = Stage(CHANNELS, ("ssk",), ssk_large_kernel=3, ssk_large_dilation=2)
     full = Stage(CHANNELS, ("ssk",))
 
